@@ -1,0 +1,158 @@
+"""The public min-snap entry points and the Trajectory they return."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+from scipy.interpolate import PPoly
+
+from . import minsnap
+from .validation import as_boundary, as_durations, as_waypoints
+
+
+@dataclass(frozen=True)
+class Samples:
+    """A trajectory sampled at a fixed rate: t (K,), position/velocity/acceleration (K, D)."""
+
+    t: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+
+
+class Trajectory:
+    """A piecewise 7th-order polynomial in time, evaluated through scipy's PPoly.
+
+    Time runs from 0 to `total_time`. Peak speed, acceleration and jerk are exact: the
+    maxima of |r^(k)(t)|^2 are found among the segment ends and the real roots of its
+    derivative (PPoly.roots), not by sampling.
+    """
+
+    def __init__(self, waypoints: np.ndarray, durations: np.ndarray, coefficients: np.ndarray,
+                 start: np.ndarray, end: np.ndarray, cost: float):
+        self.waypoints = waypoints
+        self.durations = durations
+        self.coefficients = coefficients  # normalised, (m, 8, D); see planner.minsnap
+        self.start = start
+        self.end = end
+        self.cost = cost
+
+    @cached_property
+    def breaks(self) -> np.ndarray:
+        """Segment start times 0, t_1, ..., total_time."""
+        return np.concatenate([[0.0], np.cumsum(self.durations)])
+
+    @cached_property
+    def ppoly(self) -> PPoly:
+        """The trajectory as a scipy PPoly over t in [0, total_time], trailing axis = space."""
+        return PPoly(minsnap.raw_coefficients(self.coefficients, self.durations), self.breaks, extrapolate=False)
+
+    @cached_property
+    def total_time(self) -> float:
+        return float(self.durations.sum())
+
+    @property
+    def dim(self) -> int:
+        return self.waypoints.shape[1]
+
+    def __call__(self, t, derivative: int = 0) -> np.ndarray:
+        """Position (or its `derivative`-th time derivative) at times t; t is clipped to [0, T]."""
+        tt = np.clip(np.asarray(t, dtype=float), 0.0, self.total_time)
+        return self.ppoly(tt, nu=derivative)
+
+    def sample(self, rate_hz: float) -> Samples:
+        """Samples at `rate_hz`, from 0 through total_time (the end point always included)."""
+        if not (np.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"sample rate {rate_hz!r} Hz is not positive; pass a rate such as 50.")
+        n = int(np.floor(self.total_time * rate_hz + 1e-9)) + 1
+        t = np.arange(n) / rate_hz
+        if t[-1] < self.total_time - 1e-12:
+            t = np.append(t, self.total_time)
+        return Samples(t, self(t), self(t, 1), self(t, 2))
+
+    def _peak(self, k: int) -> float:
+        """max_t |r^(k)(t)| exactly: |r^(k)|^2 is a PPoly; check ends and stationary points."""
+        dk = self.ppoly.derivative(k)
+        c = dk.c  # (deg+1, m, D), highest first
+        deg = c.shape[0] - 1
+        sq = np.zeros((2 * deg + 1, c.shape[1]))
+        for d in range(c.shape[2]):  # polynomial products per segment via convolution
+            for i in range(deg + 1):
+                sq[i:i + deg + 1] += c[i, :, d][None, :] * c[:, :, d]
+        sq_pp = PPoly(sq, self.breaks, extrapolate=False)
+        cand = [self.breaks]
+        if 2 * deg >= 1:
+            r = sq_pp.derivative().roots(discontinuity=False, extrapolate=False)
+            cand.append(r[np.isfinite(r)])
+        t = np.concatenate(cand)
+        vals = sq_pp(np.clip(t, 0, self.total_time))
+        return float(np.sqrt(max(0.0, np.nanmax(vals))))
+
+    @cached_property
+    def max_speed(self) -> float:
+        return self._peak(1)
+
+    @cached_property
+    def max_acceleration(self) -> float:
+        return self._peak(2)
+
+    @cached_property
+    def max_jerk(self) -> float:
+        return self._peak(3)
+
+    def axis_extremes(self, k: int, axis: int) -> tuple[float, float]:
+        """(min, max) over time of the k-th derivative of one axis, exactly (roots of the next one)."""
+        dk = PPoly(self.ppoly.derivative(k).c[:, :, axis], self.breaks, extrapolate=False)
+        r = dk.derivative().roots(discontinuity=False, extrapolate=False)
+        t = np.concatenate([self.breaks, r[np.isfinite(r)]])
+        v = dk(np.clip(t, 0, self.total_time))
+        return float(np.nanmin(v)), float(np.nanmax(v))
+
+    def __repr__(self) -> str:
+        return (f"Trajectory({len(self.durations)} segments, {self.dim}D, T={self.total_time:.3f} s, "
+                f"cost={self.cost:.6g})")
+
+
+def _prepare(waypoints, durations, start, end):
+    w = as_waypoints(waypoints)
+    T = as_durations(durations, w.shape[0] - 1)
+    s = as_boundary(start, w.shape[1], "start")
+    e = as_boundary(end, w.shape[1], "end")
+    return w, T, s, e
+
+
+def min_snap(waypoints, durations, *, start=None, end=None, corridor=None, **constraints) -> Trajectory:
+    """Minimum-snap trajectory through `waypoints` (N, D) with segment `durations` (N-1,).
+
+    Rest to rest unless `start`/`end` give velocity, acceleration and jerk (a dict with
+    those keys, or up to three rows). With `corridor=r` (and/or vmax/amax bounds) the
+    inequality-constrained variant is solved by OSQP (planner.corridor).
+    """
+    if corridor is not None or constraints:
+        from .corridor import min_snap_constrained
+        return min_snap_constrained(waypoints, durations, start=start, end=end, corridor=corridor, **constraints)
+    w, T, s, e = _prepare(waypoints, durations, start, end)
+    a = minsnap.solve_coefficients(w, T, s, e)
+    return Trajectory(w, T, a, s, e, minsnap.cost_from_coefficients(a, T))
+
+
+def cost_and_gradient(waypoints, durations, *, start=None, end=None) -> tuple[float, np.ndarray]:
+    """(J, dJ/dT) for the min-snap trajectory with these durations; the gradient is exact."""
+    w, T, s, e = _prepare(waypoints, durations, start, end)
+    a = minsnap.solve_coefficients(w, T, s, e)
+    return minsnap.cost_from_coefficients(a, T), minsnap.gradient_from_coefficients(a, T)
+
+
+def rescaled(traj: Trajectory, factor: float) -> Trajectory:
+    """The same path flown with every duration multiplied by `factor`.
+
+    Exact for rest-to-rest boundaries (the normalised coefficients do not change; speed
+    scales by 1/factor, acceleration 1/factor^2, cost factor^-7). With moving boundaries
+    the problem is re-solved with the boundary derivatives kept.
+    """
+    T = traj.durations * factor
+    if not traj.start.any() and not traj.end.any():
+        return Trajectory(traj.waypoints, T, traj.coefficients, traj.start, traj.end, traj.cost * factor ** -7.0)
+    a = minsnap.solve_coefficients(traj.waypoints, T, traj.start, traj.end)
+    return Trajectory(traj.waypoints, T, a, traj.start, traj.end, minsnap.cost_from_coefficients(a, T))
