@@ -1,0 +1,1 @@
+"""Subcommands of the `companion` console script (see companion.cli)."""
