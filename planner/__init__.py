@@ -3,3 +3,9 @@ from .trajectory import Samples, Trajectory, cost_and_gradient, min_snap, rescal
 from .validation import merge_repeated
 
 __all__ = ["Samples", "Trajectory", "cost_and_gradient", "min_snap", "rescaled", "merge_repeated"]
+from .allocation import allocate, available_allocators, register_allocator, tvp_durations
+
+__all__ += ["allocate", "available_allocators", "register_allocator", "tvp_durations"]
+from .feasibility import AxisLimit, limit_ratios, scale_to_limits
+
+__all__ += ["AxisLimit", "limit_ratios", "scale_to_limits"]

@@ -71,13 +71,17 @@ class Trajectory:
             t = np.append(t, self.total_time)
         return Samples(t, self(t), self(t, 1), self(t, 2))
 
-    def _peak(self, k: int) -> float:
-        """max_t |r^(k)(t)| exactly: |r^(k)|^2 is a PPoly; check ends and stationary points."""
+    def peak_norm(self, k: int, axes=None) -> float:
+        """max_t |r^(k)(t)| over the given axes (default all), exactly.
+
+        |r^(k)|^2 is itself a piecewise polynomial; its maximum is at a segment end or at a
+        real root of its derivative (PPoly.roots).
+        """
         dk = self.ppoly.derivative(k)
         c = dk.c  # (deg+1, m, D), highest first
         deg = c.shape[0] - 1
         sq = np.zeros((2 * deg + 1, c.shape[1]))
-        for d in range(c.shape[2]):  # polynomial products per segment via convolution
+        for d in (range(c.shape[2]) if axes is None else axes):  # per-segment polynomial products
             for i in range(deg + 1):
                 sq[i:i + deg + 1] += c[i, :, d][None, :] * c[:, :, d]
         sq_pp = PPoly(sq, self.breaks, extrapolate=False)
@@ -91,15 +95,15 @@ class Trajectory:
 
     @cached_property
     def max_speed(self) -> float:
-        return self._peak(1)
+        return self.peak_norm(1)
 
     @cached_property
     def max_acceleration(self) -> float:
-        return self._peak(2)
+        return self.peak_norm(2)
 
     @cached_property
     def max_jerk(self) -> float:
-        return self._peak(3)
+        return self.peak_norm(3)
 
     def axis_extremes(self, k: int, axis: int) -> tuple[float, float]:
         """(min, max) over time of the k-th derivative of one axis, exactly (roots of the next one)."""

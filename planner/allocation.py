@@ -1,0 +1,215 @@
+"""Time allocation: how much of the total time each segment gets.
+
+Classical allocators live here; learned ones (package `models`) are found through the
+"planner.allocators" entry-point group, so planner never imports them. Every allocator is
+a callable ``fn(waypoints (N, D), total_time, **options) -> durations (N-1,)`` returning
+positive durations that sum to ``total_time``.
+
+Because J(a t) = a^-7 J(t), the optimal fractions t / T depend neither on T nor on the
+rotation or scale of the waypoints; every allocator below works on the plane sum(t) = T.
+"""
+from __future__ import annotations
+
+from importlib.metadata import entry_points
+from typing import Callable
+
+import numpy as np
+from scipy.optimize import minimize
+
+from . import minsnap
+from .validation import as_boundary, as_durations, as_waypoints
+
+Allocator = Callable[..., np.ndarray]
+
+DEFAULT_VMAX = 5.0   # m/s, the seed paper's TVP guess
+DEFAULT_AMAX = 2.5   # m/s^2
+
+_REGISTRY: dict[str, Allocator] = {}
+_PLUGINS_LOADED = False
+
+
+def tvp_durations(waypoints: np.ndarray, vmax: float = DEFAULT_VMAX, amax: float = DEFAULT_AMAX) -> np.ndarray:
+    """Trapezoidal velocity profile per segment, rest to rest (Liu et al. 2016).
+
+    t = 2 sqrt(d / a) when the segment is too short to reach vmax (d < v^2 / a), else d / v + v / a.
+    """
+    if not (vmax > 0 and amax > 0 and np.isfinite(vmax) and np.isfinite(amax)):
+        raise ValueError(f"TVP limits vmax={vmax!r}, amax={amax!r} must be positive and finite; pass e.g. vmax=5, amax=2.5.")
+    d = np.linalg.norm(np.diff(waypoints, axis=0), axis=1)
+    return np.where(d < vmax ** 2 / amax, 2.0 * np.sqrt(d / amax), d / vmax + vmax / amax)
+
+
+class _Problem:
+    """Cost and exact gradient of one waypoint set, with the boundary conditions fixed."""
+
+    def __init__(self, w: np.ndarray, start=None, end=None):
+        self.w = w
+        self.start = as_boundary(start, w.shape[1], "start")
+        self.end = as_boundary(end, w.shape[1], "end")
+        self.evaluations = 0
+
+    def __call__(self, t: np.ndarray) -> tuple[float, np.ndarray]:
+        self.evaluations += 1
+        a = minsnap.solve_coefficients(self.w, t, self.start, self.end)
+        return minsnap.cost_from_coefficients(a, t), minsnap.gradient_from_coefficients(a, t)
+
+
+def _tvp(w, total_time, *, vmax=DEFAULT_VMAX, amax=DEFAULT_AMAX, **_):
+    t = tvp_durations(w, vmax, amax)
+    return t * (total_time / t.sum())
+
+
+def _initial(w, total_time, initial, vmax, amax):
+    if initial is None:
+        return _tvp(w, total_time, vmax=vmax, amax=amax)
+    t = as_durations(initial, w.shape[0] - 1)
+    return t * (total_time / t.sum())
+
+
+def _bgd(w, total_time, *, vmax=DEFAULT_VMAX, amax=DEFAULT_AMAX, initial=None, max_iter=200, rtol=1e-4,
+         start=None, end=None, info=None, **_):
+    """Backtracking gradient descent on sum(t) = T (Mellinger & Kumar 2011), from TVP.
+
+    Direction: the exact gradient projected onto the plane sum(t) = T. Step: the largest
+    that changes no duration by more than 50% of itself (so all stay positive), halved
+    until the Armijo condition J(t + s d) <= J(t) - 1e-4 s |d|^2 holds (at most 30 times).
+    Stopping rule: relative cost decrease below `rtol` (1e-4) in one iteration, a failed
+    line search, or `max_iter` (200) iterations.
+    """
+    prob = _Problem(w, start, end)
+    t = _initial(w, total_time, initial, vmax, amax)
+    J, g = prob(t)
+    it = 0
+    for it in range(1, max_iter + 1):
+        d = -(g - g.mean())
+        dd = float(d @ d)
+        if dd == 0.0:
+            break
+        step = 0.5 / np.max(np.abs(d) / t)
+        for _ in range(30):
+            t_new = t + step * d
+            J_new, g_new = prob(t_new)
+            if J_new <= J - 1e-4 * step * dd:
+                break
+            step *= 0.5
+        else:
+            break
+        decrease = (J - J_new) / J
+        t, J, g = t_new, J_new, g_new
+        if decrease < rtol:
+            break
+    if info is not None:
+        info.update(iterations=it, evaluations=prob.evaluations, cost=J)
+    return t * (total_time / t.sum())
+
+
+def _optimal(w, total_time, *, vmax=DEFAULT_VMAX, amax=DEFAULT_AMAX, initial=None, max_iter=500,
+             start=None, end=None, info=None, **_):
+    """L-BFGS on z with t = T softmax(z), minimising log J, exact gradient.
+
+    Starts: the given `initial` guess only, when one is given (used by learned+refine with
+    a small `max_iter`); otherwise TVP and equal durations, keeping the best. log J makes
+    the objective scale-free; softmax keeps every duration positive with the sum fixed.
+    """
+    prob = _Problem(w, start, end)
+    m = w.shape[0] - 1
+    if m == 1:
+        return np.array([float(total_time)])
+
+    def f(z):
+        e = np.exp(z - z.max())
+        frac = e / e.sum()
+        t = total_time * frac
+        J, g = prob(t)
+        # d log J / dz_k = t_k (g_k - frac . g) / J
+        return np.log(J), t * (g - frac @ g) / J
+
+    starts = [_initial(w, total_time, initial, vmax, amax)]
+    if initial is None:
+        starts.append(np.full(m, total_time / m))
+    best, iterations = None, 0
+    for t0 in starts:
+        res = minimize(f, np.log(t0 / total_time), jac=True, method="L-BFGS-B",
+                       options={"maxiter": max_iter, "ftol": 1e-12, "gtol": 1e-9, "maxcor": 20})
+        iterations += int(res.nit)
+        if best is None or res.fun < best.fun:
+            best = res
+    e = np.exp(best.x - best.x.max())
+    t = total_time * e / e.sum()
+    if info is not None:
+        info.update(iterations=iterations, evaluations=prob.evaluations, cost=float(np.exp(best.fun)))
+    return t
+
+
+def register_allocator(name: str, fn: Allocator, *, overwrite: bool = False) -> None:
+    """Make `fn` available as planner.allocate(..., method=name)."""
+    if not callable(fn):
+        raise TypeError(f"allocator {name!r} must be callable as fn(waypoints, total_time, **options).")
+    if name in _REGISTRY and not overwrite:
+        raise ValueError(f"an allocator named {name!r} is already registered; pass overwrite=True to replace it.")
+    _REGISTRY[name] = fn
+
+
+def _load_plugins() -> None:
+    """Register allocators advertised by installed packages (group "planner.allocators")."""
+    global _PLUGINS_LOADED
+    if _PLUGINS_LOADED:
+        return
+    _PLUGINS_LOADED = True
+    for ep in entry_points(group="planner.allocators"):
+        if ep.name not in _REGISTRY:
+            _REGISTRY[ep.name] = _LazyEntryPoint(ep)
+
+
+class _LazyEntryPoint:
+    """Imports the plugin on first use, so a broken plugin only breaks its own method."""
+
+    def __init__(self, ep):
+        self.ep = ep
+        self.fn = None
+
+    def __call__(self, *args, **kwargs):
+        if self.fn is None:
+            try:
+                self.fn = self.ep.load()
+            except Exception as exc:  # import errors of optional plugins become one clear message
+                raise RuntimeError(f"allocator {self.ep.name!r} from {self.ep.value} could not be loaded "
+                                   f"({type(exc).__name__}: {exc}); reinstall the package that provides it "
+                                   "or choose another method.") from exc
+        return self.fn(*args, **kwargs)
+
+
+def available_allocators() -> list[str]:
+    """Names accepted by planner.allocate(method=...)."""
+    _load_plugins()
+    return sorted(_REGISTRY)
+
+
+def allocate(waypoints, total_time=None, method: str = "tvp", *, vmax: float = DEFAULT_VMAX,
+             amax: float = DEFAULT_AMAX, **options) -> np.ndarray:
+    """Segment durations for `waypoints` that sum to `total_time`.
+
+    total_time None means TVP's total with (vmax, amax). Options are passed to the method
+    (bgd/optimal: initial, max_iter, start, end, and info=dict() to receive iterations,
+    evaluations and cost).
+    """
+    w = as_waypoints(waypoints)
+    if total_time is None:
+        total_time = float(tvp_durations(w, vmax, amax).sum())
+    elif not (np.isfinite(total_time) and total_time > 0):
+        raise ValueError(f"total_time {total_time!r} is not a positive number of seconds; pass one, or None for TVP's total.")
+    fn = _REGISTRY.get(method)
+    if fn is None:
+        _load_plugins()
+        fn = _REGISTRY.get(method)
+    if fn is None:
+        raise ValueError(f"unknown allocation method {method!r}; choose one of {', '.join(available_allocators())}.")
+    t = np.asarray(fn(w, float(total_time), vmax=vmax, amax=amax, **options), dtype=float)
+    if t.shape != (w.shape[0] - 1,) or not np.all(np.isfinite(t) & (t > 0)):
+        raise RuntimeError(f"allocator {method!r} returned invalid durations (shape {t.shape}); "
+                           "it must return one positive duration per segment.")
+    return t * (total_time / t.sum())
+
+
+for _name, _fn in (("tvp", _tvp), ("bgd", _bgd), ("optimal", _optimal)):
+    register_allocator(_name, _fn)
