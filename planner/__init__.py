@@ -9,3 +9,6 @@ __all__ += ["allocate", "available_allocators", "register_allocator", "tvp_durat
 from .feasibility import AxisLimit, limit_ratios, scale_to_limits
 
 __all__ += ["AxisLimit", "limit_ratios", "scale_to_limits"]
+from .corridor import InfeasibleProblem, corridor_distance, min_snap_constrained
+
+__all__ += ["InfeasibleProblem", "corridor_distance", "min_snap_constrained"]
