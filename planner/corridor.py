@@ -111,7 +111,7 @@ def min_snap_constrained(waypoints, durations, *, start=None, end=None, corridor
 
     A = sp.csc_matrix((vals, (rows, cols)), shape=(r, n))
     solver = osqp.OSQP()
-    solver.setup(P, np.zeros(n), A, np.array(lo), np.array(hi), eps_abs=eps, eps_rel=eps, polish=True,
+    solver.setup(P, np.zeros(n), A, np.array(lo), np.array(hi), eps_abs=eps, eps_rel=eps, polishing=True, raise_error=False,
                  max_iter=max_iter, verbose=False)
     res = solver.solve()
     status = res.info.status_val
