@@ -111,9 +111,9 @@ def min_snap_constrained(waypoints, durations, *, start=None, end=None, corridor
 
     A = sp.csc_matrix((vals, (rows, cols)), shape=(r, n))
     solver = osqp.OSQP()
-    solver.setup(P, np.zeros(n), A, np.array(lo), np.array(hi), eps_abs=eps, eps_rel=eps, polishing=True, raise_error=False,
+    solver.setup(P, np.zeros(n), A, np.array(lo), np.array(hi), eps_abs=eps, eps_rel=eps, polishing=True,
                  max_iter=max_iter, verbose=False)
-    res = solver.solve()
+    res = solver.solve(raise_error=False)
     status = res.info.status_val
     if status in (osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE, osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE):
         raise InfeasibleProblem("the constrained min-snap problem is infeasible: no trajectory with these durations "
