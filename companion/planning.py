@@ -1,0 +1,235 @@
+"""Route -> FlightPlan: one min-snap trajectory per rest-to-rest leg, within the limits.
+
+`plan_route(route, allocator="tvp", limits=Limits(...), start=None)` (also used by
+`companion plan`):
+
+1. per leg, durations from planner.allocate(method=allocator) at TVP's total time;
+2. planner.min_snap through the leg's waypoints (rest to rest);
+3. planner.scale_to_limits with the horizontal bounds on the norm over north/east and the
+   vertical ones per direction (NED down = +z: descent speed bounds +z velocity, climb
+   speed -z), so a long descent is planned at the autopilot's descent speed, not at the
+   horizontal speed.
+
+Learned allocators: when "learned" or "learned+refine" is asked for, the leg is also
+allocated by TVP and the cost J of both (same total time) compared; the cheaper one is
+flown and `PlannedLeg.allocator_flown` says which. If the learned method is not installed
+or fails, the leg is planned with TVP instead and a note says so (the flight never waits
+for, or depends on, the learned model).
+
+A FlightPlan is a timeline: leg 0, its hold, leg 1, ... `plan.state(t)` gives position,
+velocity, acceleration and the phase at time t; `plan.sample(rate)` samples it all.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import planner
+
+from .limits import Limits
+from .route import Leg, Route, Target
+
+log = logging.getLogger(__name__)
+
+LEARNED = ("learned", "learned+refine")
+FALLBACK = "tvp"
+ALLOCATORS = ("learned", "learned+refine", "optimal", "bgd", "tvp")
+DEFAULT_LIMITS = Limits(v_horizontal=5.0, v_up=2.5, v_down=1.5, a_horizontal=2.5, a_up=2.0, a_down=1.5)
+
+
+class PlanningError(ValueError):
+    """A route that cannot be planned; the message says why and what to do."""
+
+
+@dataclass
+class PlannedLeg:
+    leg: Leg
+    trajectory: planner.Trajectory
+    allocator_asked: str
+    allocator_flown: str
+    cost: float                     # J of the flown allocation at the allocation's total time
+    tvp_cost: float | None = None   # J of TVP at the same total time (learned only)
+    t_start: float = 0.0            # on the plan's timeline
+    hold_s: float = 0.0
+
+    @property
+    def t_end(self) -> float:
+        return self.t_start + self.trajectory.total_time
+
+
+@dataclass
+class PlanState:
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    leg: int          # index into plan.legs
+    phase: str        # "moving" | "holding" | "done"
+    yaw_deg: float | None = None  # the item's yaw while holding at a point that sets one
+
+
+@dataclass
+class FlightPlan:
+    legs: list[PlannedLeg]
+    end_action: str
+    allocator: str                    # the one asked for
+    planning_time_s: float
+    limits: Limits
+    notes: list[str] = field(default_factory=list)
+    mission_id: int | None = None
+
+    @property
+    def total_time(self) -> float:
+        return self.legs[-1].t_end + self.legs[-1].hold_s if self.legs else 0.0
+
+    @property
+    def allocator_flown(self) -> str:
+        """e.g. "learned" or "learned on 2 legs, tvp on 1" or "tvp (learned unavailable)"."""
+        counts: dict[str, int] = {}
+        for pl in self.legs:
+            counts[pl.allocator_flown] = counts.get(pl.allocator_flown, 0) + 1
+        if len(counts) == 1:
+            return next(iter(counts))
+        return ", ".join(f"{k} on {v} leg{'s' if v > 1 else ''}" for k, v in counts.items())
+
+    @property
+    def targets(self) -> list[Target]:
+        out: list[Target] = []
+        for i, pl in enumerate(self.legs):
+            out.extend(pl.leg.targets if i == 0 else pl.leg.targets[1:])
+        return out
+
+    def target_times(self) -> list[tuple[Target, float]]:
+        """(target, time it is planned to be reached) for every target once."""
+        out = []
+        for i, pl in enumerate(self.legs):
+            br = pl.trajectory.breaks
+            for j, tg in enumerate(pl.leg.targets):
+                if i > 0 and j == 0:
+                    continue
+                out.append((tg, pl.t_start + float(br[j])))
+        return out
+
+    def state(self, t: float) -> PlanState:
+        """Setpoint at plan time t (clipped to [0, total_time])."""
+        if not self.legs:
+            raise PlanningError("the plan has no legs")
+        t = min(max(t, 0.0), self.total_time)
+        for i, pl in enumerate(self.legs):
+            if t <= pl.t_end + pl.hold_s or i == len(self.legs) - 1:
+                tau = t - pl.t_start
+                traj = pl.trajectory
+                if tau >= traj.total_time:
+                    p = traj.waypoints[-1].astype(float)
+                    z = np.zeros(3)
+                    done = i == len(self.legs) - 1 and t >= self.total_time
+                    return PlanState(p, z, z.copy(), i, "done" if done else "holding", pl.leg.targets[-1].yaw_deg)
+                return PlanState(np.asarray(traj(tau)), np.asarray(traj(tau, 1)), np.asarray(traj(tau, 2)), i, "moving")
+        raise AssertionError("unreachable")
+
+    def sample(self, rate_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(t, position, velocity, acceleration) over the whole timeline at rate_hz."""
+        n = int(math.floor(self.total_time * rate_hz)) + 1
+        t = np.arange(n) / rate_hz
+        st = [self.state(x) for x in t]
+        return (t, np.array([s.position for s in st]), np.array([s.velocity for s in st]),
+                np.array([s.acceleration for s in st]))
+
+    def summary(self) -> str:
+        return (f"{len(self.targets)} points in {len(self.legs)} leg(s), {self.total_time:.1f} s, planned in "
+                f"{self.planning_time_s * 1e3:.1f} ms with {self.allocator_flown}")
+
+
+def _leg_limits(leg: Leg, limits: Limits) -> Limits:
+    """The plan's limits, lowered by this leg's DO_CHANGE_SPEED (never raised above them)."""
+    return limits.combine(Limits(v_horizontal=leg.v_horizontal, v_up=leg.v_up, v_down=leg.v_down))
+
+
+def _scale(traj: planner.Trajectory, lim: Limits) -> planner.Trajectory:
+    vertical = planner.AxisLimit(axis=2, v_pos=lim.v_down, v_neg=lim.v_up, a_pos=lim.a_down, a_neg=lim.a_up)
+    has_vertical = any(v is not None for v in (lim.v_down, lim.v_up, lim.a_down, lim.a_up))
+    return planner.scale_to_limits(traj, vmax=lim.v_horizontal, amax=lim.a_horizontal, jmax=lim.jerk, axes=(0, 1),
+                                   axis_limits=(vertical,) if has_vertical else ())
+
+
+def _durations(w: np.ndarray, method: str, lim: Limits, notes: list[str]) -> tuple[np.ndarray, str, float, float | None]:
+    """(durations, allocator flown, its cost, TVP's cost or None)."""
+    vmax = lim.v_horizontal or planner.allocation.DEFAULT_VMAX
+    amax = lim.a_horizontal or planner.allocation.DEFAULT_AMAX
+    tvp = planner.allocate(w, None, "tvp", vmax=vmax, amax=amax)
+    if method == "tvp" or len(w) == 2:  # one segment: every allocator gives the same, TVP is what we ran
+        return tvp, "tvp", float(planner.cost_and_gradient(w, tvp)[0]), None
+    total = float(tvp.sum())
+    try:
+        t = planner.allocate(w, total, method, vmax=vmax, amax=amax)
+    except Exception as exc:
+        if method not in LEARNED:
+            raise
+        msg = (f"the {method} allocator is not available ({exc}); this leg is planned with {FALLBACK} instead")
+        if msg not in notes:
+            notes.append(msg)
+            log.warning(msg)
+        return tvp, f"{FALLBACK} ({method} unavailable)", float(planner.cost_and_gradient(w, tvp)[0]), None
+    cost = float(planner.cost_and_gradient(w, t)[0])
+    if method in LEARNED:
+        tvp_cost = float(planner.cost_and_gradient(w, tvp)[0])
+        if not (math.isfinite(cost) and cost <= tvp_cost):
+            return tvp, f"tvp (cheaper than {method})", tvp_cost, tvp_cost
+        return t, method, cost, tvp_cost
+    return t, method, cost, None
+
+
+def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = None, *,
+               start: np.ndarray | None = None) -> FlightPlan:
+    """Plan every leg of `route` (see the module docstring).
+
+    start: the vehicle's present NED position; it becomes the first point of leg 0 (the
+    route's own first point is kept after it unless they coincide). Without it the plan
+    starts at the route's first point, as `companion plan` does offline.
+    """
+    if allocator not in ALLOCATORS and allocator not in planner.available_allocators():
+        raise PlanningError(f"unknown allocator {allocator!r}; choose one of {', '.join(ALLOCATORS)}.")
+    limits = limits or DEFAULT_LIMITS
+    t0 = time.perf_counter()
+    notes = list(route.notes)
+    legs = [Leg(list(l.targets), l.kind, l.v_horizontal, l.v_up, l.v_down) for l in route.legs]
+    if start is not None and legs:
+        s = np.asarray(start, dtype=float).reshape(3)
+        if not np.all(np.isfinite(s)):
+            raise PlanningError(f"the vehicle position {s.tolist()} is not finite; wait for a valid LOCAL_POSITION_NED.")
+        first = legs[0].targets[0]
+        start_target = Target(s, -1, first.acceptance_radius, 0.0, None, "start")
+        if np.linalg.norm(first.position - s) <= 0.1:
+            legs[0].targets[0] = Target(s, first.seq, first.acceptance_radius, first.hold_s, first.yaw_deg, first.kind)
+        else:
+            legs[0].targets.insert(0, start_target)
+    planned: list[PlannedLeg] = []
+    t_cursor = 0.0
+    for i, leg in enumerate(legs):
+        if len(leg.targets) < 2:
+            raise PlanningError("the route's first leg has a single point; plan it with the vehicle's position as "
+                                "start, or add a second waypoint.")
+        w = leg.waypoints
+        if not np.all(np.isfinite(w)):
+            raise PlanningError(f"leg {i} has a non-finite waypoint; check the mission.")
+        kept, idx = planner.merge_repeated(w, tol=1e-3)
+        if len(kept) < len(w):
+            leg.targets = [leg.targets[j] for j in idx]
+            w = kept
+        if len(w) < 2:
+            notes.append(f"leg {i} does not move (all its points coincide): only its hold is kept")
+            if planned:
+                planned[-1].hold_s += leg.hold_s
+            continue
+        lim = _leg_limits(leg, limits)
+        durations, flown, cost, tvp_cost = _durations(w, allocator, lim, notes)
+        traj = _scale(planner.min_snap(w, durations), lim)
+        pl = PlannedLeg(leg, traj, allocator, flown, cost, tvp_cost, t_cursor, leg.hold_s)
+        planned.append(pl)
+        t_cursor = pl.t_end + pl.hold_s
+    if not planned:
+        raise PlanningError("nothing to fly: every leg of the route is a single point; add waypoints.")
+    return FlightPlan(planned, route.end_action, allocator, time.perf_counter() - t0, limits, notes, route.mission_id)

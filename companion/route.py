@@ -1,0 +1,365 @@
+"""Mission items -> a route of rest-to-rest legs in local NED metres about the EKF origin.
+
+`build_route(mission, origin=..., home=..., autopilot=...)` is the one entry point (also
+used by `companion plan`). Its rules, applied in item order:
+
+- Frames: GLOBAL (0), GLOBAL_RELATIVE_ALT (3), GLOBAL_INT (5), GLOBAL_RELATIVE_ALT_INT (6).
+  x/y are lat/lon degrees (MissionItem already undid the 1e7 scaling, also for frame 3 sent
+  inside MISSION_ITEM_INT as real tools do). Relative altitudes are above home. Terrain
+  frames (10, 11) and local frames are refused: we have no terrain model, and a local item
+  has no agreed origin.
+- Positions are projected about `origin` (GPS_GLOBAL_ORIGIN, the EKF origin that LOCAL_NED is
+  relative to - not home) with PX4's azimuthal equidistant projection (companion.geodesy).
+- ArduPilot: item 0 is home; it is skipped (noted) and used as home when none is given.
+- NAV_WAYPOINT (16): param1 hold s, param2 acceptance radius m (0 -> default), param4 yaw deg
+  (NaN -> along the track). NAV_SPLINE_WAYPOINT (82) is flown like a waypoint (min-snap is
+  already smooth). NAV_LOITER_TIME (19): hold param1 s at the point. NAV_LOITER_UNLIM (17):
+  the route ends holding there. CONDITION_DELAY (112): adds its seconds to the hold at the
+  previous point.
+- NAV_TAKEOFF (22): a vertical leg from the ground below the takeoff point (lat/lon 0 or NaN:
+  home) up to its altitude; the leg ends at rest.
+- NAV_LAND (21): fly to above the land point (if it has a lat/lon), then end action "land".
+  NAV_RETURN_TO_LAUNCH (20): end action "rtl". Items after either are never flown (noted).
+  Otherwise the route ends with "hold".
+- DO_CHANGE_SPEED (178): param1 speed type (0 air / 1 ground -> horizontal, 2 climb,
+  3 descent), param2 m/s (-1: no change, -2 or 0: back to default) - applies to the legs that
+  follow; a speed change starts a new leg (the speed is a per-leg limit).
+- DO_JUMP (177) is refused: a loop cannot be one finite trajectory; unroll it in the GCS.
+- Other DO_* / CONDITION_* / camera / payload commands do not move the vehicle: skipped,
+  each with a note. Any other navigation command or unknown command is refused.
+- Hold > 0, takeoff, loiter and land points end a leg: legs are rest to rest.
+- Consecutive points closer than `merge_tol` (0.1 m) are merged into one (noted; holds add).
+
+Refusals raise RouteError with one sentence saying which item and what to do.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .geodesy import LocalProjection
+from .mission import (FRAME_GLOBAL, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT,
+                      FRAME_GLOBAL_TERRAIN_ALT, FRAME_GLOBAL_TERRAIN_ALT_INT, Mission, MissionItem)
+
+log = logging.getLogger(__name__)
+
+NAV_WAYPOINT = 16
+NAV_LOITER_UNLIM = 17
+NAV_LOITER_TURNS = 18
+NAV_LOITER_TIME = 19
+NAV_RETURN_TO_LAUNCH = 20
+NAV_LAND = 21
+NAV_TAKEOFF = 22
+NAV_SPLINE_WAYPOINT = 82
+CONDITION_DELAY = 112
+DO_JUMP = 177
+DO_CHANGE_SPEED = 178
+
+AMSL_FRAMES = {FRAME_GLOBAL, FRAME_GLOBAL_INT}
+RELATIVE_FRAMES = {FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT}
+TERRAIN_FRAMES = {FRAME_GLOBAL_TERRAIN_ALT, FRAME_GLOBAL_TERRAIN_ALT_INT}
+
+COMMAND_NAMES = {16: "NAV_WAYPOINT", 17: "NAV_LOITER_UNLIM", 18: "NAV_LOITER_TURNS", 19: "NAV_LOITER_TIME",
+                 20: "NAV_RETURN_TO_LAUNCH", 21: "NAV_LAND", 22: "NAV_TAKEOFF", 31: "NAV_LOITER_TO_ALT",
+                 82: "NAV_SPLINE_WAYPOINT", 84: "NAV_VTOL_TAKEOFF", 85: "NAV_VTOL_LAND", 93: "NAV_DELAY",
+                 112: "CONDITION_DELAY", 177: "DO_JUMP", 178: "DO_CHANGE_SPEED"}
+
+
+class RouteError(ValueError):
+    """The mission cannot be turned into a route; the message says which item and what to do."""
+
+
+def command_name(cmd: int) -> str:
+    if cmd in COMMAND_NAMES:
+        return COMMAND_NAMES[cmd]
+    try:
+        from .dialect import mavlink
+        return mavlink.enums["MAV_CMD"][cmd].name.removeprefix("MAV_CMD_")
+    except Exception:  # unknown to the dialect too
+        return f"command {cmd}"
+
+
+# Commands outside NAV_* that still move the vehicle or change the order of items: refused.
+MOVING_NON_NAV = {32: "DO_FOLLOW", 33: "DO_FOLLOW_REPOSITION", 34: "DO_ORBIT", 186: "DO_CHANGE_ALTITUDE",
+                  191: "DO_GO_AROUND", 192: "DO_REPOSITION", 193: "DO_PAUSE_CONTINUE",
+                  224: "DO_SET_MISSION_CURRENT", 601: "DO_JUMP_TAG"}
+
+
+def _moves_nothing(cmd: int) -> bool:
+    """Known MAVLink commands that are not NAV_* and do not move the vehicle (camera, gimbal, servo...)."""
+    if cmd in MOVING_NON_NAV:
+        return False
+    try:
+        from .dialect import mavlink
+        entry = mavlink.enums["MAV_CMD"].get(cmd)
+    except Exception:
+        return False
+    return entry is not None and not entry.name.startswith("MAV_CMD_NAV_") and cmd < 40000 \
+        and not entry.name.endswith("ENUM_END")
+
+
+@dataclass(frozen=True)
+class Target:
+    """One point the vehicle must pass (or stop at), in local NED metres."""
+
+    position: np.ndarray          # (3,)
+    seq: int                      # the mission item it came from (-1: synthetic, e.g. takeoff ground point)
+    acceptance_radius: float
+    hold_s: float = 0.0
+    yaw_deg: float | None = None  # heading to hold at this point; None = along the track
+    kind: str = "waypoint"        # waypoint | takeoff | loiter | land_approach | ground
+
+
+@dataclass
+class Leg:
+    """Rest-to-rest piece: targets[0] is where it starts, the last target where it stops."""
+
+    targets: list[Target]
+    kind: str = "cruise"          # takeoff | cruise
+    v_horizontal: float | None = None  # DO_CHANGE_SPEED limits in force on this leg
+    v_up: float | None = None
+    v_down: float | None = None
+
+    @property
+    def waypoints(self) -> np.ndarray:
+        return np.array([t.position for t in self.targets], dtype=float)
+
+    @property
+    def hold_s(self) -> float:
+        return self.targets[-1].hold_s
+
+
+@dataclass
+class Route:
+    legs: list[Leg]
+    end_action: str                       # hold | land | rtl
+    origin: tuple[float, float, float]    # EKF origin lat, lon, alt AMSL
+    home: tuple[float, float, float] | None
+    autopilot: str
+    notes: list[str] = field(default_factory=list)
+    mission_id: int | None = None
+
+    @property
+    def targets(self) -> list[Target]:
+        """Every target once (a leg's first target is the previous leg's last)."""
+        out: list[Target] = []
+        for i, leg in enumerate(self.legs):
+            out.extend(leg.targets if i == 0 else leg.targets[1:])
+        return out
+
+    def without_takeoff(self) -> "Route":
+        """The route after its takeoff leg (ArduPilot flies the takeoff itself, MAV_CMD_NAV_TAKEOFF)."""
+        legs = self.legs[1:] if self.legs and self.legs[0].kind == "takeoff" else list(self.legs)
+        return Route(legs, self.end_action, self.origin, self.home, self.autopilot, list(self.notes), self.mission_id)
+
+    @property
+    def takeoff_altitude(self) -> float | None:
+        """Metres above the takeoff leg's start, if the route starts with a takeoff."""
+        if self.legs and self.legs[0].kind == "takeoff":
+            w = self.legs[0].waypoints
+            return float(w[0, 2] - w[-1, 2])
+        return None
+
+
+def _finite(*vals) -> bool:
+    return all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals)
+
+
+def build_route(mission: Mission | list[MissionItem], *, origin: tuple[float, float, float],
+                home: tuple[float, float, float] | None = None, autopilot: str = "px4",
+                default_acceptance_radius: float = 2.0, merge_tol: float = 0.1,
+                max_distance_m: float = 50_000.0) -> Route:
+    """Turn mission items into a Route (see the module docstring for every rule).
+
+    origin: GPS_GLOBAL_ORIGIN (lat, lon deg, alt AMSL m) - LOCAL_NED's zero.
+    home: HOME_POSITION (lat, lon, alt AMSL) - what relative altitudes are relative to.
+    autopilot: "px4" or "ardupilot" (ArduPilot's item 0 is home).
+    """
+    if autopilot not in ("px4", "ardupilot"):
+        raise RouteError(f"unknown autopilot {autopilot!r}; use 'px4' or 'ardupilot'.")
+    items = list(mission.items if isinstance(mission, Mission) else mission)
+    if home is None and isinstance(mission, Mission):
+        home = mission.home
+    mission_id = mission.mission_id if isinstance(mission, Mission) else None
+    if origin is None or not _finite(*origin):
+        raise RouteError("the EKF origin (GPS_GLOBAL_ORIGIN) is unknown; wait for the autopilot's GPS fix and retry.")
+    proj = LocalProjection(*origin)
+    notes: list[str] = []
+
+    def note(msg: str) -> None:
+        notes.append(msg)
+        log.info(msg)
+
+    if autopilot == "ardupilot" and items and items[0].seq == 0:
+        home_item = items[0]
+        if home is None and home_item.is_global and _finite(home_item.x, home_item.y, home_item.z) \
+                and (home_item.x, home_item.y) != (0.0, 0.0):
+            home = (home_item.x, home_item.y, home_item.z)
+        note("item 0 is ArduPilot's home position, not a waypoint: skipped")
+        items = items[1:]
+    if not items:
+        raise RouteError("the mission has no items to fly; upload a mission with at least one waypoint.")
+
+    def position(it: MissionItem, *, allow_here: bool = False) -> np.ndarray | None:
+        """NED of an item; None where lat/lon 0/NaN means 'where the vehicle is' (allow_here)."""
+        name = f"item {it.seq} ({command_name(it.command)})"
+        if it.frame in TERRAIN_FRAMES:
+            raise RouteError(f"{name} uses a terrain-following altitude frame ({it.frame}), which this app cannot "
+                             "fly; use relative (3) or AMSL (0) altitudes.")
+        if it.frame not in AMSL_FRAMES | RELATIVE_FRAMES:
+            raise RouteError(f"{name} is in frame {it.frame}; only global frames 0, 3, 5, 6 can be flown - "
+                             "re-plan it with absolute or relative altitudes.")
+        no_xy = not _finite(it.x, it.y) or (it.x == 0.0 and it.y == 0.0)
+        if no_xy and not allow_here:
+            raise RouteError(f"{name} has no latitude/longitude; give every waypoint a position.")
+        if not no_xy and not (-90.0 <= it.x <= 90.0 and -180.0 <= it.y <= 180.0):
+            raise RouteError(f"{name} has latitude {it.x!r}, longitude {it.y!r} outside +-90/+-180 degrees; "
+                             "fix the mission.")
+        if not _finite(it.z):
+            raise RouteError(f"{name} has no altitude (NaN); give it an altitude.")
+        if it.frame in RELATIVE_FRAMES:
+            if home is None or not _finite(*home):
+                raise RouteError(f"{name} has an altitude relative to home, but home is unknown; wait for "
+                                 "HOME_POSITION or use AMSL altitudes.")
+            alt = home[2] + it.z
+        else:
+            alt = it.z
+        if no_xy:
+            return None
+        p = proj.to_ned(it.x, it.y, alt)
+        dist = float(np.linalg.norm(p))
+        if dist > max_distance_m:
+            raise RouteError(f"{name} is {dist / 1000:.1f} km from the EKF origin; a mission must stay within "
+                             f"{max_distance_m / 1000:.0f} km - check its coordinates.")
+        return p
+
+    def altitude_ned(it: MissionItem) -> float:
+        alt = (home[2] + it.z) if it.frame in RELATIVE_FRAMES else it.z
+        return -(alt - origin[2])
+
+    def radius(it: MissionItem) -> float:
+        r = it.param2
+        return float(r) if _finite(r) and r > 0 else default_acceptance_radius
+
+    home_ned = proj.to_ned(*home) if home is not None and _finite(*home) else None
+    legs: list[Leg] = []
+    current: list[Target] = []
+    speed = {"v_horizontal": None, "v_up": None, "v_down": None}
+    leg_speed = dict(speed)
+    end_action = "hold"
+
+    def close_leg(kind: str = "cruise") -> None:
+        nonlocal current, leg_speed
+        if len(current) >= 2 or (len(current) == 1 and not legs and current[0].kind != "ground"):
+            legs.append(Leg(current, kind, **leg_speed))  # a lone first point: flown from where the vehicle is
+        last = current[-1] if current else None
+        current = [Target(last.position, last.seq, last.acceptance_radius, 0.0, last.yaw_deg, last.kind)] if last else []
+        leg_speed = dict(speed)
+
+    def add(t: Target) -> None:
+        if current and np.linalg.norm(t.position - current[-1].position) <= merge_tol:
+            prev = current[-1]
+            note(f"item {t.seq} is at the same place as item {prev.seq}: merged into one point")
+            current[-1] = Target(prev.position, prev.seq, min(prev.acceptance_radius, t.acceptance_radius),
+                                 prev.hold_s + t.hold_s, t.yaw_deg if t.yaw_deg is not None else prev.yaw_deg,
+                                 prev.kind if prev.kind != "ground" else t.kind)
+            return
+        current.append(t)
+
+    finished_at = None
+    for it in items:
+        cmd = it.command
+        name = f"item {it.seq} ({command_name(cmd)})"
+        if cmd in (NAV_WAYPOINT, NAV_SPLINE_WAYPOINT, NAV_LOITER_TIME, NAV_LOITER_UNLIM):
+            p = position(it)
+            hold = 0.0
+            if cmd == NAV_WAYPOINT and _finite(it.param1) and it.param1 > 0:
+                hold = float(it.param1)
+            if cmd == NAV_LOITER_TIME:
+                hold = float(it.param1) if _finite(it.param1) and it.param1 > 0 else 0.0
+            yaw = float(it.param4) if cmd == NAV_WAYPOINT and _finite(it.param4) else None
+            kind = "loiter" if cmd in (NAV_LOITER_TIME, NAV_LOITER_UNLIM) else "waypoint"
+            add(Target(p, it.seq, radius(it) if cmd != NAV_LOITER_TIME else default_acceptance_radius, hold, yaw, kind))
+            if cmd == NAV_LOITER_UNLIM:
+                end_action = "hold"
+                finished_at = it
+                break
+            if current[-1].hold_s > 0:
+                close_leg()
+        elif cmd == NAV_TAKEOFF:
+            if current or legs:
+                raise RouteError(f"{name} comes after other waypoints; a takeoff must be the first "
+                                 "navigation item - move it to the start.")
+            p = position(it, allow_here=True)
+            if p is None:
+                if home_ned is None:
+                    raise RouteError(f"{name} has no latitude/longitude and home is unknown; give the takeoff "
+                                     "a position or wait for HOME_POSITION.")
+                p = np.array([home_ned[0], home_ned[1], altitude_ned(it)])
+            ground_d = home_ned[2] if home_ned is not None else 0.0
+            if ground_d - p[2] <= merge_tol:
+                raise RouteError(f"{name} climbs to {it.z:g} m, not above the ground; give it a takeoff altitude.")
+            current = [Target(np.array([p[0], p[1], ground_d]), -1, default_acceptance_radius, 0.0, None, "ground")]
+            current.append(Target(p, it.seq, default_acceptance_radius, 0.0,
+                                  float(it.param4) if _finite(it.param4) else None, "takeoff"))
+            close_leg("takeoff")
+        elif cmd == NAV_LAND:
+            p = position(it, allow_here=True)
+            if p is not None and current:
+                approach = np.array([p[0], p[1], current[-1].position[2]])
+                add(Target(approach, it.seq, default_acceptance_radius, 0.0, None, "land_approach"))
+            end_action = "land"
+            finished_at = it
+            break
+        elif cmd == NAV_RETURN_TO_LAUNCH:
+            end_action = "rtl"
+            finished_at = it
+            break
+        elif cmd == CONDITION_DELAY:
+            if current:
+                prev = current[-1]
+                current[-1] = Target(prev.position, prev.seq, prev.acceptance_radius,
+                                     prev.hold_s + max(0.0, float(it.param1) if _finite(it.param1) else 0.0),
+                                     prev.yaw_deg, prev.kind)
+                close_leg()
+            else:
+                note(f"{name} before any waypoint: skipped")
+        elif cmd == DO_CHANGE_SPEED:
+            kind = int(it.param1) if _finite(it.param1) else 1
+            key = {0: "v_horizontal", 1: "v_horizontal", 2: "v_up", 3: "v_down"}.get(kind)
+            if key is None:
+                note(f"{name} has speed type {kind}, which is not a multicopter speed: skipped")
+                continue
+            v = float(it.param2) if _finite(it.param2) else -1.0
+            if v == -1.0:
+                continue
+            speed[key] = v if v > 0 else None  # -2 / 0: back to the default
+            if current and len(current) >= 2:
+                close_leg()  # the new speed applies from here: this point becomes a stop
+            else:
+                leg_speed = dict(speed)
+        elif cmd == DO_JUMP:
+            raise RouteError(f"{name} makes the mission loop, which cannot be flown as one trajectory; "
+                             "remove the jump or unroll the loop in the ground station.")
+        elif cmd in MOVING_NON_NAV:
+            raise RouteError(f"{name} changes the path or the item order while flying, which this app cannot "
+                             "plan ahead; remove it from the mission.")
+        elif _moves_nothing(cmd):
+            note(f"{name} does not move the vehicle: skipped (this app flies only the path)")
+        else:
+            raise RouteError(f"{name} is not supported by this app; use waypoints, takeoff, loiter-time, "
+                             "land or return-to-launch items.")
+    if finished_at is not None:
+        rest = [i for i in items if i.seq > finished_at.seq]
+        if rest:
+            note(f"items {rest[0].seq}..{rest[-1].seq} come after {command_name(finished_at.command)} "
+                 "and are never flown")
+    close_leg()
+    if not legs and end_action == "hold":
+        raise RouteError("the mission has no waypoints to fly; add at least one waypoint.")
+    if not legs:
+        note(f"the mission has no waypoints before {end_action.upper()}: nothing to plan")
+    return Route(legs, end_action, tuple(origin), home, autopilot, notes, mission_id)
