@@ -1,0 +1,489 @@
+"""Reading flight logs: MAVLink telemetry logs (.tlog) and, where feasible, PX4 ULog (.ulg).
+
+A .tlog is what a ground station (or our companion, companion/tlog.py) recorded: each
+record is an 8-byte big-endian microsecond stamp and one raw MAVLink 1 or 2 frame, both
+directions of the link interleaved. From it we rebuild
+
+- the mission, from the mission-protocol traffic (MISSION_COUNT, MISSION_ITEM(_INT),
+  MISSION_ACK; uploads and downloads alike), folding re-sent items and retried COUNTs;
+- the flown path: LOCAL_POSITION_NED, else GLOBAL_POSITION_INT (both kept when present);
+- flight modes from the vehicle's HEARTBEATs (pymavlink's mode tables);
+- the setpoints a companion streamed (SET_POSITION_TARGET_LOCAL_NED) and what the vehicle
+  reported it took (POSITION_TARGET_LOCAL_NED).
+
+Times are the log records' stamps (seconds since the epoch), the only clock that every
+message shares. A damaged log is read as far as it goes: bad frames are skipped, a torn
+last record is dropped, and `FlightLog.warnings` says what was lost.
+
+The log is read with pymavlink's own tlog reader (mavutil.mavlogfile) and our dialect
+(common.xml plus the plan-id fields, companion.dialect), which parses MAVLink 1 frames too.
+We construct mavlogfile directly rather than through mavlink_connection(path): that helper
+guesses from the name (a path containing ':' becomes a UDP socket, one containing '/bin/'
+is executed).
+"""
+from __future__ import annotations
+
+import math
+import os
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .mission import Mission, MissionItem
+
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_INVALID = 8
+MAV_AUTOPILOT_PX4 = 12
+# HEARTBEAT types that are not a vehicle: GCS, onboard controller, gimbal, ADSB, camera, ...
+_NOT_VEHICLE_TYPES = {6, 18, 26, 27, 30, 31}
+MAV_MISSION_ACCEPTED = 0
+MAV_MISSION_TYPE_MISSION = 0
+# a record stamped this much earlier (later) than the one before starts a new recording
+SEGMENT_GAP_BACK_S = 2.0
+SEGMENT_GAP_FORWARD_S = 6 * 3600.0
+
+
+class LogError(ValueError):
+    """A log that cannot give what was asked; the message says what was wrong and what to do."""
+
+
+# ------------------------------------------------------------------ result types
+
+@dataclass
+class Track:
+    """A time series of positions: t (K,) epoch seconds, and named (K, ...) arrays."""
+
+    t: np.ndarray
+    data: dict[str, np.ndarray]
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.data[name]
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0]) if len(self.t) else 0.0
+
+
+@dataclass
+class ModeChange:
+    t: float
+    mode: str
+    armed: bool
+
+
+@dataclass
+class MissionTransfer:
+    """One mission transfer seen in the log: who sent the items, how many, how it ended."""
+
+    t_start: float
+    sender: tuple[int, int]
+    receiver: tuple[int, int]
+    count: int
+    mission_type: int = MAV_MISSION_TYPE_MISSION
+    opaque_id: int = 0
+    items: dict[int, MissionItem] = field(default_factory=dict)
+    resent: int = 0           # items that arrived more than once (retries)
+    count_retries: int = 0    # MISSION_COUNT repeated before the first item
+    ack: int | None = None    # MAV_MISSION_RESULT of the closing MISSION_ACK, None if none logged
+    t_end: float | None = None
+    direction: str = "?"      # "download" (vehicle sent the items) or "upload" (a GCS/companion did)
+
+    @property
+    def complete(self) -> bool:
+        return len(self.items) == self.count and all(s in self.items for s in range(self.count))
+
+    @property
+    def succeeded(self) -> bool:
+        # a transfer whose ACK was lost but whose items all arrived still describes the mission
+        return self.complete and self.ack in (None, MAV_MISSION_ACCEPTED)
+
+    def describe(self) -> str:
+        state = ("accepted" if self.ack == MAV_MISSION_ACCEPTED else "no ACK logged" if self.ack is None
+                 else f"refused (MAV_MISSION_RESULT {self.ack})")
+        return (f"{self.direction} of {len(self.items)}/{self.count} items from {self.sender[0]}:{self.sender[1]} "
+                f"to {self.receiver[0]}:{self.receiver[1]}, {state}")
+
+
+@dataclass
+class FlightLog:
+    path: str
+    kind: str = "tlog"                       # "tlog" or "ulog"
+    start_time: float = math.nan             # epoch seconds of the first and last record
+    end_time: float = math.nan
+    vehicle: tuple[int, int] | None = None   # (sysid, compid) of the autopilot
+    autopilot: str | None = None             # "ardupilot" or "px4" from its HEARTBEAT
+    mavlink_versions: Counter = field(default_factory=Counter)  # frames per wire version (1, 2)
+    message_counts: Counter = field(default_factory=Counter)
+    modes: list[ModeChange] = field(default_factory=list)
+    local: Track | None = None               # LOCAL_POSITION_NED: x, y, z, vx, vy, vz (EKF origin frame)
+    global_: Track | None = None             # GLOBAL_POSITION_INT: lat, lon (deg), alt (AMSL m), relative_alt, vx, vy, vz
+    home: tuple[float, float, float] | None = None    # HOME_POSITION, else ArduPilot's item 0
+    origin: tuple[float, float, float] | None = None  # GPS_GLOBAL_ORIGIN (EKF origin of LOCAL_NED)
+    transfers: list[MissionTransfer] = field(default_factory=list)
+    mission: Mission | None = None           # the last mission transfer that succeeded
+    setpoints: Track | None = None           # SET_POSITION_TARGET_LOCAL_NED sent to the vehicle
+    targets: Track | None = None             # POSITION_TARGET_LOCAL_NED the vehicle reported
+    statustext: list[tuple[float, int, str]] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    segments: list[tuple[float, float, int]] = field(default_factory=list)  # (start, end, messages) per recording
+    segment: int = 0
+
+    @property
+    def duration(self) -> float:
+        return float(self.end_time - self.start_time) if math.isfinite(self.start_time) else 0.0
+
+    def require_mission(self) -> Mission:
+        """The logged mission, or a LogError that says why there is none."""
+        if self.mission is not None:
+            return self.mission
+        missions = [t for t in self.transfers if t.mission_type == MAV_MISSION_TYPE_MISSION]
+        if not missions:
+            raise LogError(f"{self.path} contains no mission transfer (no MISSION_COUNT/MISSION_ITEM traffic); "
+                           "record a log while the ground station uploads or downloads the mission.")
+        last = missions[-1]
+        raise LogError(f"{self.path} holds no complete mission: the last transfer was a {last.describe()}; "
+                       "use a log in which the whole mission was transferred, or a mission file.")
+
+    def flown_path(self, projection=None):
+        """(t, NED positions (K, 3), source) of the flown path.
+
+        With a projection (companion.geodesy.LocalProjection or anything with to_ned(lat, lon,
+        alt)), positions are in its local frame: GLOBAL_POSITION_INT is projected; LOCAL_POSITION_NED
+        (preferred: it is what the controller flew) is moved from the EKF origin to it, via
+        GPS_GLOBAL_ORIGIN when logged, else via the median offset to the projected global fixes.
+        Without a projection, LOCAL_POSITION_NED is returned as logged (EKF-origin frame).
+        """
+        if self.local is not None and len(self.local):
+            ned = np.column_stack([self.local["x"], self.local["y"], self.local["z"]])
+            if projection is None:
+                return self.local.t, ned, "LOCAL_POSITION_NED"
+            offset = self._local_offset(projection, ned)
+            if offset is not None:
+                return self.local.t, ned + offset, "LOCAL_POSITION_NED"
+        if self.global_ is not None and len(self.global_):
+            if projection is None:
+                raise LogError(f"{self.path} has only GLOBAL_POSITION_INT; give a projection (an origin) to get "
+                               "local positions.")
+            g = self.global_
+            return g.t, projection.to_ned(g["lat"], g["lon"], g["alt"]), "GLOBAL_POSITION_INT"
+        raise LogError(f"{self.path} has no LOCAL_POSITION_NED or GLOBAL_POSITION_INT from the vehicle; "
+                       "record the log with position telemetry streaming.")
+
+    def _local_offset(self, projection, ned):
+        if self.origin is not None:
+            return projection.to_ned(*self.origin)
+        if self.global_ is None or len(self.global_) < 1:
+            return None
+        g = self.global_
+        gned = projection.to_ned(g["lat"], g["lon"], g["alt"])
+        # local positions interpolated at the times of the global fixes they overlap
+        lt = self.local.t
+        inside = (g.t >= lt[0]) & (g.t <= lt[-1])
+        if not inside.any():
+            return None
+        at_fix = np.column_stack([np.interp(g.t[inside], lt, ned[:, k]) for k in range(3)])
+        return np.median(gned[inside] - at_fix, axis=0)
+
+    def mode_at(self, t: float) -> str | None:
+        mode = None
+        for m in self.modes:
+            if m.t > t:
+                break
+            mode = m.mode
+        return mode
+
+
+# ------------------------------------------------------------------ entry point
+
+def read_log(path: str | os.PathLike, *, segment: int | None = None) -> FlightLog:
+    """Read a .tlog or PX4 .ulg (decided by content). Raises LogError when nothing usable is in it."""
+    p = Path(path)
+    try:
+        with open(p, "rb") as f:
+            head = f.read(16)
+    except FileNotFoundError:
+        raise LogError(f"{p}: no such file; check the path.") from None
+    except IsADirectoryError:
+        raise LogError(f"{p} is a directory; give a .tlog or .ulg file.") from None
+    except OSError as e:
+        raise LogError(f"{p} cannot be read ({e.strerror}); check its permissions.") from None
+    if not head:
+        raise LogError(f"{p} is empty; the recording stopped before anything was written, use another log.")
+    if head.startswith(b"ULog"):
+        from .ulogread import read_ulog
+        return read_ulog(p)
+    return read_tlog(p, segment=segment)
+
+
+def read_tlog(path: str | os.PathLike, *, segment: int | None = None) -> FlightLog:
+    """Read a .tlog. Files that hold several recordings one after another (the clock jumps
+    back) are split into segments; `segment` picks one (0-based), by default the one with the
+    last complete mission transfer, else the longest. `FlightLog.segments` lists them all."""
+    from pymavlink import mavutil
+
+    from .dialect import mavlink as dialect
+
+    path = str(path)
+    size = os.path.getsize(path)
+    conn = mavutil.mavlogfile(path, robust_parsing=True)
+    # our dialect: common + the plan-id fields; it parses MAVLink 1 and 2 frames alike
+    conn.mav = dialect.MAVLink(conn, srcSystem=255, srcComponent=0, use_native=False)
+    conn.mav.robust_parsing = True
+    conn.first_byte = False  # stop mavutil from swapping in its global dialect
+    segments: list[list] = [[]]
+    bad = 0
+    last_end = 0
+    last_t = None
+    stalls = 0
+    try:
+        while True:
+            pos = conn.f.tell()
+            msg = conn.recv_msg()
+            if msg is None:
+                if conn.f.tell() >= size or conn.f.tell() == pos:
+                    stalls += 1
+                    if stalls > 2:
+                        break
+                continue
+            stalls = 0
+            if msg.get_type() == "BAD_DATA":
+                bad += 1
+                continue
+            last_end = conn.f.tell()
+            t = float(msg._timestamp)
+            if last_t is not None and (t < last_t - SEGMENT_GAP_BACK_S or t > last_t + SEGMENT_GAP_FORWARD_S):
+                segments.append([])  # another recording starts here
+            segments[-1].append((t, msg))
+            last_t = t
+    finally:
+        conn.close()
+    segments = [s for s in segments if s]
+    if not segments:
+        raise LogError(f"{path} contains no readable MAVLink messages; check that it is a .tlog "
+                       "(8-byte timestamp + MAVLink frame records), not a DataFlash .bin or another file.")
+    logs = []
+    for seg in segments:
+        builder = _TlogBuilder(path)
+        for t, msg in seg:
+            builder.add(msg, t)
+        logs.append(builder.finish())
+    if segment is None:
+        with_mission = [i for i, lg in enumerate(logs) if lg.mission is not None]
+        segment = with_mission[-1] if with_mission else max(range(len(logs)), key=lambda i: logs[i].duration)
+    if not 0 <= segment < len(logs):
+        raise LogError(f"{path} has {len(logs)} recording segment(s), there is no segment {segment}; "
+                       f"pick one of 0..{len(logs) - 1}.")
+    log = logs[segment]
+    log.segments = [(lg.start_time, lg.end_time, sum(lg.message_counts.values())) for lg in logs]
+    log.segment = segment
+    if len(logs) > 1:
+        log.warnings.insert(0, f"the file holds {len(logs)} recordings one after another (the clock jumps); "
+                               f"segment {segment} ({log.duration:.0f} s) is used, pick another with segment=.")
+    if bad:
+        log.warnings.append(f"{bad} corrupt or unknown-CRC frame(s) were skipped.")
+    if size - last_end > 0:
+        log.warnings.append(f"the log ends inside a record: the last {size - last_end} bytes are a torn frame "
+                            "and were dropped (the file was truncated).")
+    return log
+
+
+# ------------------------------------------------------------------ tlog assembly
+
+_TRACKED = {"HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
+            "MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_ACK", "MISSION_CLEAR_ALL",
+            "SET_POSITION_TARGET_LOCAL_NED", "POSITION_TARGET_LOCAL_NED", "STATUSTEXT"}
+_SETPOINT_FIELDS = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate", "type_mask",
+                    "coordinate_frame")
+
+
+class _TlogBuilder:
+    def __init__(self, path: str):
+        self.path = path
+        self.good = 0
+        self.t_first = math.nan
+        self.t_last = math.nan
+        self.out_of_order = 0
+        self.counts: Counter = Counter()
+        self.versions: Counter = Counter()
+        self.heartbeats: list = []           # (t, sys, comp, msg)
+        self.rows: dict[str, list] = {k: [] for k in ("local", "global", "setpoint", "target")}
+        self.sources: dict[str, Counter] = {k: Counter() for k in self.rows}
+        self.home = None
+        self.origin = None
+        self.transfers: list[MissionTransfer] = []
+        self.statustext: list = []
+        self.lone_items: list = []           # (t, src, MissionItem) outside any transfer
+
+    def add(self, msg, t: float) -> None:
+        self.good += 1
+        mtype = msg.get_type()
+        self.counts[mtype] += 1
+        buf = msg.get_msgbuf()
+        if buf:
+            self.versions[2 if buf[0] == 0xFD else 1] += 1
+        if math.isnan(self.t_first):
+            self.t_first = t
+        if not math.isnan(self.t_last) and t < self.t_last - 1.0:
+            self.out_of_order += 1
+        self.t_last = max(t, self.t_last) if not math.isnan(self.t_last) else t
+        if mtype not in _TRACKED:
+            return
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if mtype == "HEARTBEAT":
+            self.heartbeats.append((t, src, msg))
+        elif mtype == "LOCAL_POSITION_NED":
+            self.rows["local"].append((t, src, (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)))
+        elif mtype == "GLOBAL_POSITION_INT":
+            if msg.lat == 0 and msg.lon == 0:
+                return  # no fix yet
+            self.rows["global"].append((t, src, (msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
+                                                 msg.relative_alt * 1e-3, msg.vx * 1e-2, msg.vy * 1e-2,
+                                                 msg.vz * 1e-2)))
+        elif mtype == "HOME_POSITION":
+            self.home = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+        elif mtype == "GPS_GLOBAL_ORIGIN":
+            self.origin = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+        elif mtype == "SET_POSITION_TARGET_LOCAL_NED":
+            self.rows["setpoint"].append((t, src, tuple(float(getattr(msg, f)) for f in _SETPOINT_FIELDS)))
+        elif mtype == "POSITION_TARGET_LOCAL_NED":
+            self.rows["target"].append((t, src, tuple(float(getattr(msg, f)) for f in _SETPOINT_FIELDS)))
+        elif mtype == "STATUSTEXT":
+            self.statustext.append((t, int(msg.severity), str(msg.text)))
+        else:
+            self._mission_message(mtype, msg, src, t)
+
+    # ---- mission protocol
+    def _open(self, sender, receiver, mission_type):
+        for tr in reversed(self.transfers):
+            if (tr.t_end is None and tr.sender[0] == sender[0] and tr.receiver[0] == receiver[0]
+                    and tr.mission_type == mission_type
+                    and (0 in (tr.sender[1], sender[1]) or tr.sender[1] == sender[1])):
+                return tr
+        return None
+
+    def _mission_message(self, mtype, msg, src, t):
+        mission_type = int(getattr(msg, "mission_type", 0) or 0)
+        target = (int(getattr(msg, "target_system", 0)), int(getattr(msg, "target_component", 0)))
+        if mtype == "MISSION_COUNT":
+            tr = self._open(src, target, mission_type)
+            if tr is not None and not tr.items and tr.count == msg.count:
+                tr.count_retries += 1  # the receiver did not answer in time; same transfer
+                return
+            if tr is not None:
+                tr.t_end = t  # abandoned: a new transfer started before it finished
+            self.transfers.append(MissionTransfer(t_start=t, sender=src, receiver=target, count=int(msg.count),
+                                                  mission_type=mission_type,
+                                                  opaque_id=int(getattr(msg, "opaque_id", 0) or 0)))
+        elif mtype in ("MISSION_ITEM", "MISSION_ITEM_INT"):
+            tr = self._open(src, target, mission_type)
+            item = MissionItem.from_wire(msg, is_int=(mtype == "MISSION_ITEM_INT"))
+            if tr is None or not 0 <= msg.seq < tr.count:
+                # a lone item (a guided "goto", a single item read): not part of a mission transfer
+                self.lone_items.append((t, src, item))
+                return
+            if msg.seq in tr.items:
+                tr.resent += 1
+            tr.items[int(msg.seq)] = item  # a re-sent item replaces the earlier copy
+        elif mtype == "MISSION_ACK":
+            # the receiver of the items acknowledges to their sender
+            tr = self._open(target, src, mission_type)
+            if tr is not None:
+                tr.ack = int(msg.type)
+                tr.t_end = t
+        elif mtype == "MISSION_CLEAR_ALL":
+            self.transfers.append(MissionTransfer(t_start=t, sender=src, receiver=target, count=0,
+                                                  mission_type=mission_type, t_end=t, direction="clear"))
+
+    # ---- result
+    def finish(self) -> FlightLog:
+        log = FlightLog(path=self.path, start_time=self.t_first, end_time=self.t_last,
+                        mavlink_versions=self.versions, message_counts=self.counts, home=self.home,
+                        origin=self.origin, statustext=self.statustext)
+        self._vehicle(log)
+        vsys = log.vehicle[0] if log.vehicle else None
+        log.local = self._track("local", ("x", "y", "z", "vx", "vy", "vz"), vsys)
+        log.global_ = self._track("global", ("lat", "lon", "alt", "relative_alt", "vx", "vy", "vz"), vsys)
+        log.targets = self._track("target", _SETPOINT_FIELDS, vsys)
+        log.setpoints = self._track("setpoint", _SETPOINT_FIELDS, None)  # from whoever sent them
+        for tr in self.transfers:
+            if tr.direction == "?":
+                tr.direction = "download" if vsys is not None and tr.sender[0] == vsys else "upload"
+        log.transfers = self.transfers
+        self._mission(log)
+        if log.home is None and log.autopilot == "ardupilot":
+            from .missionfiles import is_home_item  # ArduPilot's item 0 is home, also when read alone
+            homes = [it for _, src, it in self.lone_items if src[0] == vsys and is_home_item(it)]
+            if homes:
+                log.home = (homes[-1].x, homes[-1].y, homes[-1].z)
+        self._check_home_altitude(log)
+        if self.out_of_order:
+            log.warnings.append(f"{self.out_of_order} record(s) have timestamps earlier than the ones before them.")
+        for tr in self.transfers:
+            if tr.mission_type == MAV_MISSION_TYPE_MISSION and tr.direction != "clear" and not tr.succeeded:
+                log.warnings.append(f"incomplete or refused mission transfer at t={tr.t_start - self.t_first:.1f} s: "
+                                    f"{tr.describe()}.")
+        return log
+
+    def _check_home_altitude(self, log: FlightLog) -> None:
+        # GLOBAL_POSITION_INT carries AMSL and above-home altitude: their difference is home's AMSL
+        # altitude. Old ArduPilot firmware reports item 0 (home) at altitude 0; trust the fixes then.
+        if log.home is None or log.global_ is None or self.home is not None:
+            return
+        g = log.global_
+        est = float(np.median(g["alt"] - g["relative_alt"]))
+        if abs(est - log.home[2]) > 5.0:
+            log.warnings.append(f"home altitude {log.home[2]:.1f} m from mission item 0 disagrees with the "
+                                f"position reports ({est:.1f} m AMSL); the latter is used.")
+            log.home = (log.home[0], log.home[1], est)
+
+    def _vehicle(self, log: FlightLog) -> None:
+        votes: Counter = Counter()
+        kinds = {}
+        for _, src, hb in self.heartbeats:
+            if hb.autopilot != MAV_AUTOPILOT_INVALID and hb.type not in _NOT_VEHICLE_TYPES:
+                votes[src] += 1
+                kinds[src] = hb.autopilot
+        if not votes:
+            return
+        log.vehicle = votes.most_common(1)[0][0]
+        ap = kinds[log.vehicle]
+        log.autopilot = {MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot", MAV_AUTOPILOT_PX4: "px4"}.get(ap)
+        from pymavlink import mavutil
+        for t, src, hb in self.heartbeats:
+            if src != log.vehicle:
+                continue
+            mode = mavutil.mode_string_v10(hb)
+            armed = bool(hb.base_mode & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
+            if not log.modes or (log.modes[-1].mode, log.modes[-1].armed) != (mode, armed):
+                log.modes.append(ModeChange(t=t, mode=mode, armed=armed))
+
+    def _track(self, key, names, sysid) -> Track | None:
+        rows = [r for r in self.rows[key] if sysid is None or r[1][0] == sysid]
+        if not rows:
+            return None
+        rows.sort(key=lambda r: r[0])
+        t = np.array([r[0] for r in rows])
+        values = np.array([r[2] for r in rows], dtype=float)
+        return Track(t=t, data={n: values[:, i] for i, n in enumerate(names)})
+
+    def _mission(self, log: FlightLog) -> None:
+        done = [tr for tr in self.transfers if tr.mission_type == MAV_MISSION_TYPE_MISSION
+                and (tr.direction == "clear" or tr.succeeded)]
+        if not done or done[-1].direction == "clear":
+            return
+        tr = done[-1]
+        items = [tr.items[s] for s in range(tr.count)]
+        home = log.home
+        if home is None and log.autopilot == "ardupilot" and items:
+            from .missionfiles import is_home_item  # ArduPilot's item 0 is home
+            if is_home_item(items[0]):
+                home = (items[0].x, items[0].y, items[0].z)
+        if log.home is None:
+            log.home = home
+        log.mission = Mission(items=items, home=home, mission_id=tr.opaque_id or None,
+                              source=f"{self.path} ({tr.direction} at t={tr.t_start - self.t_first:.1f} s)")
