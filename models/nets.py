@@ -1,0 +1,149 @@
+"""The learned allocators' networks (torch). Every model maps segment tokens (B, m, 3) with a
+padding mask (B, m) (True = real segment) to time fractions (B, m) that sum to 1 per row.
+
+* SeedTransformer: Tankasala & Pryor's encoder-decoder as published (linear embedding,
+  sinusoidal positions, 3 + 3 layers, d_model 32, 16 heads, FFN 256, decoder fed the shifted
+  fractions starting with 0 under a causal mask, linear head, outputs normalised to sum 1,
+  autoregressive decoding at inference).
+* PerSizeMLP: de Almeida & Akella's baseline as the seed paper ran it: one MLP per waypoint
+  count (3..30), flattened tokens in, fractions out.
+* ConvEncoder (ours): one shot, no autoregressive loop. A small 1D convolution gives every
+  token its neighbourhood (relative position, and the distance to a boundary through the
+  zero padding); encoder layers without absolute positions then mix globally, so nothing
+  depends on the absolute index and sets longer than any training set are not out of range.
+  The head emits log-fractions and a masked softmax normalises them.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from .features import N_FEATURES
+
+
+def sinusoidal(length: int, d: int) -> torch.Tensor:
+    pos = torch.arange(length, dtype=torch.float32)[:, None]
+    div = torch.exp(torch.arange(0, d, 2, dtype=torch.float32) * (-math.log(10000.0) / d))
+    pe = torch.zeros(length, d)
+    pe[:, 0::2] = torch.sin(pos * div)
+    pe[:, 1::2] = torch.cos(pos * div)
+    return pe
+
+
+def _normalise(y: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Linear outputs -> positive fractions summing to 1 over the real segments (|y| keeps the
+    published linear head; the small floor keeps every segment's time positive)."""
+    y = (y.abs() + 1e-4) * mask
+    return y / y.sum(dim=1, keepdim=True)
+
+
+class SeedTransformer(nn.Module):
+    kind = "seed"
+
+    # dropout 0: dropout's random masks cost twice the rest of a training step on this CPU
+    def __init__(self, d_model=32, nhead=16, layers=3, ffn=256, dropout=0.0, max_len=64, n_features=N_FEATURES):
+        super().__init__()
+        self.config = dict(d_model=d_model, nhead=nhead, layers=layers, ffn=ffn, dropout=dropout, max_len=max_len,
+                           n_features=n_features)
+        self.embed = nn.Linear(n_features, d_model)
+        self.embed_y = nn.Linear(1, d_model)
+        self.register_buffer("pe", sinusoidal(max_len, d_model), persistent=False)
+        self.core = nn.Transformer(d_model, nhead, layers, layers, ffn, dropout, batch_first=True)
+        self.head = nn.Linear(d_model, 1)
+
+    def _encode(self, x, mask):
+        m = x.shape[1]
+        return self.core.encoder(self.embed(x) + self.pe[:m], src_key_padding_mask=~mask)
+
+    def _decode(self, mem, y_in, mask_src, mask_tgt):
+        m = y_in.shape[1]
+        causal = torch.triu(torch.ones(m, m, dtype=torch.bool), diagonal=1)
+        h = self.core.decoder(self.embed_y(y_in[..., None]) + self.pe[:m], mem, tgt_mask=causal,
+                              tgt_key_padding_mask=~mask_tgt, memory_key_padding_mask=~mask_src)
+        return self.head(h)[..., 0]
+
+    def forward(self, x, mask, target=None):
+        """Teacher forcing with `target` (training); autoregressive decoding without it."""
+        mem = self._encode(x, mask)
+        if target is not None:
+            y_in = torch.cat([torch.zeros_like(target[:, :1]), target[:, :-1]], dim=1)
+            return _normalise(self._decode(mem, y_in, mask, mask), mask)
+        B, m = mask.shape
+        y_in = torch.zeros(B, 1)
+        for k in range(m):
+            y = self._decode(mem, y_in, mask, mask[:, :k + 1])
+            y_in = torch.cat([y_in, y[:, -1:].abs()], dim=1)
+        return _normalise(y_in[:, 1:], mask)
+
+
+class PerSizeMLP(nn.Module):
+    """One MLP per segment count; a batch must hold one waypoint count only."""
+    kind = "mlp"
+
+    def __init__(self, n_min=3, n_max=30, hidden=97, n_features=N_FEATURES):
+        super().__init__()
+        self.config = dict(n_min=n_min, n_max=n_max, hidden=hidden, n_features=n_features)
+        self.nets = nn.ModuleDict({
+            str(n): nn.Sequential(nn.Linear(n_features * (n - 1), hidden), nn.ReLU(), nn.Linear(hidden, hidden),
+                                  nn.ReLU(), nn.Linear(hidden, n - 1))
+            for n in range(n_min, n_max + 1)})
+
+    def forward(self, x, mask, target=None):
+        m = int(mask[0].sum())
+        if not bool((mask.sum(dim=1) == m).all()):
+            raise ValueError("PerSizeMLP batches must hold sets of one waypoint count; group them by size.")
+        key = str(m + 1)
+        if key not in self.nets:
+            raise ValueError(f"the MLP baseline has no network for {m + 1} waypoints (trained for "
+                             f"{self.config['n_min']}..{self.config['n_max']}); use another allocator for this set.")
+        logits = self.nets[key](x[:, :m].reshape(x.shape[0], -1))
+        out = torch.zeros(mask.shape)
+        out[:, :m] = torch.softmax(logits, dim=1)
+        return out
+
+
+class ConvEncoder(nn.Module):
+    kind = "conv_encoder"
+
+    def __init__(self, d_model=64, nhead=4, layers=3, ffn=128, kernel=5, dropout=0.0, n_features=N_FEATURES):
+        super().__init__()
+        self.config = dict(d_model=d_model, nhead=nhead, layers=layers, ffn=ffn, kernel=kernel, dropout=dropout,
+                           n_features=n_features)
+        n_in = n_features + 1  # torsion enters as cos and sin: it is an angle on a circle
+        self.conv1 = nn.Conv1d(n_in, d_model, kernel, padding=kernel // 2)
+        self.conv2 = nn.Conv1d(d_model, d_model, kernel, padding=kernel // 2)
+        layer = nn.TransformerEncoderLayer(d_model, nhead, ffn, dropout, batch_first=True, norm_first=True,
+                                           activation="gelu")
+        self.encoder = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
+        self.norm = nn.LayerNorm(d_model)
+        self.head = nn.Linear(d_model, 1)
+
+    @staticmethod
+    def inputs(x, mask):
+        f = torch.stack([x[..., 0], x[..., 1], torch.cos(x[..., 2]), torch.sin(x[..., 2])], dim=-1)
+        return f * mask[..., None]
+
+    def forward(self, x, mask, target=None):
+        f = self.inputs(x, mask)
+        # re-mask between the convolutions so padding acts as the zero boundary of a shorter set
+        keep = mask[:, None, :]
+        h = torch.nn.functional.gelu(self.conv1(f.transpose(1, 2))) * keep
+        h = (self.conv2(h) * keep).transpose(1, 2)
+        h = self.encoder(h, src_key_padding_mask=~mask)
+        logit = self.head(self.norm(h))[..., 0].masked_fill(~mask, float("-inf"))
+        return torch.softmax(logit, dim=1)
+
+
+ARCHITECTURES = {c.kind: c for c in (SeedTransformer, PerSizeMLP, ConvEncoder)}
+
+
+def build_model(kind: str, config: dict) -> nn.Module:
+    if kind not in ARCHITECTURES:
+        raise ValueError(f"unknown model architecture {kind!r}; known: {', '.join(ARCHITECTURES)}.")
+    return ARCHITECTURES[kind](**config)
+
+
+def n_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())

@@ -1,0 +1,221 @@
+"""Train a learned allocator on a built dataset, within a wall-clock budget.
+
+    python -m models.train --data data/alloc.npz --model conv_encoder --minutes 12 --run runs/conv \
+        --export models/weights/conv_encoder
+
+Checkpoints go to <run>/last.pt every --checkpoint-every seconds and at the end; running the
+same command again resumes from it (the budget counts the time already spent), --fresh starts
+over. The checkpoint with the best validation cost error E is kept as <run>/best.pt and is
+what --export writes (weights .pt + metadata .json next to it). Progress is a tqdm bar over
+the budget with the running loss and the latest validation E.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .dataset import Dataset
+from .nets import PerSizeMLP, build_model, n_parameters
+from .training_data import Split, cost_error, load_split
+
+WEIGHTS_VERSION = 1
+
+
+def cumulative_l1(p, q, mask):
+    """The seed paper's loss: L1 distance between the cumulative fractions (the knot times / T)."""
+    d = (torch.cumsum(p, 1) - torch.cumsum(q, 1)).abs() * mask
+    return d.sum() / mask.sum()
+
+
+def log_fraction_mse(p, q, mask):
+    """Squared error of log-fractions: relative errors in each segment's time, which is what the
+    cost is sensitive to (J is smooth in log t), so a short segment's error counts as much as a long one's."""
+    d = (torch.log(p.clamp_min(1e-8)) - torch.log(q.clamp_min(1e-8))) * mask
+    return (d * d).sum() / mask.sum()
+
+
+LOSSES = {
+    "cum_l1": cumulative_l1,
+    "cum_l1+logmse": lambda p, q, m: cumulative_l1(p, q, m) + 0.1 * log_fraction_mse(p, q, m),
+}
+
+
+def predict(model, split: Split, rows=None, batch: int = 256) -> np.ndarray:
+    """Fractions (len(rows), N_MAX-1) for the given rows, in batches of one length (MLPs need that)."""
+    rows = np.arange(len(split)) if rows is None else np.asarray(rows)
+    out = np.zeros((len(rows), split.mask.shape[1]), np.float32)
+    model.eval()
+    with torch.inference_mode():
+        order = np.argsort(split.n_seg[rows], kind="stable")
+        for m in np.unique(split.n_seg[rows]):
+            sel = order[split.n_seg[rows][order] == m]
+            for a in range(0, len(sel), batch):
+                s = sel[a:a + batch]
+                x, mask, _ = split.batch(rows[s])
+                out[s, :m] = model(x, mask).numpy()[:, :m]
+    return out
+
+
+def validation_error(model, ds: Dataset, split: Split, rows) -> float:
+    frac = predict(model, split, rows)
+    return float(np.mean([cost_error(ds, split.idx[r], frac[j]) for j, r in enumerate(rows)]))
+
+
+def _sample(split: Split, rng, batch: int, per_size: bool):
+    if not per_size:
+        return rng.integers(0, len(split), batch)
+    # one waypoint count per batch, chosen in proportion to how many sets have it
+    m = split.n_seg[rng.integers(0, len(split))]
+    pool = np.flatnonzero(split.n_seg == m)
+    return rng.choice(pool, min(batch, len(pool)), replace=len(pool) < batch)
+
+
+def train(args) -> dict:
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    run = Path(args.run)
+    run.mkdir(parents=True, exist_ok=True)
+    ds = Dataset(args.data)
+    tr = load_split(ds, "train", args.fraction, args.seed)
+    va = load_split(ds, "val")
+    val_rows = np.random.default_rng(1).choice(len(va), min(args.val_sets, len(va)), replace=False)
+    config = json.loads(args.config) if args.config else {}
+    model = build_model(args.model, config)
+    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
+    loss_fn = LOSSES[args.loss]
+    state = dict(step=0, elapsed=0.0, best=math.inf, history=[], loss_ema=None)
+    last = run / "last.pt"
+    if last.is_file() and not args.fresh:
+        ck = torch.load(last, weights_only=False)
+        if ck["model"] != args.model or ck["config"] != config:
+            raise ValueError(f"checkpoint {last} is for model {ck['model']} {ck['config']}, not {args.model} {config}; "
+                             "pass --fresh to start over or another --run directory.")
+        model.load_state_dict(ck["state_dict"]); opt.load_state_dict(ck["opt"]); state = ck["state"]
+        print(f"resuming {last} at step {state['step']} ({state['elapsed']:.0f} s spent)", file=sys.stderr)
+    budget = args.minutes * 60.0
+    rng = np.random.default_rng(args.seed + state["step"])
+    per_size = isinstance(model, PerSizeMLP)
+
+    def checkpoint():
+        torch.save(dict(model=args.model, config=config, state_dict=model.state_dict(), opt=opt.state_dict(),
+                        state=state), run / "last.tmp")
+        (run / "last.tmp").replace(last)
+
+    def evaluate_now():
+        e = validation_error(model, ds, va, val_rows)
+        state["history"].append(dict(step=state["step"], seconds=round(state["elapsed"], 1),
+                                     loss=state["loss_ema"], val_E=e))
+        if e < state["best"]:
+            state["best"] = e
+            torch.save(dict(model=args.model, config=config, state_dict=model.state_dict()), run / "best.pt")
+        model.train()
+        return e
+
+    from tqdm import tqdm
+    bar = tqdm(total=int(budget), initial=int(min(state["elapsed"], budget)), unit="s", desc=f"train {args.model}",
+               file=sys.stderr, disable=args.quiet)
+    t_ck = t_ev = time.perf_counter()
+    model.train()
+    while state["elapsed"] < budget and (args.max_steps is None or state["step"] < args.max_steps):
+        t0 = time.perf_counter()
+        for g in opt.param_groups:  # warm-up, then cosine decay over the time budget
+            frac = state["elapsed"] / budget
+            g["lr"] = args.lr * min(1.0, (state["step"] + 1) / 200) * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
+        rows = _sample(tr, rng, args.batch, per_size)
+        x, mask, y = tr.batch(rows)
+        p = model(x, mask, y)
+        loss = loss_fn(p, y, mask)
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        state["step"] += 1
+        li = float(loss)
+        state["loss_ema"] = li if state["loss_ema"] is None else 0.98 * state["loss_ema"] + 0.02 * li
+        dt = time.perf_counter() - t0
+        state["elapsed"] += dt
+        bar.update(min(budget, state["elapsed"]) - bar.n)
+        now = time.perf_counter()
+        if now - t_ev > args.eval_every:
+            e = evaluate_now()
+            bar.set_postfix(loss=f"{state['loss_ema']:.4f}", val_E=f"{e:.2f}%")
+            t_ev = now
+        if now - t_ck > args.checkpoint_every:
+            checkpoint()
+            t_ck = now
+    evaluate_now()
+    checkpoint()
+    bar.close()
+    summary = dict(model=args.model, config=config, parameters=n_parameters(model), steps=state["step"],
+                   train_seconds=round(state["elapsed"], 1), best_val_E=state["best"], n_train=len(tr),
+                   fraction=args.fraction, loss=args.loss, history=state["history"])
+    (run / "summary.json").write_text(json.dumps(summary, indent=1))
+    if args.export:
+        export(run / "best.pt", Path(args.export), summary, ds)
+    return summary
+
+
+def export(best: Path, stem: Path, summary: dict, ds: Dataset) -> None:
+    """Write <stem>.pt (architecture, config, float32 weights) and <stem>.json (metadata + sha256)."""
+    ck = torch.load(best, weights_only=False)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    pt = stem.with_suffix(".pt")
+    torch.save(dict(kind=ck["model"], config=ck["config"], state_dict=ck["state_dict"]), pt)
+    meta = dict(version=WEIGHTS_VERSION, name=stem.name, architecture=dict(kind=ck["model"], config=ck["config"],
+                parameters=summary["parameters"]),
+                data=dict(dataset=ds.path.name, parts=ds.params["parts"], seed=ds.params["seed"],
+                          frac_3d=ds.params["frac_3d"], n_train=summary["n_train"], fraction=summary["fraction"],
+                          labels="planner.allocate(method='optimal') fractions at TVP total time (vmax 5, amax 2.5)"),
+                training=dict(seconds=summary["train_seconds"], steps=summary["steps"], loss=summary["loss"],
+                              hardware="CPU, 1 torch thread"),
+                metrics=dict(val_mean_E_percent=summary["best_val_E"]),
+                sha256=hashlib.sha256(pt.read_bytes()).hexdigest())
+    stem.with_suffix(".json").write_text(json.dumps(meta, indent=1) + "\n")
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m models.train", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", required=True, help="dataset .npz from python -m models.dataset")
+    ap.add_argument("--model", default="conv_encoder", choices=["seed", "mlp", "conv_encoder"])
+    ap.add_argument("--config", default=None, help="JSON architecture overrides, e.g. '{\"layers\": 2}'")
+    ap.add_argument("--loss", default=None, choices=sorted(LOSSES), help="default: cum_l1 (seed, mlp), cum_l1+logmse (ours)")
+    ap.add_argument("--minutes", type=float, default=10.0, help="wall-clock training budget")
+    ap.add_argument("--max-steps", type=int, default=None)
+    ap.add_argument("--run", required=True, help="run directory (checkpoints, summary)")
+    ap.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
+    ap.add_argument("--export", default=None, help="weights stem to write, e.g. models/weights/conv_encoder")
+    ap.add_argument("--fraction", type=float, default=1.0, help="share of the training sets to use")
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--val-sets", type=int, default=300)
+    ap.add_argument("--eval-every", type=float, default=60.0, help="seconds between validation passes")
+    ap.add_argument("--checkpoint-every", type=float, default=60.0)
+    ap.add_argument("--quiet", action="store_true")
+    return ap
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    if args.loss is None:
+        args.loss = "cum_l1+logmse" if args.model == "conv_encoder" else "cum_l1"
+    try:
+        s = train(args)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps({k: v for k, v in s.items() if k != "history"}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
