@@ -1,0 +1,314 @@
+"""The autopilot's side of the MAVLink mission protocol, one instance per vehicle, shared by
+all its links (an upload on the GCS link is what the companion then downloads on its own).
+
+Upload (GCS -> vehicle): MISSION_COUNT -> we request item 0..n-1 (MISSION_REQUEST_INT on PX4,
+the legacy MISSION_REQUEST on ArduPilot), re-requesting every `upload_retry_s` and giving up
+after `upload_timeout_s` without progress -> MISSION_ACK (PX4: opaque_id = mission CRC32).
+Each item is checked as the real autopilot checks it; the first bad item ends the upload
+with the autopilot's MISSION_ACK result and the old mission stays.
+Download (companion -> vehicle): MISSION_REQUEST_LIST -> MISSION_COUNT (PX4: opaque_id),
+then every MISSION_REQUEST_INT / MISSION_REQUEST answered with MISSION_ITEM_INT / MISSION_ITEM
+for as long as the client asks (the downloader owns retries). Items read back the way the
+autopilot stores them (PX4: frame 3 -> 6 in INT, parameters re-formatted, yaw wrapped to
+[0, 360); ArduPilot: item 0 is home, frames 5/6/11 -> 0/3/10).
+Simplification: ArduPilot writes uploaded items in place as they arrive; here both
+personalities swap the whole mission in at the end of a successful upload.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+from companion.mission import MissionItem
+from companion.sim.mission_crc import mission_crc
+
+# MAV_MISSION_RESULT
+ACCEPTED, ERROR, UNSUPPORTED_FRAME, UNSUPPORTED, NO_SPACE, INVALID = 0, 1, 2, 3, 4, 5
+INVALID_PARAM1, INVALID_PARAM5_X, INVALID_PARAM6_Y, INVALID_SEQUENCE = 6, 10, 11, 13
+
+# commands PX4 accepts with a global frame (parse_mavlink_mission_item, global branch)
+PX4_GLOBAL_CMDS = {16, 17, 19, 21, 22, 31, 80, 201, 195, 84, 85, 4501, 5000, 5001, 5002, 5003, 5004}
+# commands PX4 accepts in MAV_FRAME_MISSION (2)
+PX4_MISSION_FRAME_CMDS = {177, 80, 201, 42600, 211, 178, 179, 189, 2003, 203, 204, 205, 1000, 532, 1001,
+                          2000, 2001, 2500, 2501, 200, 206, 260, 214, 530, 531, 3000, 93, 20, 196, 197,
+                          112, 114, 187}
+# ArduCopter mission commands (AP_Mission::mavlink_int_to_mission_cmd, copter subset)
+AP_CMDS = {16, 17, 18, 19, 20, 21, 22, 30, 31, 82, 83, 92, 93, 94, 112, 113, 114, 115, 177, 178, 179, 181,
+           183, 184, 189, 195, 196, 197, 200, 201, 202, 203, 205, 206, 207, 208, 209, 210, 211, 212, 213,
+           214, 215, 216, 217, 218, 219, 220, 221, 222, 223, 2000, 2001, 2500, 2501, 3000, 42600, 42701, 42702}
+AP_LOCATION_CMDS = {16, 17, 18, 19, 21, 22, 30, 31, 82, 94, 195, 201}
+
+
+def _deg_wrap360(v: float) -> float:
+    if not math.isfinite(v):
+        return v
+    w = math.fmod(v, 360.0)
+    return w + 360.0 if w < 0 else w
+
+
+@dataclass
+class _Upload:
+    link: object
+    partner: tuple[int, int]
+    mission_type: int
+    count: int
+    use_int: bool
+    expected: int = 0
+    received: list = field(default_factory=list)      # (msg, is_int)
+    last_request: float = -math.inf
+    last_progress: float = 0.0
+
+
+class MissionServer:
+    def __init__(self, ap) -> None:
+        self.ap = ap                         # SimAutopilot: personality, send helpers, home, clock
+        self.p = ap.personality
+        self.items: list[MissionItem] = []   # as uploaded (ArduPilot: incl. item 0)
+        self.crc = 0
+        self.current_seq = 0
+        self.other_types: dict[int, list[MissionItem]] = {1: [], 2: []}   # fence, rally
+        self._upload: _Upload | None = None
+        self._last_done: tuple[object, tuple[int, int], int, int, int] | None = None  # link, partner, last seq, result, id
+        self.uploads_completed = 0
+        self.upload_results: list[int] = []  # MISSION_ACK result of every finished upload attempt
+
+    # --- what the vehicle reports -------------------------------------------------------
+    @property
+    def count(self) -> int:
+        """Items a downloader gets (ArduPilot: always at least item 0, home)."""
+        if self.p.home_is_item0:
+            return max(1, len(self.items))
+        return len(self.items)
+
+    def mission_id(self) -> int:
+        return self.crc if self.p.mission_ids else 0
+
+    def readback(self, seq: int, *, as_int: bool) -> MissionItem:
+        if self.p.home_is_item0 and seq == 0:
+            lat, lon, alt = self.ap.home_global()
+            return MissionItem(seq=0, frame=0, command=16, x=lat, y=lon, z=alt, current=0, autocontinue=1)
+        it = self.items[seq]
+        if self.p.name == "px4":
+            it = self._px4_format(it, as_int)
+        else:
+            it = replace(it, frame={5: 0, 6: 3, 11: 10}.get(it.frame, it.frame))
+        return replace(it, seq=seq, current=1 if seq == self.current_seq else 0)
+
+    @staticmethod
+    def _px4_format(it: MissionItem, as_int: bool) -> MissionItem:
+        if it.frame == 2:
+            return it
+        rel = it.frame in (3, 6)
+        frame = (6 if rel else 5) if as_int else (3 if rel else 0)
+        p = [0.0, 0.0, 0.0, 0.0]
+        c = it.command
+        if c == 16:
+            p = [it.param1, it.param2, 0.0, _deg_wrap360(it.param4)]
+        elif c == 17:
+            p = [0.0, 0.0, it.param3, _deg_wrap360(it.param4)]
+        elif c == 19:
+            p = [it.param1, float(it.param2 > 0), it.param3, float(it.param4 > 0)]
+        elif c == 21:
+            p = [0.0, it.param2, 0.0, _deg_wrap360(it.param4)]
+        elif c in (22, 84, 85):
+            p = [0.0, 0.0, 0.0, _deg_wrap360(it.param4)]
+        elif c == 31:
+            p = [float(it.param1 > 0), it.param2, 0.0, float(it.param4 > 0)]
+        else:
+            p = [it.param1, it.param2, it.param3, it.param4]
+        return replace(it, frame=frame, param1=p[0], param2=p[1], param3=p[2], param4=p[3])
+
+    # --- item checks as the autopilots do them ---------------------------------------------
+    def check_item(self, m, is_int: bool) -> tuple[int, str | None]:
+        frame, cmd = int(m.frame), int(m.command)
+        if self.p.name == "px4":
+            glob = frame in (0, 3) or (is_int and frame in (5, 6))
+            if glob:
+                if cmd not in PX4_GLOBAL_CMDS:
+                    return UNSUPPORTED, "IGN MISSION_ITEM: Invalid item"
+                if cmd in (80, 201) and not (math.isfinite(m.param1) and int(m.param1) in (0, 3)):
+                    return INVALID_PARAM1, "IGN MISSION_ITEM: Invalid item"
+                return ACCEPTED, None
+            if frame == 2:
+                if cmd not in PX4_MISSION_FRAME_CMDS:
+                    return UNSUPPORTED, "IGN MISSION_ITEM: Invalid item"
+                return ACCEPTED, None
+            return UNSUPPORTED_FRAME, "IGN MISSION_ITEM: Invalid item"
+        # ArduPilot
+        if frame not in (0, 2, 3, 5, 6, 10, 11):
+            return UNSUPPORTED_FRAME, None
+        if cmd not in AP_CMDS:
+            return UNSUPPORTED, None
+        if cmd in AP_LOCATION_CMDS and frame != 2:
+            lat = m.x / 1e7 if is_int else m.x
+            lon = m.y / 1e7 if is_int else m.y
+            if not (math.isfinite(lat) and -90.0 <= lat <= 90.0):
+                return INVALID_PARAM5_X, None
+            if not (math.isfinite(lon) and -180.0 <= lon <= 180.0):
+                return INVALID_PARAM6_Y, None
+        return ACCEPTED, None
+
+    # --- message handlers (called by the autopilot thread) -------------------------------
+    def handle(self, link, m) -> None:
+        t = m.get_type()
+        fn = getattr(self, "_on_" + t.lower(), None)
+        if fn is not None:
+            fn(link, m)
+
+    def _for_us(self, m) -> bool:
+        return int(m.target_system) in (0, self.ap.sysid) and int(m.target_component) in (0, 1, 190)
+
+    def _on_mission_count(self, link, m) -> None:
+        if not self._for_us(m):
+            return
+        partner = (m.get_srcSystem(), m.get_srcComponent())
+        mtype = int(getattr(m, "mission_type", 0) or 0)
+        now = self.ap.now
+        up = self._upload
+        if up is not None:
+            if up.link is link and up.partner == partner:
+                if up.expected == 0 or up.count != int(m.count):
+                    self._upload = None          # the GCS restarted: start over
+                else:
+                    self._request(up, now)       # a repeated COUNT: ask again for what we need
+                    return
+            else:
+                self.ap.send_to(link, self._ack(partner, ERROR, mtype))   # busy with another partner
+                return
+        count = int(m.count)
+        if count > self.p.max_items:
+            self.ap.statustext("Mission rejected: too many items", severity=2)
+            self._finish(link, partner, mtype, NO_SPACE, last_seq=-1)
+            return
+        if count == 0:
+            self._commit(mtype, [], [])
+            self._finish(link, partner, mtype, ACCEPTED, last_seq=-1)
+            return
+        self._upload = _Upload(link=link, partner=partner, mission_type=mtype, count=count,
+                               use_int=self.p.upload_request_int, last_progress=now)
+        self._request(self._upload, now)
+
+    def _on_mission_item_int(self, link, m) -> None:
+        self._on_item(link, m, True)
+
+    def _on_mission_item(self, link, m) -> None:
+        self._on_item(link, m, False)
+
+    def _on_item(self, link, m, is_int: bool) -> None:
+        if not self._for_us(m):
+            return
+        partner = (m.get_srcSystem(), m.get_srcComponent())
+        up = self._upload
+        seq = int(m.seq)
+        if up is None or up.link is not link or up.partner != partner:
+            done = self._last_done
+            if done and done[0] is link and done[1] == partner and seq == done[2]:
+                # our final MISSION_ACK was lost and the GCS re-sent the last item
+                self.ap.send_to(link, self._ack(partner, done[3], int(getattr(m, "mission_type", 0) or 0),
+                                                done[4]))
+            return
+        if seq != up.expected:
+            self._request(up, self.ap.now)       # duplicate or out of order: ask for what we need
+            return
+        result, text = self.check_item(m, is_int)
+        if result != ACCEPTED:
+            if text:
+                self.ap.statustext(text, severity=2)
+            self._upload = None
+            self._finish(link, partner, up.mission_type, result, last_seq=-1)
+            return
+        up.received.append((m, is_int))
+        up.expected += 1
+        up.last_progress = self.ap.now
+        if up.expected < up.count:
+            self._request(up, self.ap.now)
+            return
+        items = [MissionItem.from_wire(msg, is_int=ii) for msg, ii in up.received]
+        self._upload = None
+        self._commit(up.mission_type, items, up.received)
+        self._finish(link, partner, up.mission_type, ACCEPTED, last_seq=seq)
+
+    def _commit(self, mtype: int, items: list[MissionItem], received: list) -> None:
+        if mtype != 0:
+            self.other_types[mtype] = items
+            return
+        self.items = items
+        self.crc = mission_crc(received) if items else 0
+        self.current_seq = 0
+        self.uploads_completed += 1
+        self.ap.on_mission_changed()
+
+    def _finish(self, link, partner, mtype: int, result: int, *, last_seq: int) -> None:
+        oid = self.mission_id() if (result == ACCEPTED and mtype == 0) else 0
+        self.upload_results.append(result)
+        self._last_done = (link, partner, last_seq, result, oid)
+        self.ap.send_to(link, self._ack(partner, result, mtype, oid))
+
+    def _ack(self, partner, result: int, mtype: int, opaque_id: int = 0):
+        return self.ap.msg("mission_ack", partner[0], partner[1], result, mtype, opaque_id=opaque_id)
+
+    def _request(self, up: _Upload, now: float) -> None:
+        up.last_request = now
+        name = "mission_request_int" if up.use_int else "mission_request"
+        self.ap.send_to(up.link, self.ap.msg(name, up.partner[0], up.partner[1], up.expected, up.mission_type))
+
+    def _on_mission_request_list(self, link, m) -> None:
+        if not self._for_us(m):
+            return
+        mtype = int(getattr(m, "mission_type", 0) or 0)
+        n = self.count if mtype == 0 else len(self.other_types.get(mtype, []))
+        oid = self.mission_id() if mtype == 0 else 0
+        self.ap.send_to(link, self.ap.msg("mission_count", m.get_srcSystem(), m.get_srcComponent(), n, mtype,
+                                          opaque_id=oid))
+
+    def _on_mission_request_int(self, link, m) -> None:
+        self._send_item(link, m, True)
+
+    def _on_mission_request(self, link, m) -> None:
+        self._send_item(link, m, False)
+
+    def _send_item(self, link, m, as_int: bool) -> None:
+        if not self._for_us(m):
+            return
+        mtype = int(getattr(m, "mission_type", 0) or 0)
+        seq = int(m.seq)
+        src = (m.get_srcSystem(), m.get_srcComponent())
+        n = self.count if mtype == 0 else len(self.other_types.get(mtype, []))
+        if seq >= n:
+            self.ap.send_to(link, self._ack(src, INVALID_SEQUENCE, mtype))
+            return
+        it = self.readback(seq, as_int=as_int) if mtype == 0 else self.other_types[mtype][seq]
+        if as_int:
+            x, y = it.wire_xy()
+            msg = self.ap.msg("mission_item_int", src[0], src[1], seq, it.frame, it.command, it.current,
+                              it.autocontinue, it.param1, it.param2, it.param3, it.param4, x, y, it.z, mtype)
+        else:
+            msg = self.ap.msg("mission_item", src[0], src[1], seq, it.frame, it.command, it.current,
+                              it.autocontinue, it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, mtype)
+        self.ap.send_to(link, msg)
+
+    def _on_mission_clear_all(self, link, m) -> None:
+        if not self._for_us(m):
+            return
+        mtype = int(getattr(m, "mission_type", 0) or 0)
+        self._commit(mtype, [], [])
+        self.ap.send_to(link, self._ack((m.get_srcSystem(), m.get_srcComponent()), ACCEPTED, mtype))
+
+    def _on_mission_set_current(self, link, m) -> None:
+        if not self._for_us(m):
+            return
+        if 0 <= int(m.seq) < self.count:
+            self.current_seq = int(m.seq)
+            self.ap.send_to(link, self.ap.make_message(42))
+
+    def tick(self, now: float) -> None:
+        up = self._upload
+        if up is None:
+            return
+        if now - up.last_progress > self.p.upload_timeout_s:
+            self._upload = None
+            self.ap.statustext("Operation timeout", severity=2)   # PX4: "WPM: ..." timeout; old mission stays
+            self.upload_results.append(-1)
+            return
+        if now - up.last_request > self.p.upload_retry_s:
+            self._request(up, now)
