@@ -103,42 +103,70 @@ def _bgd(w, total_time, *, vmax=DEFAULT_VMAX, amax=DEFAULT_AMAX, initial=None, m
     return t * (total_time / t.sum())
 
 
-def _optimal(w, total_time, *, vmax=DEFAULT_VMAX, amax=DEFAULT_AMAX, initial=None, max_iter=500,
-             start=None, end=None, info=None, **_):
-    """L-BFGS on z with t = T softmax(z), minimising log J, exact gradient.
+class _SimplexObjective:
+    """f(z) = log J(T softmax(z)) and its exact gradient, single or batched over rows of z.
 
-    Starts: the given `initial` guess only, when one is given (used by learned+refine with
-    a small `max_iter`); otherwise TVP and equal durations, keeping the best. log J makes
-    the objective scale-free; softmax keeps every duration positive with the sum fixed.
+    log J makes the objective scale-free; softmax keeps every duration positive with the
+    sum fixed. f is invariant to z + c (a null direction the Newton step ignores).
     """
-    prob = _Problem(w, start, end)
+
+    def __init__(self, w, total_time, start, end):
+        self.w, self.T = w, total_time
+        self.start = as_boundary(start, w.shape[1], "start")
+        self.end = as_boundary(end, w.shape[1], "end")
+        self.evaluations = 0
+
+    def durations(self, z):
+        e = np.exp(z - z.max(axis=-1, keepdims=True))
+        return self.T * e / e.sum(axis=-1, keepdims=True)
+
+    def __call__(self, z):
+        t = self.durations(np.atleast_2d(z))
+        self.evaluations += t.shape[0]
+        a = minsnap.solve_coefficients_batch(self.w, t, self.start, self.end)
+        J = np.atleast_1d(minsnap.cost_from_coefficients(a, t))
+        g = minsnap.gradient_from_coefficients(a, t)
+        frac = t / self.T
+        # d log J / dz_k = t_k (g_k - frac . g) / J
+        grad = t * (g - (frac * g).sum(axis=-1, keepdims=True)) / J[:, None]
+        if np.ndim(z) == 1:
+            return float(np.log(J[0])), grad[0]
+        return np.log(J), grad
+
+
+def _optimal(w, total_time, *, vmax=DEFAULT_VMAX, amax=DEFAULT_AMAX, initial=None, max_iter=400,
+             starts=("tvp", "uniform"), start=None, end=None, info=None, gtol=1e-9, **_):
+    """L-BFGS on z with t = T softmax(z), minimising log J with its exact gradient.
+
+    Starts from `initial` alone when given (learned+refine uses it with a small max_iter),
+    otherwise from each of `starts` ("tvp", "uniform"), keeping the best; at most
+    `max_iter` iterations per start. J(t) is not convex: on densely collocated curves with
+    very uneven segments (the handwriting sets) L-BFGS needs hundreds of iterations and
+    different starts can end in different local minima, hence several starts.
+    """
     m = w.shape[0] - 1
     if m == 1:
         return np.array([float(total_time)])
-
-    def f(z):
-        e = np.exp(z - z.max())
-        frac = e / e.sum()
-        t = total_time * frac
-        J, g = prob(t)
-        # d log J / dz_k = t_k (g_k - frac . g) / J
-        return np.log(J), t * (g - frac @ g) / J
-
-    starts = [_initial(w, total_time, initial, vmax, amax)]
-    if initial is None:
-        starts.append(np.full(m, total_time / m))
+    obj = _SimplexObjective(w, total_time, start, end)
+    if initial is not None:
+        guesses = [_initial(w, total_time, initial, vmax, amax)]
+    else:
+        table = {"tvp": lambda: _tvp(w, total_time, vmax=vmax, amax=amax),
+                 "uniform": lambda: np.full(m, total_time / m)}
+        unknown = set(starts) - set(table)
+        if unknown:
+            raise ValueError(f"unknown start(s) {sorted(unknown)} for the optimal allocator; use 'tvp' and/or 'uniform'.")
+        guesses = [table[name]() for name in starts]
     best, iterations = None, 0
-    for t0 in starts:
-        res = minimize(f, np.log(t0 / total_time), jac=True, method="L-BFGS-B",
-                       options={"maxiter": max_iter, "ftol": 1e-12, "gtol": 1e-9, "maxcor": 20})
+    for t0 in guesses:
+        res = minimize(obj, np.log(t0 / total_time), jac=True, method="L-BFGS-B",
+                       options={"maxiter": max_iter, "ftol": 1e-13, "gtol": gtol, "maxcor": 30})
         iterations += int(res.nit)
         if best is None or res.fun < best.fun:
             best = res
-    e = np.exp(best.x - best.x.max())
-    t = total_time * e / e.sum()
     if info is not None:
-        info.update(iterations=iterations, evaluations=prob.evaluations, cost=float(np.exp(best.fun)))
-    return t
+        info.update(iterations=iterations, evaluations=obj.evaluations, cost=float(np.exp(best.fun)))
+    return obj.durations(best.x)
 
 
 def register_allocator(name: str, fn: Allocator, *, overwrite: bool = False) -> None:

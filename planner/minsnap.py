@@ -78,9 +78,11 @@ _CPOW = np.arange(1, 4, dtype=float)
 
 
 @lru_cache(maxsize=64)
-def _indices(m: int):
-    """Per segment count: flat band-storage positions of the 27 entries of each interior knot's
-    three block rows, and the sliding windows of 4 consecutive indices used to gather inputs."""
+def _indices(m: int, batch: int = 1):
+    """Flat band-storage positions of the 27 entries of each interior knot's three block rows
+    (for `batch` independent problems side by side: a block-diagonal band matrix keeps the
+    same band width), and the windows of 4 consecutive indices used to gather inputs."""
+    n = 3 * (m - 1)
     i = np.arange(m - 1)[:, None, None, None]          # knot 1..m-1 -> 0..m-2
     kk = np.arange(3)[None, :, None, None]            # equation within the knot
     blk = np.arange(3)[None, None, :, None] - 1        # neighbour block -1, 0, +1
@@ -88,10 +90,11 @@ def _indices(m: int):
     row = 3 * i + kk
     col = 3 * (i + blk) + cc
     row, col = np.broadcast_arrays(row, col)
-    valid = ((col >= 0) & (col < 3 * (m - 1))).ravel()
-    n = 3 * (m - 1)
-    dst = ((KL + KU + row - col) * n + col).ravel()[valid]  # flat index into the band array
-    src = np.flatnonzero(valid)                              # flat index into (m-1, 3, 3, 3) blocks
+    valid = ((col >= 0) & (col < n)).ravel()
+    offset = (n * np.arange(batch))[:, None]
+    # flat index into the (16, batch * n) band array and into the (batch, m-1, 3, 3, 3) blocks
+    dst = ((KL + KU + row - col).ravel()[valid] * (batch * n) + col.ravel()[valid] + offset).ravel()
+    src = (np.flatnonzero(valid) + 27 * (m - 1) * np.arange(batch)[:, None]).ravel()
     win = np.arange(m - 1)[:, None] + np.arange(4)[None, :]
     return dst, src, win
 
@@ -101,49 +104,57 @@ def solve_coefficients(w: np.ndarray, T: np.ndarray, start: np.ndarray, end: np.
 
     `start`/`end` are (3, D): velocity, acceleration, jerk at the ends.
     """
-    m = T.shape[0]
+    return solve_coefficients_batch(w, T[None, :], start, end)[0]
+
+
+def solve_coefficients_batch(w: np.ndarray, T: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """Coefficients (B, m, 8, D) for B duration vectors T (B, m) over the same waypoints, in one
+    banded solve (used for finite-difference Hessians of the exact gradient)."""
+    B, m = T.shape
     D = w.shape[1]
     lT = np.log(T)
-    # knot states x (m+1, 3, D): v, a, j; the ends are given
-    x = np.empty((m + 1, 3, D))
-    x[0] = start
-    x[m] = end
+    # knot states x (B, m+1, 3, D): v, a, j; the ends are given
+    x = np.empty((B, m + 1, 3, D))
+    x[:, 0] = start
+    x[:, m] = end
     if m > 1:
-        lp = np.empty(m + 2)
-        lp[1:-1] = lT
-        lp[0], lp[-1] = lT[0], lT[-1]
-        dst, src, win = _indices(m)
-        vals = np.exp(lp[win] @ _G) @ _AS                             # (m-1, 36)
-        blocks = vals[:, :27].reshape(m - 1, 3, 9)                    # rows k, cols (neighbour, c)
-        rhs = vals[:, 27:].reshape(m - 1, 3, 3) @ w[win[:, :3]]
+        n = 3 * (m - 1)
+        lp = np.empty((B, m + 2))
+        lp[:, 1:-1] = lT
+        lp[:, 0], lp[:, -1] = lT[:, 0], lT[:, -1]
+        dst, src, win = _indices(m, B)
+        vals = np.exp(lp[:, win] @ _G) @ _AS                          # (B, m-1, 36)
+        blocks = vals[..., :27].reshape(B, m - 1, 3, 9)               # rows k, cols (neighbour, c)
+        rhs = vals[..., 27:].reshape(B, m - 1, 3, 3) @ w[win[:, :3]]
         # the known end states moved across (their unknown scale tau = T_0, T_{m-1})
-        rhs[0] -= blocks[0, :, 0:3] @ (start * np.exp(_CPOW * lT[0])[:, None])
-        rhs[-1] -= blocks[-1, :, 6:9] @ (end * np.exp(_CPOW * lT[-1])[:, None])
-        ab = np.zeros((2 * KL + KU + 1, 3 * (m - 1)))
+        rhs[:, 0] -= blocks[:, 0, :, 0:3] @ (start * np.exp(_CPOW[:, None] * lT[:, None, :1]))
+        rhs[:, -1] -= blocks[:, -1, :, 6:9] @ (end * np.exp(_CPOW[:, None] * lT[:, None, -1:]))
+        ab = np.zeros((2 * KL + KU + 1, B * n))
         ab.ravel()[dst] = blocks.ravel()[src]
-        _, _, xs, info = dgbsv(KL, KU, ab, rhs.reshape(3 * (m - 1), D), overwrite_ab=True, overwrite_b=True)
+        _, _, xs, info = dgbsv(KL, KU, ab, rhs.reshape(B * n, D), overwrite_ab=True, overwrite_b=True)
         if info != 0:  # cannot happen for positive durations; a guard, not a code path
             raise ArithmeticError(f"the min-snap system is singular (LAPACK info {info}); check the durations.")
-        ltau = 0.5 * (lT[:-1] + lT[1:])
-        x[1:m] = xs.reshape(m - 1, 3, D) * np.exp(-_CPOW * ltau[:, None])[:, :, None]
+        ltau = 0.5 * (lT[:, :-1] + lT[:, 1:])
+        x[:, 1:m] = xs.reshape(B, m - 1, 3, D) * np.exp(-_CPOW * ltau[..., None])[..., None]
     # Hermite data per segment in normalised time, then coefficients
-    Tp = np.exp(_CPOW * lT[:, None])[:, :, None]
-    u = np.concatenate([w[:-1, None, :], x[:-1] * Tp, w[1:, None, :], x[1:] * Tp], axis=1)
+    Tp = np.exp(_CPOW * lT[..., None])[..., None]
+    u = np.concatenate([np.broadcast_to(w[:-1, None, :], (B, m, 1, D)), x[:, :-1] * Tp,
+                        np.broadcast_to(w[1:, None, :], (B, m, 1, D)), x[:, 1:] * Tp], axis=2)
     return _HERMITE @ u
 
 
-def cost_from_coefficients(a: np.ndarray, T: np.ndarray) -> float:
-    """J = sum_i T_i^-7 a_i^T Q a_i over all axes."""
-    per_seg = (a * (_Q @ a)).sum(axis=(1, 2))
-    return float(per_seg @ T ** -7.0)
+def cost_from_coefficients(a: np.ndarray, T: np.ndarray):
+    """J = sum_i T_i^-7 a_i^T Q a_i over all axes; a float, or (B,) for batched input."""
+    per_seg = (a * (_Q @ a)).sum(axis=(-2, -1))
+    J = (per_seg * T ** -7.0).sum(axis=-1)
+    return float(J) if np.ndim(J) == 0 else J
 
 
 def gradient_from_coefficients(a: np.ndarray, T: np.ndarray) -> np.ndarray:
     """dJ/dT_i = -H_i, H evaluated at the segment start (see module docstring)."""
-    h = (-2 * _FACT[1] * _FACT[7] * a[:, 1] * a[:, 7]
-         + 2 * _FACT[2] * _FACT[6] * a[:, 2] * a[:, 6]
-         - 2 * _FACT[3] * _FACT[5] * a[:, 3] * a[:, 5]
-         + (_FACT[4] * a[:, 4]) ** 2).sum(axis=1)
+    a1, a2, a3, a4, a5, a6, a7 = (a[..., k, :] for k in range(1, 8))
+    h = (-2 * _FACT[1] * _FACT[7] * a1 * a7 + 2 * _FACT[2] * _FACT[6] * a2 * a6
+         - 2 * _FACT[3] * _FACT[5] * a3 * a5 + (_FACT[4] * a4) ** 2).sum(axis=-1)
     return -h * T ** -8.0
 
 

@@ -200,3 +200,16 @@ def test_property_interpolates_and_matches_kkt(n, dim, seed, kind):
     np.testing.assert_allclose(tr(tr.breaks), w, atol=1e-7 * max(1, np.abs(w).max()))
     ref, _ = dense_kkt(w, T)
     assert tr.cost == pytest.approx(ref, rel=1e-6)
+
+
+def test_batched_solve_equals_single_solves():
+    from planner import minsnap
+    rng = np.random.default_rng(8)
+    w = rng.normal(size=(9, 3))
+    T = rng.uniform(0.2, 3, (5, 8))
+    s, e = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
+    batch = minsnap.solve_coefficients_batch(w, T, s, e)
+    for b in range(5):
+        np.testing.assert_allclose(batch[b], minsnap.solve_coefficients(w, T[b], s, e), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(minsnap.cost_from_coefficients(batch, T),
+                               [min_snap(w, T[b], start=s, end=e).cost for b in range(5)], rtol=1e-12)
