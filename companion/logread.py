@@ -129,6 +129,7 @@ class FlightLog:
     setpoints: Track | None = None           # SET_POSITION_TARGET_LOCAL_NED sent to the vehicle
     targets: Track | None = None             # POSITION_TARGET_LOCAL_NED the vehicle reported
     statustext: list[tuple[float, int, str]] = field(default_factory=list)
+    params: dict[str, float] = field(default_factory=dict)  # the vehicle's PARAM_VALUEs (last value wins)
     warnings: list[str] = field(default_factory=list)
     segments: list[tuple[float, float, int]] = field(default_factory=list)  # (start, end, messages) per recording
     segment: int = 0
@@ -296,7 +297,7 @@ def read_tlog(path: str | os.PathLike, *, segment: int | None = None) -> FlightL
 
 _TRACKED = {"HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
             "MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_ACK", "MISSION_CLEAR_ALL",
-            "SET_POSITION_TARGET_LOCAL_NED", "POSITION_TARGET_LOCAL_NED", "STATUSTEXT"}
+            "SET_POSITION_TARGET_LOCAL_NED", "POSITION_TARGET_LOCAL_NED", "STATUSTEXT", "PARAM_VALUE"}
 _SETPOINT_FIELDS = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate", "type_mask",
                     "coordinate_frame")
 
@@ -318,6 +319,7 @@ class _TlogBuilder:
         self.transfers: list[MissionTransfer] = []
         self.statustext: list = []
         self.lone_items: list = []           # (t, src, MissionItem) outside any transfer
+        self.params: list = []               # (src, name, value) from PARAM_VALUE
 
     def add(self, msg, t: float) -> None:
         self.good += 1
@@ -354,6 +356,9 @@ class _TlogBuilder:
             self.rows["target"].append((t, src, tuple(float(getattr(msg, f)) for f in _SETPOINT_FIELDS)))
         elif mtype == "STATUSTEXT":
             self.statustext.append((t, int(msg.severity), str(msg.text)))
+        elif mtype == "PARAM_VALUE":
+            name = msg.param_id.decode(errors="replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
+            self.params.append((src, name.rstrip("\x00"), float(msg.param_value)))
         else:
             self._mission_message(mtype, msg, src, t)
 
@@ -414,6 +419,7 @@ class _TlogBuilder:
             if tr.direction == "?":
                 tr.direction = "download" if vsys is not None and tr.sender[0] == vsys else "upload"
         log.transfers = self.transfers
+        log.params = {name: v for src, name, v in self.params if vsys is None or src[0] == vsys}
         self._mission(log)
         if log.home is None and log.autopilot == "ardupilot":
             from .missionfiles import is_home_item  # ArduPilot's item 0 is home, also when read alone

@@ -1,0 +1,65 @@
+"""`companion plan FILE`: plan a mission file (or the mission inside a .tlog) offline."""
+from __future__ import annotations
+
+import json
+import logging
+import sys
+
+HELP = "plan a mission file (.plan, WPL 110, or the mission in a .tlog) offline and compare allocators"
+
+
+def add_arguments(parser) -> None:
+    from ..planning import ALLOCATORS
+    parser.add_argument("file", help="QGroundControl .plan, 'QGC WPL 110' file, .tlog or .ulg")
+    parser.add_argument("--allocator", action="append", choices=list(ALLOCATORS), metavar="NAME",
+                        help=f"allocator to plan with; repeat for several (default: all of {', '.join(ALLOCATORS)})")
+    parser.add_argument("--autopilot", choices=("px4", "ardupilot"),
+                        help="whose mission conventions to apply (default: from the log, else ArduPilot when "
+                             "item 0 is a home entry, else PX4)")
+    parser.add_argument("--segment", type=int, default=None,
+                        help="for a .tlog holding several recordings: which one (0-based)")
+    parser.add_argument("--json", metavar="OUT", help="also write the results as JSON to OUT")
+    parser.add_argument("--plot", metavar="OUT.png", help="also draw the planned trajectories to OUT.png")
+
+
+def load_mission(path: str, segment: int | None):
+    """(mission, log or None) from a mission file or a log."""
+    from ..logread import read_log
+    from ..missionfiles import read_mission, sniff_format
+    if sniff_format(path) in ("tlog", "ulog"):
+        log = read_log(path, segment=segment)
+        return log.require_mission(), log
+    return read_mission(path), None
+
+
+def main(args) -> int:
+    logging.getLogger("companion").setLevel(logging.ERROR)  # notes are printed below, once
+    from ..logread import LogError
+    from ..missionfiles import MissionFileError
+    from ..offline import OfflinePlanError, limits_from_params, plan_offline
+    from ..planning import ALLOCATORS
+    try:
+        mission, log = load_mission(args.file, args.segment)
+        autopilot = args.autopilot or (log.autopilot if log is not None else None)
+        limits = limits_from_params(autopilot or "px4", log.params if log is not None else None)
+        result = plan_offline(mission, args.allocator or ALLOCATORS, autopilot=autopilot, limits=limits)
+    except (MissionFileError, LogError, OfflinePlanError) as e:
+        print(f"companion plan: {e}", file=sys.stderr)
+        return 2
+    print(f"{mission.source}: {len(mission)} items, {result.autopilot} conventions, "
+          f"{len(result.route.legs)} leg(s), ends with {result.route.end_action}")
+    print(f"limits: {result.limits.describe()}")
+    print(result.table())
+    for n in result.notes:
+        print(f"note: {n}")
+    try:
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(result.to_json(), f, indent=2)
+        if args.plot:
+            from ..replay import plot_map
+            plot_map(args.plot, result, None, title=f"planned trajectories: {mission.source}")
+    except OSError as e:
+        print(f"companion plan: cannot write {e.filename} ({e.strerror}); choose a writable path.", file=sys.stderr)
+        return 2
+    return 0 if any(r.ok for r in result.results) else 1

@@ -1,0 +1,68 @@
+"""`companion replay LOG`: mission and flown path from a log, re-planned with each allocator."""
+from __future__ import annotations
+
+import logging
+import sys
+
+HELP = "replay a logged flight: extract mission and flown path, re-plan with each allocator, write a report"
+
+
+def add_arguments(parser) -> None:
+    from ..planning import ALLOCATORS
+    parser.add_argument("log", help=".tlog (or PX4 .ulg) to replay")
+    parser.add_argument("--report", metavar="DIR", default=None,
+                        help="write report.md and PNGs into DIR (default: replay-<log name>)")
+    parser.add_argument("--allocator", action="append", choices=list(ALLOCATORS), metavar="NAME",
+                        help="allocator to re-plan with; repeat for several (default: all)")
+    parser.add_argument("--segment", type=int, default=None,
+                        help="for a .tlog holding several recordings: which one (0-based)")
+    parser.add_argument("--into-sim", action="store_true",
+                        help="upload the logged mission to the simulated autopilot as the GCS did and fly it "
+                             "with the companion, then compare with the original track")
+
+
+def main(args) -> int:
+    logging.getLogger("companion").setLevel(logging.ERROR)
+    from pathlib import Path
+
+    from ..logread import LogError, read_log
+    from ..offline import OfflinePlanError, limits_from_params, plan_offline
+    from ..planning import ALLOCATORS
+    from ..replay import write_report
+    try:
+        log = read_log(args.log, segment=args.segment)
+    except LogError as e:
+        print(f"companion replay: {e}", file=sys.stderr)
+        return 2
+    for w in log.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    offline = None
+    if log.mission is None:
+        try:
+            log.require_mission()
+        except LogError as e:
+            print(f"note: {e} The report shows the flown path only.", file=sys.stderr)
+    else:
+        try:
+            offline = plan_offline(log.mission, args.allocator or ALLOCATORS, autopilot=log.autopilot,
+                                   limits=limits_from_params(log.autopilot or "px4", log.params))
+            print(offline.table())
+        except OfflinePlanError as e:
+            print(f"note: the logged mission cannot be re-planned: {e}", file=sys.stderr)
+    if args.into_sim:
+        from ..replay_sim import fly_in_sim
+        try:
+            result = fly_in_sim(log)
+        except (LogError, OfflinePlanError, RuntimeError) as e:
+            print(f"companion replay: {e}", file=sys.stderr)
+            return 2
+        print(result)
+    out = args.report or f"replay-{Path(args.log).stem}"
+    try:
+        report = write_report(out, log=log, offline=offline, title=f"Replay of {Path(args.log).name}")
+    except OSError as e:
+        print(f"companion replay: cannot write the report into {out} ({e.strerror}); choose a writable --report "
+              "directory.", file=sys.stderr)
+        return 2
+    print(f"report: {report}")
+    return 0

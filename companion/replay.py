@@ -1,0 +1,228 @@
+"""Replay report: what was flown (from a log) next to what each allocator would plan.
+
+`write_report(log, offline, out_dir)` writes report.md and PNGs:
+
+- map.png        planned trajectories (one line per allocator) and the flown path, top-down,
+                 in local metres about home (north up, east right);
+- speed.png      speed over time, planned per allocator and flown (from the log), and altitude;
+- allocation.png seconds given to each segment by each allocator;
+and the cost table (companion.offline). Either side may be missing: a log without a mission
+still gets its flown path and modes, a mission file without a log its plans.
+
+Plots are drawn on matplotlib Figure objects with the Agg canvas, not pyplot, so nothing
+global (backend, open figures) changes in a process that imports this module.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from .geodesy import LocalProjection
+from .logread import FlightLog, LogError
+from .offline import OfflinePlan
+
+FIG_SIZE_IN = (8.0, 6.0)
+FIG_DPI = 100          # every PNG is 800 x 600 pixels
+SAMPLE_HZ = 10.0
+# modes in which the autopilot follows the mission or an offboard/guided companion
+MISSION_MODES = {"AUTO", "MISSION", "OFFBOARD", "GUIDED"}
+_COLORS = {"tvp": "tab:blue", "bgd": "tab:orange", "optimal": "tab:green", "learned": "tab:red",
+           "learned+refine": "tab:purple"}
+
+
+@dataclass
+class FlownData:
+    t: np.ndarray          # seconds from the start of the mission phase (or the log)
+    ned: np.ndarray        # (K, 3) in the plan's local frame
+    speed: np.ndarray      # (K,) m/s
+    source: str
+    t0: float              # epoch seconds of t = 0
+    phase: str             # what t = 0 is
+
+
+def flown_data(log: FlightLog, origin: tuple[float, float, float] | None) -> FlownData:
+    """The flown path in the local frame about `origin` (None: as logged), timed from the first
+    armed entry into a mission/offboard/guided mode."""
+    t, ned, source = log.flown_path(LocalProjection(*origin) if origin is not None else None)
+    track = log.local if source == "LOCAL_POSITION_NED" else log.global_
+    speed = np.linalg.norm(np.column_stack([track["vx"], track["vy"], track["vz"]]), axis=1)
+    entry = next((m for m in log.modes if m.mode in MISSION_MODES and m.armed), None)
+    t0, phase = (entry.t, f"entry into {entry.mode}") if entry else (float(t[0]), "start of the log")
+    return FlownData(t=t - t0, ned=ned, speed=speed, source=source, t0=t0, phase=phase)
+
+
+def _figure():
+    fig = Figure(figsize=FIG_SIZE_IN, dpi=FIG_DPI)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig, path: Path) -> Path:
+    fig.savefig(path, dpi=FIG_DPI)  # no bbox_inches="tight": the pixel size stays fixed
+    return path
+
+
+def _plan_samples(result):
+    t, p, v, _ = result.plan.sample(SAMPLE_HZ)
+    return t, p, np.linalg.norm(v, axis=1)
+
+
+def plot_map(path: Path, offline: OfflinePlan | None, flown: FlownData | None, title: str = "") -> Path:
+    fig = _figure()
+    ax = fig.add_subplot(1, 1, 1)
+    if flown is not None:
+        ax.plot(flown.ned[:, 1], flown.ned[:, 0], color="black", lw=1.0, alpha=0.7,
+                label=f"flown ({flown.source})")
+    if offline is not None:
+        for r in offline.results:
+            if r.ok:
+                _, p, _ = _plan_samples(r)
+                ax.plot(p[:, 1], p[:, 0], lw=1.2, color=_COLORS.get(r.allocator), label=f"planned: {r.allocator}")
+        pts = np.array([tg.position for tg in offline.route.targets])
+        if len(pts):
+            ax.scatter(pts[:, 1], pts[:, 0], s=18, color="gray", zorder=5, label="route points")
+    ax.set_xlabel("east [m]")
+    ax.set_ylabel("north [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.set_title(title or "planned vs flown (local frame about home)")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8, loc="best")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_speed(path: Path, offline: OfflinePlan | None, flown: FlownData | None) -> Path:
+    fig = _figure()
+    ax, az = fig.add_subplot(2, 1, 1), fig.add_subplot(2, 1, 2)
+    if flown is not None:
+        ax.plot(flown.t, flown.speed, color="black", lw=1.0, alpha=0.7, label="flown")
+        az.plot(flown.t, -flown.ned[:, 2], color="black", lw=1.0, alpha=0.7, label="flown")
+    if offline is not None:
+        for r in offline.results:
+            if r.ok:
+                t, p, s = _plan_samples(r)
+                ax.plot(t, s, lw=1.2, color=_COLORS.get(r.allocator), label=r.allocator)
+                az.plot(t, -p[:, 2], lw=1.2, color=_COLORS.get(r.allocator), label=r.allocator)
+    ax.set_ylabel("speed [m/s]")
+    az.set_ylabel("height above home [m]")
+    az.set_xlabel("time [s]" + (f" from {flown.phase}" if flown is not None else ""))
+    for a in (ax, az):
+        a.grid(True, alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_allocation(path: Path, offline: OfflinePlan) -> Path:
+    fig = _figure()
+    ax = fig.add_subplot(1, 1, 1)
+    ok = [r for r in offline.results if r.ok]
+    width = 0.8 / max(len(ok), 1)
+    for k, r in enumerate(ok):
+        d = r.durations
+        ax.bar(np.arange(len(d)) + (k - (len(ok) - 1) / 2) * width, d, width=width,
+               color=_COLORS.get(r.allocator), label=f"{r.allocator} (T = {r.total_time:.1f} s)")
+    ax.set_xlabel("segment (legs one after another)")
+    ax.set_ylabel("duration [s]")
+    ax.set_title("time given to each segment, after feasibility scaling")
+    ax.grid(True, axis="y", alpha=0.3)
+    if ok:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def waypoint_misses(offline: OfflinePlan, flown: FlownData) -> list[tuple[int, float]]:
+    """(mission seq, closest distance of the flown path to that route point) per point."""
+    out = []
+    for tg in offline.route.targets:
+        if tg.seq < 0:
+            continue
+        out.append((tg.seq, float(np.min(np.linalg.norm(flown.ned - tg.position, axis=1)))))
+    return out
+
+
+def _md_table(offline: OfflinePlan) -> list[str]:
+    rows = ["| allocator | flown | segments | total time [s] | cost J | peak speed [m/s] | peak accel [m/s²] | plan time [ms] |",
+            "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for r in offline.results:
+        if not r.ok:
+            rows.append(f"| {r.allocator} | failed: {r.error} | | | | | | |")
+            continue
+        rows.append(f"| {r.allocator} | {r.plan.allocator_flown} | {r.segments} | {r.total_time:.2f} | {r.cost:.4g} | "
+                    f"{r.peak_speed:.2f} | {r.peak_acceleration:.2f} | {r.plan.planning_time_s * 1e3:.1f} |")
+    return rows
+
+
+def write_report(out_dir: str | Path, *, log: FlightLog | None = None, offline: OfflinePlan | None = None,
+                 title: str = "Replay") -> Path:
+    """Write report.md and its PNGs into out_dir; returns the report's path."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    lines = [f"# {title}", ""]
+    flown = None
+    if log is not None:
+        origin = offline.origin if offline is not None else _log_origin(log)
+        lines += [f"Log: `{log.path}` ({log.kind}, segment {log.segment + 1} of {max(len(log.segments), 1)}), "
+                  f"{log.duration:.1f} s, vehicle {log.vehicle}, autopilot {log.autopilot or 'unknown'}, "
+                  f"MAVLink versions {dict(sorted(log.mavlink_versions.items()))}.", ""]
+        if log.modes:
+            lines.append("Modes: " + ", ".join(f"{m.t - log.start_time:.0f} s {m.mode}{' (armed)' if m.armed else ''}"
+                                               for m in log.modes[:40]) + ("" if len(log.modes) <= 40 else ", ..."))
+            lines.append("")
+        try:
+            flown = flown_data(log, origin)
+        except LogError as e:
+            lines += [f"No flown path: {e}", ""]
+        if flown is not None:
+            length = float(np.sum(np.linalg.norm(np.diff(flown.ned, axis=0), axis=1)))
+            ext = flown.ned.max(0) - flown.ned.min(0)
+            lines += [f"Flown path ({flown.source}): {len(flown.t)} samples over {flown.t[-1] - flown.t[0]:.1f} s, "
+                      f"{length:.0f} m long, extent N {ext[0]:.1f} m x E {ext[1]:.1f} m x D {ext[2]:.1f} m; "
+                      f"time 0 = {flown.phase}. Peak logged speed {flown.speed.max():.2f} m/s.", ""]
+        if log.warnings:
+            lines += ["Log warnings:", ""] + [f"- {w}" for w in log.warnings] + [""]
+    if offline is not None:
+        m = offline.mission
+        lines += [f"Mission: {len(m)} items from {m.source}; autopilot conventions: {offline.autopilot}; "
+                  f"{len(offline.route.legs)} leg(s), ends with {offline.route.end_action}. "
+                  f"Limits: {offline.limits.describe()}.", ""]
+        lines += ["## Plans", "", "Cost J is at TVP's total time per leg (before feasibility scaling), so "
+                  "allocators compare at equal time; total time is after scaling to the limits.", ""]
+        lines += _md_table(offline) + [""]
+        if offline.notes:
+            lines += ["Notes:", ""] + [f"- {n}" for n in offline.notes] + [""]
+        if flown is not None:
+            misses = waypoint_misses(offline, flown)
+            if misses:
+                worst = max(misses, key=lambda x: x[1])
+                lines += [f"Closest approach of the flown path to the route points: median "
+                          f"{np.median([d for _, d in misses]):.1f} m, worst {worst[1]:.1f} m (item {worst[0]}).", ""]
+        plot_allocation(out / "allocation.png", offline)
+    plot_map(out / "map.png", offline, flown)
+    plot_speed(out / "speed.png", offline, flown)
+    lines += ["## Figures", "", "![planned vs flown](map.png)", "", "![speed and height](speed.png)", ""]
+    if offline is not None:
+        lines += ["![per-segment time allocation](allocation.png)", ""]
+    report = out / "report.md"
+    report.write_text("\n".join(lines))
+    return report
+
+
+def _log_origin(log: FlightLog):
+    if log.home is not None:
+        return log.home
+    if log.global_ is not None and len(log.global_):
+        g = log.global_
+        return float(g["lat"][0]), float(g["lon"][0]), float(g["alt"][0] - g["relative_alt"][0])
+    return None  # local positions only: they are shown in the EKF-origin frame
+
+
+__all__ = ["write_report", "flown_data", "plot_map", "plot_speed", "plot_allocation", "waypoint_misses",
+           "FIG_SIZE_IN", "FIG_DPI"]
