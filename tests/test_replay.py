@@ -1,0 +1,143 @@
+"""`companion plan` and `companion replay`: tables, JSON, report files and their PNGs."""
+from __future__ import annotations
+
+import json
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.cli import main as cli
+from companion.logread import read_log
+from companion.missionfiles import read_mission
+from companion.offline import plan_offline
+from companion.replay import FIG_DPI, FIG_SIZE_IN, write_report
+
+DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+PIXELS = (int(FIG_SIZE_IN[0] * FIG_DPI), int(FIG_SIZE_IN[1] * FIG_DPI))
+FAST = ["--allocator", "tvp", "--allocator", "bgd"]
+
+
+def shared(rel: str) -> Path:
+    p = DATA / rel
+    if not p.exists():
+        pytest.skip(f"shared file {rel} not present (../shared/data is absent on this machine)")
+    return p
+
+
+def png_size(path: Path) -> tuple[int, int]:
+    """Width and height from the PNG's IHDR chunk; fails on anything that is not a PNG."""
+    head = path.read_bytes()[:24]
+    assert head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR"
+    return struct.unpack(">II", head[16:24])
+
+
+def assert_real_plot(path: Path) -> None:
+    import matplotlib.image as mpimg
+    assert path.stat().st_size > 5000
+    assert png_size(path) == PIXELS
+    img = mpimg.imread(path)
+    assert img.shape[:2] == (PIXELS[1], PIXELS[0])
+    # something was drawn: more than a blank canvas and axes (many distinct colours)
+    colours = np.unique((img[..., :3] * 255).astype(np.uint8).reshape(-1, 3), axis=0)
+    assert len(colours) > 50
+
+
+def test_plan_command_table_and_json(tmp_path, capsys):
+    out = tmp_path / "plan.json"
+    png = tmp_path / "plan.png"
+    rc = cli(["plan", str(shared("missions/qgroundcontrol_sample.plan")), *FAST, "--json", str(out), "--plot", str(png)])
+    text = capsys.readouterr().out
+    assert rc == 0
+    assert "tvp" in text and "bgd" in text and "IMAGE_START_CAPTURE" in text
+    doc = json.loads(out.read_text())
+    rows = {r["allocator"]: r for r in doc["results"]}
+    assert set(rows) == {"tvp", "bgd"} and doc["items"] == 6 and doc["autopilot"] == "px4"
+    for r in rows.values():
+        assert r["segments"] == len(r["durations_s"]) == 4  # takeoff leg (1) + 3 waypoint segments
+        assert r["total_time_s"] == pytest.approx(sum(r["durations_s"]), rel=1e-9)
+        assert 0 < r["peak_speed_mps"] <= 5.0 + 1e-6 and 0 < r["peak_accel_mps2"] <= 2.5 + 1e-6
+    # BGD minimises J at TVP's total time: it can only be as good or better
+    assert rows["bgd"]["cost"] <= rows["tvp"]["cost"] * (1 + 1e-9)
+    assert_real_plot(png)
+
+
+def test_plan_command_on_the_mission_inside_a_tlog(capsys):
+    rc = cli(["plan", str(shared("tlogs/arducopter-auto-37items-2021-12-08.tlog")), "--allocator", "tvp"])
+    text = capsys.readouterr().out
+    assert rc == 0
+    assert "37 items, ardupilot conventions" in text
+    assert "item 0 is ArduPilot's home position" in text
+    assert " 35 " in text.splitlines()[4]  # 1 takeoff segment + 34 waypoint segments
+
+
+@pytest.mark.parametrize("rel, pattern", [
+    ("missions/qgroundcontrol_sample_wrong_mission_version.plan", "mission version 7"),
+    ("missions/ardupilot_cmac_copter_circuit.txt", "DO_JUMP"),
+    ("tlogs/arducopter-modes-2021-12-02.tlog", "no mission transfer"),
+])
+def test_plan_command_refuses_with_one_line(rel, pattern, capsys):
+    rc = cli(["plan", str(shared(rel))])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and pattern in err and err.startswith("companion plan: ") and "\n" not in err
+    assert "Traceback" not in err
+
+
+def test_plan_command_missing_file(tmp_path, capsys):
+    assert cli(["plan", str(tmp_path / "none.plan")]) == 2
+    assert "no such file" in capsys.readouterr().err
+
+
+def test_replay_report_for_the_37_item_log(tmp_path, capsys):
+    out = tmp_path / "rep"
+    rc = cli(["replay", str(shared("tlogs/arducopter-auto-37items-2021-12-08.tlog")), "--report", str(out), *FAST])
+    assert rc == 0
+    report = (out / "report.md").read_text()
+    for name in ("map.png", "speed.png", "allocation.png"):
+        assert f"]({name})" in report
+        assert_real_plot(out / name)
+    assert "| tvp |" in report and "| bgd |" in report
+    assert "Flown path (LOCAL_POSITION_NED): 648 samples" in report
+    assert "Mission: 37 items" in report
+
+
+def test_replay_without_mission_still_reports_flown_path(tmp_path, capsys):
+    out = tmp_path / "rep"
+    rc = cli(["replay", str(shared("tlogs/apm-mavlink1-2013-10-13.tlog")), "--report", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 0 and "no mission transfer" in err and "flown path only" in err
+    report = (out / "report.md").read_text()
+    assert "GLOBAL_POSITION_INT" in report and "LOITER" in report
+    assert not (out / "allocation.png").exists()
+    assert_real_plot(out / "map.png")
+    assert_real_plot(out / "speed.png")
+
+
+def test_replay_bad_log_is_one_sentence(tmp_path, capsys):
+    p = tmp_path / "x.tlog"
+    p.write_bytes(b"not a log" * 100)
+    assert cli(["replay", str(p), "--report", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "no readable MAVLink messages" in err and "\n" not in err
+
+
+def test_report_from_mission_file_only(tmp_path):
+    m = read_mission(shared("missions/qgroundcontrol_sample_with_survey.plan"))
+    off = plan_offline(m, ["tvp", "optimal"])
+    report = write_report(tmp_path, offline=off, title="survey")
+    text = report.read_text()
+    assert "| optimal |" in text and "Log:" not in text
+    assert_real_plot(tmp_path / "allocation.png")
+    # the optimal allocator's J at TVP's total time is never above TVP's
+    assert off.result("optimal").cost <= off.result("tvp").cost * (1 + 1e-9)
+    assert off.result("tvp").segments == off.result("optimal").segments == 7
+
+
+def test_flown_path_in_report_agrees_with_plan_frame(tmp_path):
+    """Same origin for plan and flown path: a log's home is the plan's origin."""
+    log = read_log(shared("tlogs/arducopter-auto-37items-2021-12-08.tlog"))
+    off = plan_offline(log.mission, ["tvp"], autopilot=log.autopilot)
+    assert off.origin == pytest.approx(log.home)
+    first = off.route.targets[0].position  # takeoff ground point below home
+    assert np.linalg.norm(first[:2]) < 1.0
