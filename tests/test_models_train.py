@@ -1,0 +1,109 @@
+"""The networks and the training command: architecture facts, a tiny run that learns, resumption."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from models.dataset import build
+from models.nets import ConvEncoder, PerSizeMLP, SeedTransformer, build_model, n_parameters
+from models.train import LOSSES, main as train_main, parser
+from models.training_data import load_split
+from models.dataset import Dataset
+
+from test_models_dataset import tiny_params
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ds") / "tiny.npz"
+    build(tiny_params(), out, workers=1, progress=False)
+    return out
+
+
+def test_seed_transformer_has_the_published_size():
+    # the paper's inputs are 2D (length, turn): 139,329 parameters; our third feature (torsion) adds 32
+    assert n_parameters(SeedTransformer(n_features=2)) == 139_329
+    assert n_parameters(SeedTransformer()) == 139_361
+    assert 430_000 < n_parameters(PerSizeMLP()) < 445_000 and len(PerSizeMLP().nets) == 28
+
+
+def test_seed_decoder_is_causal_and_decodes_autoregressively():
+    torch.manual_seed(0)
+    m = SeedTransformer().eval()
+    x, mask = torch.rand(2, 7, 3), torch.ones(2, 7, dtype=torch.bool)
+    y = torch.rand(2, 7)
+    with torch.no_grad():
+        mem = m._encode(x, mask)
+        a = m._decode(mem, y, mask, mask)
+        y2 = y.clone(); y2[:, 4:] = 5.0  # changing later inputs must not change earlier outputs
+        b = m._decode(mem, y2, mask, mask)
+        assert torch.allclose(a[:, :4], b[:, :4], atol=1e-6) and not torch.allclose(a[:, 4:], b[:, 4:])
+        out = m(x, mask)
+    assert out.shape == (2, 7) and torch.allclose(out.sum(1), torch.ones(2)) and (out > 0).all()
+
+
+@pytest.mark.parametrize("model", [SeedTransformer(), ConvEncoder(), PerSizeMLP()])
+def test_outputs_are_fractions_and_ignore_padding(model):
+    torch.manual_seed(1)
+    model.eval()
+    x = torch.rand(1, 6, 3)
+    mask = torch.ones(1, 6, dtype=torch.bool)
+    with torch.no_grad():
+        alone = model(x, mask)
+        if isinstance(model, PerSizeMLP):
+            return  # one length per network: padding never happens
+        padded_x = torch.cat([x, torch.rand(1, 4, 3)], 1)
+        padded_m = torch.cat([mask, torch.zeros(1, 4, dtype=torch.bool)], 1)
+        padded = model(padded_x, padded_m)
+    assert torch.allclose(alone.sum(), torch.tensor(1.0)) and (alone > 0).all()
+    assert torch.allclose(padded[:, :6], alone, atol=1e-5) and (padded[:, 6:] == 0).all()
+
+
+def test_cumulative_l1_is_zero_only_at_the_target():
+    q = torch.tensor([[0.2, 0.3, 0.5]])
+    m = torch.ones(1, 3)
+    assert LOSSES["cum_l1"](q, q, m) == 0
+    assert LOSSES["cum_l1"](torch.tensor([[0.3, 0.2, 0.5]]), q, m) == pytest.approx(0.1 / 3)
+
+
+@pytest.mark.parametrize("kind,steps", [("conv_encoder", 40), ("seed", 40), ("mlp", 300)])
+def test_tiny_training_lowers_the_loss_and_resumes(tiny, tmp_path, kind, steps):
+    run = tmp_path / kind
+    args = ["--data", str(tiny), "--model", kind, "--run", str(run), "--max-steps", str(steps), "--minutes", "5",
+            "--quiet", "--val-sets", "10", "--lr", "3e-3", "--export", str(tmp_path / "w" / kind)]
+    assert train_main(args) == 0
+    ds = Dataset(tiny)
+    tr = load_split(ds, "train")
+    x, mask, y = tr.batch(np.arange(len(tr)))
+    loss = LOSSES["cum_l1"]
+
+    def loss_of(model):
+        model.eval()
+        with torch.no_grad():
+            if isinstance(model, PerSizeMLP):
+                vals = [loss(model(*tr.batch(np.flatnonzero(tr.n_seg == k))[:2]), tr.batch(np.flatnonzero(tr.n_seg == k))[2],
+                             tr.batch(np.flatnonzero(tr.n_seg == k))[1].float()) for k in np.unique(tr.n_seg)]
+                return float(np.mean(vals))
+            return float(loss(model(x, mask, y), y, mask.float()))
+
+    torch.manual_seed(0)
+    fresh = build_model(kind, {})
+    ck = torch.load(run / "last.pt", weights_only=False)
+    trained = build_model(kind, {})
+    trained.load_state_dict(ck["state_dict"])
+    assert loss_of(trained) < 0.8 * loss_of(fresh)
+    assert ck["state"]["step"] == steps
+    # the same command with a larger step cap continues from the checkpoint
+    args[args.index("--max-steps") + 1] = str(steps + 15)
+    assert train_main(args) == 0
+    assert torch.load(run / "last.pt", weights_only=False)["state"]["step"] == steps + 15
+    meta = json.loads((tmp_path / "w" / f"{kind}.json").read_text())
+    assert meta["architecture"]["kind"] == kind and meta["training"]["steps"] == steps + 15 and len(meta["sha256"]) == 64
+
+
+def test_resuming_with_another_architecture_is_refused(tiny, tmp_path):
+    run = tmp_path / "r"
+    base = ["--data", str(tiny), "--run", str(run), "--max-steps", "2", "--quiet", "--val-sets", "5"]
+    assert train_main(base + ["--model", "conv_encoder"]) == 0
+    assert train_main(base + ["--model", "seed"]) == 2
