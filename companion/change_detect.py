@@ -1,0 +1,82 @@
+"""Noticing that someone uploaded a new mission while we run.
+
+- PX4 streams MISSION_CURRENT.mission_id (CRC32 of the plan) at 1 Hz, the same value as the
+  opaque_id of MISSION_COUNT on download and of MISSION_ACK when a GCS finishes an upload:
+  an id different from the one we downloaded means a new plan (noticed within ~1 s, or at
+  once when we see the upload's MISSION_ACK on a shared link).
+- ArduPilot sends no ids: MISSION_CURRENT.total (items without home) changing means a new
+  plan; a same-length edit is caught by re-downloading every `poll_s` seconds and comparing
+  items (the caller does the compare: `changed(old, new)`).
+- PX4 with ids off (mission_id 0) is treated like ArduPilot.
+
+The detector only says *when to download*; it never blocks.
+"""
+from __future__ import annotations
+
+import time
+
+from .mission import Mission
+
+NO_MISSION = 0xFFFF  # MISSION_CURRENT.total when the vehicle has no mission
+
+
+class ChangeDetector:
+    def __init__(self, link, autopilot: str, *, poll_s: float = 1.0):
+        self.link = link
+        self.autopilot = autopilot
+        self.poll_s = poll_s
+        self.known: Mission | None = None
+        self._last_download = 0.0
+        self._acked_id: int | None = None
+        self._sub = link.subscribe("MISSION_ACK", lambda m: int(getattr(m, "opaque_id", 0) or 0) != 0
+                                   and getattr(m, "mission_type", 0) == 0)
+
+    def close(self) -> None:
+        self._sub.close()
+
+    def downloaded(self, mission: Mission | None) -> None:
+        """Tell the detector what we now have (after every download attempt that succeeded)."""
+        self.known = mission
+        self._last_download = time.monotonic()
+
+    def expected_total(self, mission: Mission) -> int:
+        n = len(mission.items)
+        return max(0, n - 1) if self.autopilot == "ardupilot" and n else n
+
+    def uses_ids(self) -> bool:
+        st = self.link.state
+        return self.autopilot == "px4" and bool(st.mission_id or (self.known and self.known.mission_id))
+
+    def reason_to_download(self, now: float | None = None) -> str | None:
+        """Why a download is due now, or None."""
+        now = time.monotonic() if now is None else now
+        st = self.link.state
+        if self.known is None:
+            return "no mission downloaded yet"
+        while True:  # an upload completed on a link we share with the GCS
+            ack = self._sub.get(0)
+            if ack is None:
+                break
+            self._acked_id = int(ack.opaque_id)
+        known_id = self.known.mission_id
+        if self._acked_id and known_id and self._acked_id != known_id:
+            self._acked_id = None
+            return "a new mission upload was acknowledged"
+        if st.mission_id and known_id and st.mission_id != known_id:
+            return f"the mission id changed ({known_id:#010x} -> {st.mission_id:#010x})"
+        total = st.mission_total
+        if total not in (None, 0):
+            expect = self.expected_total(self.known)
+            if (total == NO_MISSION and expect != 0) or (total != NO_MISSION and total != expect):
+                return f"the vehicle now has {0 if total == NO_MISSION else total} items instead of {expect}"
+        if not self.uses_ids() and now - self._last_download >= self.poll_s:
+            return "periodic check (this autopilot sends no mission ids)"
+        return None
+
+
+def changed(old: Mission | None, new: Mission) -> bool:
+    if old is None:
+        return True
+    if old.mission_id and new.mission_id:
+        return old.mission_id != new.mission_id
+    return not old.same_items(new)

@@ -1,0 +1,218 @@
+"""Fixed-rate SET_POSITION_TARGET_LOCAL_NED stream (position + velocity + acceleration + yaw).
+
+One thread, absolute schedule (tick k at t0 + k / rate, so jitter never accumulates). Each
+tick it takes the current plan (swapped in atomically by the app; the stream never waits
+for planning) and sends its state at the plan's time, in MAV_FRAME_LOCAL_NED with
+type_mask 0x0800 (yaw rate ignored; position, velocity, acceleration and yaw used).
+
+Without a plan - priming before the mode switch, or after the end - it sends a hold: the
+held position with zero velocity and acceleration. A new plan can be scheduled to start at
+a given time (`set_plan(plan, start_at)`): until then the old plan (or the hold) goes on,
+so the new plan starts from the state the vehicle is in at that moment.
+
+Yaw: along the track while moving faster than 0.5 m/s horizontally, the item's yaw while
+holding at a point that sets one, otherwise the last yaw.
+
+Before every setpoint the watchdog checks the vehicle (when `guard` is on); a stop ends
+the stream for good: `stopped` is set and nothing is sent afterwards.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .dialect import mavlink
+from .watchdog import Stop, check_vehicle
+
+TYPE_MASK_POS_VEL_ACC_YAW = 0x0800
+YAW_ALONG_TRACK_MIN_SPEED = 0.5
+
+
+@dataclass
+class StreamStats:
+    sent: int = 0
+    intervals: list[float] = field(default_factory=list)  # seconds between consecutive sends
+    track_sq_sum: float = 0.0
+    track_n: int = 0
+    track_max: float = 0.0
+
+    @property
+    def tracking_rms(self) -> float | None:
+        return math.sqrt(self.track_sq_sum / self.track_n) if self.track_n else None
+
+
+class Streamer:
+    def __init__(self, link, *, rate_hz: float = 50.0, stray_m: float = 8.0, on_stop=None, monitor=None):
+        if not (math.isfinite(rate_hz) and 2.0 <= rate_hz <= 200.0):
+            raise ValueError(f"setpoint rate {rate_hz!r} Hz is out of range; use 2..200 Hz (PX4 needs >= 2 Hz).")
+        self.link = link
+        self.rate_hz = rate_hz
+        self.stray_m = stray_m
+        self.on_stop = on_stop
+        self.monitor = monitor
+        self.stats = StreamStats()
+        self.stopped: Stop | None = None
+        self.guard_since: float | None = None   # monotonic time from which the watchdog checks the vehicle
+        self.targets: list = []                 # [(Target, min distance so far)]
+        self._lock = threading.Lock()
+        self._plan = None
+        self._plan_t0 = 0.0
+        self._pending = None   # (plan, start_at)
+        self._hold_pos: np.ndarray | None = None
+        self._yaw = 0.0
+        self._last_sp = None
+        self._done_event = threading.Event()
+        self._quit = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="setpoints", daemon=True)
+        self._t_boot = time.monotonic()
+        self.first_plan_setpoint_time: float | None = None  # monotonic time of the first setpoint of the latest plan
+
+    # --- control from the app ------------------------------------------------------------
+    def start(self, hold_position, yaw: float | None = None) -> "Streamer":
+        self._hold_pos = np.asarray(hold_position, float)
+        if yaw is not None and math.isfinite(yaw):
+            self._yaw = float(yaw)
+        self._thread.start()
+        return self
+
+    def set_plan(self, plan, start_at: float | None = None) -> None:
+        """Fly `plan` from monotonic time `start_at` (now if None)."""
+        with self._lock:
+            self._pending = (plan, time.monotonic() if start_at is None else start_at)
+            self._done_event.clear()
+
+    def hold(self, position=None) -> None:
+        """Drop the plan and hold `position` (default: the last setpoint's position)."""
+        with self._lock:
+            self._plan, self._pending = None, None
+            if position is not None:
+                self._hold_pos = np.asarray(position, float)
+            elif self._last_sp is not None:
+                self._hold_pos = self._last_sp[0].copy()
+
+    def guard(self, on: bool = True) -> None:
+        self.guard_since = time.monotonic() if on else None
+
+    def plan_progress(self) -> tuple[object, float] | None:
+        """(plan, seconds into it) of the plan being flown."""
+        with self._lock:
+            if self._plan is None:
+                return None
+            return self._plan, time.monotonic() - self._plan_t0
+
+    def state_at(self, when: float):
+        """(position, velocity, acceleration) the stream will command at monotonic time `when`."""
+        with self._lock:
+            plan, t0 = self._plan, self._plan_t0
+            if self._pending is not None and self._pending[1] <= when:
+                plan, t0 = self._pending
+            hold = self._hold_pos
+        if plan is None:
+            z = np.zeros(3)
+            return hold.copy(), z, z.copy()
+        s = plan.state(when - t0)
+        return s.position, s.velocity, s.acceleration
+
+    def wait_done(self, timeout: float | None = None) -> bool:
+        return self._done_event.wait(timeout)
+
+    def stop(self, why: Stop | None = None) -> None:
+        """End the stream for good (watchdog, Ctrl-C, the app's end)."""
+        if why is not None and self.stopped is None:
+            self.stopped = why
+        self._quit.set()
+        self._done_event.set()
+        if self.monitor is not None:
+            self.monitor.pause()
+
+    def join(self, timeout: float = 2.0) -> None:
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout)
+
+    # --- the loop ------------------------------------------------------------------------
+    def _run(self) -> None:
+        period = 1.0 / self.rate_hz
+        next_t = time.monotonic()
+        last_send = None
+        while not self._quit.is_set():
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            if self._quit.is_set():
+                break
+            now = time.monotonic()
+            sp = self._setpoint(now)
+            if self.guard_since is not None:
+                why = check_vehicle(self.link.state, sp[0], engaged_since=self.guard_since, stray_m=self.stray_m,
+                                    now=now)
+                if why is not None:
+                    self._quit.set()
+                    self._done_event.set()
+                    if self.stopped is None:
+                        self.stopped = why
+                    if self.on_stop is not None:
+                        self.on_stop(why)
+                    break
+            self._send(sp, now)
+            if last_send is not None:
+                self.stats.intervals.append(now - last_send)
+            last_send = now
+            if self.monitor is not None:
+                self.monitor.tick()
+            self._account(sp, now)
+            next_t += period
+            if next_t < time.monotonic() - 5 * period:  # we were suspended: restart the schedule, don't burst
+                next_t = time.monotonic() + period
+
+    def _setpoint(self, now: float):
+        with self._lock:
+            if self._pending is not None and self._pending[1] <= now:
+                self._plan, self._plan_t0 = self._pending
+                self._pending = None
+                self.first_plan_setpoint_time = None
+                self.targets = [[t, math.inf] for t in self._plan.targets]
+            plan, t0 = self._plan, self._plan_t0
+        if plan is None:
+            z = np.zeros(3)
+            return self._hold_pos, z, z, None, False
+        s = plan.state(now - t0)
+        if self.first_plan_setpoint_time is None:
+            self.first_plan_setpoint_time = now
+        if s.phase == "done":
+            self._done_event.set()
+        return s.position, s.velocity, s.acceleration, s.yaw_deg, s.phase == "moving"
+
+    def _send(self, sp, now: float) -> None:
+        pos, vel, acc, yaw_deg, moving = sp
+        if moving and math.hypot(vel[0], vel[1]) > YAW_ALONG_TRACK_MIN_SPEED:
+            self._yaw = math.atan2(vel[1], vel[0])
+        elif yaw_deg is not None:
+            self._yaw = math.radians(yaw_deg)
+        st = self.link.state
+        msg = self.link.mav.set_position_target_local_ned_encode(
+            int((now - self._t_boot) * 1000) & 0xFFFFFFFF, st.sysid or 1, st.compid or 1,
+            mavlink.MAV_FRAME_LOCAL_NED, TYPE_MASK_POS_VEL_ACC_YAW,
+            float(pos[0]), float(pos[1]), float(pos[2]), float(vel[0]), float(vel[1]), float(vel[2]),
+            float(acc[0]), float(acc[1]), float(acc[2]), self._yaw, 0.0)
+        self.link.send(msg)
+        self.stats.sent += 1
+        self._last_sp = (np.asarray(pos, float).copy(), now)
+
+    def _account(self, sp, now: float) -> None:
+        st = self.link.state
+        if st.position is None or st.position_time is None or now - st.position_time > 0.2:
+            return
+        p = np.asarray(st.position)
+        if sp[4]:  # tracking error only while following a moving plan
+            err = float(np.linalg.norm(p - sp[0]))
+            self.stats.track_sq_sum += err * err
+            self.stats.track_n += 1
+            self.stats.track_max = max(self.stats.track_max, err)
+        for entry in self.targets:
+            d = float(np.linalg.norm(p - entry[0].position))
+            if d < entry[1]:
+                entry[1] = d
