@@ -264,3 +264,57 @@ def test_tlog_without_mission_through_read_mission_is_a_clear_error(tmp_path):
     with pytest.raises(LogError, match="no mission transfer") as e:
         read_mission(w.close())
     assert isinstance(e.value, ValueError) and not isinstance(e.value, MissionFileError)
+
+
+# ------------------------------------------------------------------ a tlog the companion wrote itself
+
+def test_companion_written_tlog_reads_back_mission_and_setpoints(tmp_path):
+    """Companion link (B's Link + TlogWriter) against the simulated PX4 (A's): the log it
+    records, both directions, gives back the downloaded mission, its PX4 id and our setpoints."""
+    import time
+
+    from companion.missionfiles import for_autopilot
+    link_mod = pytest.importorskip("companion.link", reason="the companion link has not landed")
+    transfer = pytest.importorskip("companion.mission_transfer", reason="mission download has not landed")
+    sim_mod = pytest.importorskip("companion.sim", reason="the simulated autopilot has not landed")
+    from companion.sim.gcs import Gcs
+
+    plan = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "missions" / "qgroundcontrol_sample.plan"
+    if not plan.exists():
+        pytest.skip("shared sample qgroundcontrol_sample.plan not present")
+    items = for_autopilot(read_mission(plan), "px4").items
+    path = tmp_path / "companion.tlog"
+    sent = []
+    with sim_mod.SimAutopilot("px4") as sim:
+        with Gcs(sim.url("gcs")) as gcs:
+            gcs.wait_heartbeat()
+            up = gcs.upload(items)
+        assert up.accepted
+        with link_mod.Link(sim.url("onboard"), tlog_path=path) as link:
+            link.wait_vehicle(5.0)
+            downloaded = transfer.download_mission(link)
+            for k in range(30):
+                p = (0.1 * k, -0.05 * k, -2.0 - 0.01 * k)
+                v = (1.0, -0.5, -0.1)
+                a = (0.0, 0.01 * k, 0.0)
+                link.send(link.mav.set_position_target_local_ned_encode(
+                    int(k * 20), sim.sysid, 1, 1, 0x0C00, *p, *v, *a, 0.0, 0.0))
+                sent.append(p + v + a)
+                time.sleep(0.02)
+    log = read_log(path)
+    assert log.vehicle == (1, 1) and log.autopilot == "px4"
+    m = log.require_mission()
+    assert m.same_items(downloaded)
+    # PX4 reads back what it stored (frame 3 -> 6, takeoff pitch dropped); the path is the same
+    assert [it.command for it in m.items] == [it.command for it in items]
+    assert [it.wire_xy() for it in m.items] == [it.wire_xy() for it in items]
+    assert m.mission_id == up.opaque_id != 0  # PX4's CRC32 plan id, read with our dialect
+    tr = [t for t in log.transfers if t.mission_type == 0][-1]
+    assert tr.direction == "download" and tr.ack == 0 and tr.sender == (1, 1)
+    sp = log.setpoints
+    got = np.column_stack([sp[k] for k in ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz")])
+    assert got.shape == (30, 9)
+    np.testing.assert_allclose(got, np.array(sent), atol=1e-6)  # float32 on the wire
+    assert np.all(sp["type_mask"] == 0x0C00) and np.all(sp["coordinate_frame"] == 1)
+    assert len(log.local) > 5  # the vehicle's own LOCAL_POSITION_NED was recorded too
+    assert log.warnings == []
