@@ -368,7 +368,7 @@ class SimAutopilot:
             return
         old = self.mode
         self.mode = mode
-        self._hold_point = None if self.vehicle.landed else self.vehicle.position.copy()
+        self._hold_point = None if self.vehicle.landed else self.vehicle.stopping_point()
         self._rtl_phase = 0
         beh = self.personality.behaviour(mode)
         if beh == P.TAKEOFF and self._takeoff_alt is None:
@@ -387,9 +387,12 @@ class SimAutopilot:
             p += [m.param5, m.param6, m.param7]
         else:
             p += [m.x, m.y, m.z]
+        self._after_ack: list = []
         result = self._command(link, cmd, p)
         self.command_acks.append((self.now, cmd, result))
         self.send_to(link, self.msg("command_ack", cmd, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
+        for msg in self._after_ack:          # a requested message follows its COMMAND_ACK
+            self.send_to(link, msg)
 
     def _command(self, link: SimLink, cmd: int, p: list[float]) -> int:
         ap = self.personality
@@ -419,10 +422,10 @@ class SimAutopilot:
             msg = self.make_message(mid)
             if msg is None:
                 return RESULT_UNSUPPORTED
-            self.send_to(link, msg)
+            self._after_ack.append(msg)
             return RESULT_ACCEPTED
         if cmd == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self.send_to(link, self.make_message(P.AUTOPILOT_VERSION))
+            self._after_ack.append(self.make_message(P.AUTOPILOT_VERSION))
             return RESULT_ACCEPTED
         if cmd == CMD_SET_MESSAGE_INTERVAL:
             if not (math.isfinite(p[0]) and math.isfinite(p[1])):
@@ -447,7 +450,7 @@ class SimAutopilot:
                 return RESULT_DENIED
             mid = int(p[0])
             s = self._streams[link.name].get(mid)
-            self.send_to(link, self.msg("message_interval", mid, int(s[0] * 1e6) if s else -1))
+            self._after_ack.append(self.msg("message_interval", mid, int(s[0] * 1e6) if s else -1))
             return RESULT_ACCEPTED
         return RESULT_UNSUPPORTED
 
@@ -670,7 +673,7 @@ class SimAutopilot:
         if (ap.name == "ardupilot" and beh == P.FOLLOW and self._target_has_rates and not self.guided_timed_out
                 and self.now - self.last_setpoint_t > self.params["GUID_TIMEOUT"]):
             self.guided_timed_out = True
-            self._hold_point = self.vehicle.position.copy()
+            self._hold_point = self.vehicle.stopping_point()
             self._event("guided_timeout", "")
         target = self._mode_target(beh)
         was_landed = self.vehicle.landed
@@ -707,7 +710,7 @@ class SimAutopilot:
         if self.vehicle.landed:
             return None
         if self._hold_point is None:
-            self._hold_point = self.vehicle.position.copy()
+            self._hold_point = self.vehicle.stopping_point()
         return Target(position=self._hold_point.copy())
 
     def _mode_target(self, beh: str) -> Target | None:

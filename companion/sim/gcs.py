@@ -111,3 +111,24 @@ class Gcs:
                 if m is not None and int(m.command) == cmd:
                     return int(m.result)
         raise GcsError(f"no COMMAND_ACK for command {cmd} within {timeout:.0f} s")
+
+    def wait_message(self, mtype, timeout: float = 3.0, pred=None):
+        """Next message of type(s) mtype from the target (and satisfying pred), or None."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            m = self.conn.recv_match(type=mtype, blocking=True, timeout=min(0.2, max(0.01, end - time.monotonic())))
+            if m is None or m.get_srcSystem() != self.ts:
+                continue
+            if pred is None or pred(m):
+                return m
+        return None
+
+    def drain(self, seconds: float) -> dict[str, int]:
+        """Read for `seconds`, return a count per message type."""
+        seen: dict[str, int] = {}
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            m = self.conn.recv_match(blocking=True, timeout=0.05)
+            if m is not None:
+                seen[m.get_type()] = seen.get(m.get_type(), 0) + 1
+        return seen

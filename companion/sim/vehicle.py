@@ -69,6 +69,8 @@ class VehicleModel:
         alpha = min(1.0, dt / self.tau_acc)
         self.acceleration += alpha * (acc_sp - self.acceleration)
         self.velocity += (self.acceleration + self.wind_accel) * dt
+        # the velocity controller saturates at the autopilot's limits: never flies faster
+        self.velocity, _, _ = _clamp_velocity(self.velocity, limits)
         self.position += self.velocity * dt
         if target.yaw is not None and math.isfinite(target.yaw):
             err = (target.yaw - self.yaw + math.pi) % (2 * math.pi) - math.pi
@@ -76,6 +78,10 @@ class VehicleModel:
             self.yaw = (self.yaw + math.pi) % (2 * math.pi) - math.pi
         if self.position[2] >= 0.0 and self.velocity[2] >= 0.0:
             self.touch_down()
+
+    def stopping_point(self) -> np.ndarray:
+        """Where the position loop brings the vehicle to rest from its current velocity."""
+        return self.position + self.velocity / self.kp_pos
 
     def touch_down(self) -> None:
         self.position[2] = 0.0
