@@ -71,12 +71,15 @@ def _plan_samples(result):
     return t, p, np.linalg.norm(v, axis=1)
 
 
-def plot_map(path: Path, offline: OfflinePlan | None, flown: FlownData | None, title: str = "") -> Path:
+def plot_map(path: Path, offline: OfflinePlan | None, flown: FlownData | None, title: str = "",
+             sim: FlownData | None = None) -> Path:
     fig = _figure()
     ax = fig.add_subplot(1, 1, 1)
     if flown is not None:
         ax.plot(flown.ned[:, 1], flown.ned[:, 0], color="black", lw=1.0, alpha=0.7,
                 label=f"flown ({flown.source})")
+    if sim is not None:
+        ax.plot(sim.ned[:, 1], sim.ned[:, 0], color="tab:cyan", lw=1.5, ls="--", label="flown again in the sim")
     if offline is not None:
         for r in offline.results:
             if r.ok:
@@ -96,12 +99,13 @@ def plot_map(path: Path, offline: OfflinePlan | None, flown: FlownData | None, t
     return _save(fig, path)
 
 
-def plot_speed(path: Path, offline: OfflinePlan | None, flown: FlownData | None) -> Path:
+def plot_speed(path: Path, offline: OfflinePlan | None, flown: FlownData | None, sim: FlownData | None = None) -> Path:
     fig = _figure()
     ax, az = fig.add_subplot(2, 1, 1), fig.add_subplot(2, 1, 2)
-    if flown is not None:
-        ax.plot(flown.t, flown.speed, color="black", lw=1.0, alpha=0.7, label="flown")
-        az.plot(flown.t, -flown.ned[:, 2], color="black", lw=1.0, alpha=0.7, label="flown")
+    for track, colour, label in ((flown, "black", "flown"), (sim, "tab:cyan", "sim")):
+        if track is not None:
+            ax.plot(track.t, track.speed, color=colour, lw=1.0, alpha=0.7, label=label)
+            az.plot(track.t, -track.ned[:, 2], color=colour, lw=1.0, alpha=0.7, label=label)
     if offline is not None:
         for r in offline.results:
             if r.ok:
@@ -161,7 +165,7 @@ def _md_table(offline: OfflinePlan) -> list[str]:
 
 
 def write_report(out_dir: str | Path, *, log: FlightLog | None = None, offline: OfflinePlan | None = None,
-                 title: str = "Replay") -> Path:
+                 title: str = "Replay", sim=None) -> Path:
     """Write report.md and its PNGs into out_dir; returns the report's path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -205,8 +209,18 @@ def write_report(out_dir: str | Path, *, log: FlightLog | None = None, offline: 
                 lines += [f"Closest approach of the flown path to the route points: median "
                           f"{np.median([d for _, d in misses]):.1f} m, worst {worst[1]:.1f} m (item {worst[0]}).", ""]
         plot_allocation(out / "allocation.png", offline)
-    plot_map(out / "map.png", offline, flown)
-    plot_speed(out / "speed.png", offline, flown)
+    sim_track = None
+    if sim is not None:
+        lines += ["## Flown again in the simulated autopilot", "", sim.summary().replace("\n", "  \n"), "",
+                  f"The companion's own log of that flight: `{sim.tlog}`.", ""]
+        if sim.comparison.get("note"):
+            lines += [f"Note: {sim.comparison['note']}.", ""]
+        try:
+            sim_track = flown_data(sim.log, (offline.origin if offline is not None else None) or log.home)
+        except LogError as e:
+            lines += [f"No sim track: {e}", ""]
+    plot_map(out / "map.png", offline, flown, sim=sim_track)
+    plot_speed(out / "speed.png", offline, flown, sim=sim_track)
     lines += ["## Figures", "", "![planned vs flown](map.png)", "", "![speed and height](speed.png)", ""]
     if offline is not None:
         lines += ["![per-segment time allocation](allocation.png)", ""]

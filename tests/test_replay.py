@@ -141,3 +141,64 @@ def test_flown_path_in_report_agrees_with_plan_frame(tmp_path):
     assert off.origin == pytest.approx(log.home)
     first = off.route.targets[0].position  # takeoff ground point below home
     assert np.linalg.norm(first[:2]) < 1.0
+
+
+# ------------------------------------------------------------------ a logged mission flown again in the sim
+
+def _short_px4_log(path: Path) -> Path:
+    """A PX4 log: GCS uploads takeoff 5 m, two waypoints 10 m apart, land; an L-shaped local track."""
+    from companion.dialect import mavlink as d
+    lat0, lon0, alt0 = 47.397742, 8.545594, 488.0
+    buf, t = bytearray(), 1_700_000_000.0
+    enc = {}
+
+    def send(src, msg, dt=0.01):
+        nonlocal t
+        if src not in enc:
+            enc[src] = d.MAVLink(None, srcSystem=src[0], srcComponent=src[1])
+        t += dt
+        buf.extend(struct.pack(">Q", int(t * 1e6)) + msg.pack(enc[src]))
+
+    veh, gcs = (1, 1), (255, 190)
+    send(veh, d.MAVLink_heartbeat_message(2, 12, 128 | 1, 4 << 16 | 4 << 24, 4, 3))
+    send(veh, d.MAVLink_home_position_message(int(lat0 * 1e7), int(lon0 * 1e7), int(alt0 * 1e3), 0, 0, 0,
+                                              [1, 0, 0, 0], 0, 0, 0, 0))
+    items = [(22, 0.0, 0.0, 5.0), (16, lat0 + 9e-5, lon0, 5.0), (16, lat0 + 9e-5, lon0 + 1.3e-4, 5.0),
+             (21, lat0 + 9e-5, lon0 + 1.3e-4, 0.0)]
+    send(gcs, d.MAVLink_mission_count_message(1, 1, len(items), 0, 0))
+    for s, (cmd, la, lo, al) in enumerate(items):
+        send(veh, d.MAVLink_mission_request_int_message(255, 190, s, 0))
+        send(gcs, d.MAVLink_mission_item_int_message(1, 1, s, 3, cmd, 0, 1, 0, 0, 0, float("nan"),
+                                                     int(round(la * 1e7)), int(round(lo * 1e7)), al, 0))
+    send(veh, d.MAVLink_mission_ack_message(255, 190, 0, 0, 0))
+    for k in range(100):
+        f = k / 99
+        send(veh, d.MAVLink_local_position_ned_message(k * 200, 10 * min(1, 2 * f), 10 * max(0, 2 * f - 1), -5.0,
+                                                       0, 0, 0), dt=0.2)
+    path.write_bytes(bytes(buf))
+    return path
+
+
+def test_replay_into_sim_flies_the_logged_mission_again(tmp_path, capsys):
+    pytest.importorskip("companion.app", reason="the companion app has not landed")
+    pytest.importorskip("companion.sim", reason="the simulated autopilot has not landed")
+    log_path = _short_px4_log(tmp_path / "short.tlog")
+    out = tmp_path / "rep"
+    rc = cli(["replay", str(log_path), "--report", str(out), "--into-sim", "--allocator", "tvp",
+              "--sim-timeout", "90"])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    assert "waypoints reached 3/3" in text
+    # the companion's own tlog of the sim flight holds the same mission as the original log
+    original = read_log(log_path).require_mission()
+    again = read_log(out / "sim-flight.tlog")
+    assert [it.command for it in again.require_mission().items] == [it.command for it in original.items]
+    assert [it.wire_xy() for it in again.mission.items] == [it.wire_xy() for it in original.items]
+    assert again.setpoints is not None and len(again.setpoints) > 100  # what the companion streamed
+    # the tracks agree: the logged L shape, flown again (EKF frames, no global reference in the log)
+    line = next(l for l in text.splitlines() if l.startswith("original vs sim track"))
+    median = float(line.split("median ")[1].split(" m")[0])
+    assert median < 3.0
+    report = (out / "report.md").read_text()
+    assert "Flown again in the simulated autopilot" in report
+    assert_real_plot(out / "map.png")

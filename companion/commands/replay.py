@@ -18,7 +18,10 @@ def add_arguments(parser) -> None:
                         help="for a .tlog holding several recordings: which one (0-based)")
     parser.add_argument("--into-sim", action="store_true",
                         help="upload the logged mission to the simulated autopilot as the GCS did and fly it "
-                             "with the companion, then compare with the original track")
+                             "with the companion (the first --allocator, default learned), then compare with the "
+                             "original track; runs in real time")
+    parser.add_argument("--sim-timeout", type=float, default=600.0, metavar="S",
+                        help="stop the sim flight after S seconds (default 600)")
 
 
 def main(args) -> int:
@@ -49,17 +52,20 @@ def main(args) -> int:
             print(offline.table())
         except OfflinePlanError as e:
             print(f"note: the logged mission cannot be re-planned: {e}", file=sys.stderr)
+    out = args.report or f"replay-{Path(args.log).stem}"
+    sim = None
     if args.into_sim:
         from ..replay_sim import fly_in_sim
+        allocator = (args.allocator or ["learned"])[0]
         try:
-            result = fly_in_sim(log)
-        except (LogError, OfflinePlanError, RuntimeError) as e:
+            sim = fly_in_sim(log, out_dir=out, allocator=allocator, timeout_s=args.sim_timeout,
+                             status=lambda line: print(f"sim: {line}"))
+        except (LogError, RuntimeError) as e:
             print(f"companion replay: {e}", file=sys.stderr)
             return 2
-        print(result)
-    out = args.report or f"replay-{Path(args.log).stem}"
+        print(sim.summary())
     try:
-        report = write_report(out, log=log, offline=offline, title=f"Replay of {Path(args.log).name}")
+        report = write_report(out, log=log, offline=offline, title=f"Replay of {Path(args.log).name}", sim=sim)
     except OSError as e:
         print(f"companion replay: cannot write the report into {out} ({e.strerror}); choose a writable --report "
               "directory.", file=sys.stderr)
