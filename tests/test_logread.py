@@ -1,6 +1,7 @@
 """Log reading: the shared real .tlogs, and generated logs with retries, damage and MAVLink 1."""
 from __future__ import annotations
 
+import math
 import struct
 from pathlib import Path
 
@@ -318,3 +319,93 @@ def test_companion_written_tlog_reads_back_mission_and_setpoints(tmp_path):
     assert np.all(sp["type_mask"] == 0x0C00) and np.all(sp["coordinate_frame"] == 1)
     assert len(log.local) > 5  # the vehicle's own LOCAL_POSITION_NED was recorded too
     assert log.warnings == []
+
+
+# ------------------------------------------------------------------ PX4 ULog
+
+_ULOG_TYPES = {"uint64_t": "Q", "uint16_t": "H", "uint8_t": "B", "bool": "?", "float": "f", "double": "d"}
+
+
+class ULogWriter:
+    """A minimal ULog (file format v1: header, flag bits, formats, subscriptions, data) for tests."""
+
+    def __init__(self):
+        self.defs, self.data, self.formats, self.ids = bytearray(), bytearray(), {}, {}
+
+    @staticmethod
+    def _msg(kind: bytes, payload: bytes) -> bytes:
+        return struct.pack("<HB", len(payload), kind[0]) + payload
+
+    def topic(self, name: str, fields: list[tuple[str, str]]):
+        spec = name + ":" + "".join(f"{t} {f};" for t, f in [("uint64_t", "timestamp")] + fields)
+        self.defs += self._msg(b"F", spec.encode())
+        self.formats[name] = "<" + "Q" + "".join(_ULOG_TYPES[t] for t, _ in fields)
+        self.ids[name] = len(self.ids)
+
+    def write(self, name: str, t_us: int, *values):
+        self.data += self._msg(b"D", struct.pack("<H", self.ids[name]) + struct.pack(self.formats[name], t_us, *values))
+
+    def save(self, path: Path) -> Path:
+        head = b"ULog\x01\x12\x35" + b"\x01" + struct.pack("<Q", 0)
+        flags = self._msg(b"B", bytes(16) + bytes(24))
+        subs = b"".join(self._msg(b"A", struct.pack("<BH", 0, i) + n.encode()) for n, i in self.ids.items())
+        path.write_bytes(head + flags + bytes(self.defs) + subs + bytes(self.data))
+        return path
+
+
+def _ulog(path: Path) -> Path:
+    u = ULogWriter()
+    u.topic("vehicle_local_position", [("float", "x"), ("float", "y"), ("float", "z"), ("float", "vx"),
+                                       ("float", "vy"), ("float", "vz"), ("double", "ref_lat"),
+                                       ("double", "ref_lon"), ("float", "ref_alt"), ("bool", "xy_global")])
+    u.topic("vehicle_status", [("uint8_t", "nav_state"), ("uint8_t", "arming_state")])
+    u.topic("navigator_mission_item", [("float", "latitude"), ("float", "longitude"), ("float", "altitude"),
+                                       ("float", "yaw"), ("uint16_t", "sequence_current"), ("uint16_t", "nav_cmd"),
+                                       ("bool", "altitude_is_relative")])
+    u.topic("vehicle_gps_position", [("uint64_t", "time_utc_usec")])
+    boot = 5_000_000
+    u.write("vehicle_gps_position", boot, int(T0 * 1e6) + boot)
+    u.write("vehicle_status", boot, 2, 1)       # POSCTL, disarmed
+    u.write("vehicle_status", boot + 1_000_000, 3, 2)  # MISSION, armed
+    for seq, (lat, lon, alt, cmd) in enumerate([(47.0, 8.0, 10.0, 22), (47.0001, 8.0, 10.0, 16),
+                                                (47.0001, 8.0002, 12.0, 16)]):
+        for _ in range(2):  # published twice per item, as the navigator does on updates
+            u.write("navigator_mission_item", boot + 1_000_000 + seq * 3_000_000, lat, lon, alt, math.pi / 2,
+                    seq, cmd, True)
+    for k in range(100):
+        u.write("vehicle_local_position", boot + k * 100_000, 0.1 * k, 0.2 * k, -10.0, 1.0, 2.0, 0.0,
+                47.0, 8.0, 488.0, True)
+    return u.save(path)
+
+
+def test_ulog_path_modes_origin_and_executed_items(tmp_path):
+    pytest.importorskip("pyulog", reason="pyulog (the 'replay' extra) is not installed")
+    log = read_log(_ulog(tmp_path / "f.ulg"))
+    assert log.kind == "ulog" and log.autopilot == "px4"
+    assert len(log.local) == 100 and log.local["y"][-1] == pytest.approx(19.8, rel=1e-6)
+    assert log.start_time == pytest.approx(T0 + 5.0, abs=1e-3)  # GPS time moved the boot clock to the epoch
+    assert log.duration == pytest.approx(9.9, abs=1e-3)
+    assert log.origin == pytest.approx((47.0, 8.0, 488.0))
+    assert [(m.mode, m.armed) for m in log.modes] == [("POSCTL", False), ("MISSION", True)]
+    m = log.require_mission()
+    assert [it.command for it in m.items] == [22, 16, 16] and [it.seq for it in m.items] == [0, 1, 2]
+    assert m.items[2].x == pytest.approx(47.0001, abs=1e-5) and m.items[2].z == 12.0
+    assert m.items[0].param4 == pytest.approx(90.0)
+    assert any("does not hold the uploaded plan" in w for w in log.warnings)
+
+
+def test_damaged_ulog_is_a_clear_error(tmp_path):
+    pytest.importorskip("pyulog", reason="pyulog (the 'replay' extra) is not installed")
+    p = tmp_path / "bad.ulg"
+    p.write_bytes(b"ULog\x01\x12\x35\x01" + bytes(3))
+    with pytest.raises(LogError, match="not a readable PX4 ULog"):
+        read_log(p)
+
+
+def test_truncated_ulog_keeps_what_was_read(tmp_path):
+    pytest.importorskip("pyulog", reason="pyulog (the 'replay' extra) is not installed")
+    full = _ulog(tmp_path / "f.ulg").read_bytes()
+    cut = tmp_path / "cut.ulg"
+    cut.write_bytes(full[:-30])  # ends inside the last position record
+    log = read_log(cut)
+    assert 97 <= len(log.local) < 100 and len(log.require_mission()) == 3
