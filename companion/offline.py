@@ -146,6 +146,8 @@ def plan_offline(mission: Mission, allocators=ALLOCATORS, *, autopilot: str | No
         if note:
             notes.append(note)
     home = mission.home if mission.home is not None else origin
+    if mission.home is None and not notes:
+        notes.append("the mission has no home position: relative altitudes are taken above the origin")
     try:
         route = build_route(mission, origin=origin, home=home, autopilot=autopilot)
     except RouteError as e:

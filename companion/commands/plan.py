@@ -42,7 +42,9 @@ def main(args) -> int:
         mission, log = load_mission(args.file, args.segment)
         autopilot = args.autopilot or (log.autopilot if log is not None else None)
         limits = limits_from_params(autopilot or "px4", log.params if log is not None else None)
-        result = plan_offline(mission, args.allocator or ALLOCATORS, autopilot=autopilot, limits=limits)
+        origin = (log.origin or log.home) if log is not None else None  # LOCAL_NED's zero when logged
+        result = plan_offline(mission, args.allocator or ALLOCATORS, autopilot=autopilot, limits=limits,
+                              origin=origin)
     except (MissionFileError, LogError, OfflinePlanError) as e:
         print(f"companion plan: {e}", file=sys.stderr)
         return 2

@@ -48,7 +48,8 @@ def main(args) -> int:
     else:
         try:
             offline = plan_offline(log.mission, args.allocator or ALLOCATORS, autopilot=log.autopilot,
-                                   limits=limits_from_params(log.autopilot or "px4", log.params))
+                                   limits=limits_from_params(log.autopilot or "px4", log.params),
+                                   origin=log.origin or log.home)  # LOCAL_NED's zero when logged
             print(offline.table())
         except OfflinePlanError as e:
             print(f"note: the logged mission cannot be re-planned: {e}", file=sys.stderr)
