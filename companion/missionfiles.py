@@ -19,7 +19,7 @@ import os
 from dataclasses import replace
 from pathlib import Path
 
-from .mission import (FRAME_GLOBAL, FRAME_GLOBAL_INT, FRAME_MISSION, GLOBAL_FRAMES, Mission,
+from .mission import (FRAME_GLOBAL, FRAME_GLOBAL_INT, GLOBAL_FRAMES, Mission,
                       MissionItem)
 
 MAV_CMD_NAV_WAYPOINT = 16
@@ -390,4 +390,4 @@ def _fmt(v: float) -> str:
 
 
 __all__ = ["MissionFileError", "read_mission", "parse_plan", "parse_wpl", "sniff_format", "for_autopilot",
-           "is_home_item", "write_wpl", "write_plan", "FRAME_MISSION"]
+           "is_home_item", "write_wpl", "write_plan"]
