@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+import planner
+
 from .dataset import Dataset
 from .nets import PerSizeMLP, build_model, n_parameters
 from .training_data import Split, cost_error, load_split
@@ -42,10 +44,39 @@ def log_fraction_mse(p, q, mask):
     return (d * d).sum() / mask.sum()
 
 
+class _LogCost(torch.autograd.Function):
+    """log J of the min-snap trajectory flown with fractions p (rows of one batch), with planner's
+    exact gradient: d log J / d p = g / J. Lets a model be trained on the cost itself."""
+
+    @staticmethod
+    def forward(ctx, p, waypoints):
+        out = torch.zeros(p.shape[0], dtype=torch.float64)
+        grad = torch.zeros(p.shape, dtype=torch.float64)
+        pn = p.detach().double().numpy()
+        for b, w in enumerate(waypoints):
+            m = len(w) - 1
+            J, g = planner.cost_and_gradient(w, np.maximum(pn[b, :m], 1e-9))
+            out[b] = np.log(J)
+            grad[b, :m] = torch.from_numpy(g / J)
+        ctx.save_for_backward(grad)
+        return out
+
+    @staticmethod
+    def backward(ctx, up):
+        (grad,) = ctx.saved_tensors
+        return (up[:, None] * grad).to(torch.float32), None
+
+
+def cost_gap(p, waypoints, log_j_opt):
+    """Mean of (log J(p) - log J_opt) / 7: about E relative to the optimum, as a fraction."""
+    return ((_LogCost.apply(p, waypoints) - log_j_opt) / 7.0).mean().float()
+
+
 LOSSES = {
     "cum_l1": cumulative_l1,
     "cum_l1+logmse": lambda p, q, m: cumulative_l1(p, q, m) + 0.1 * log_fraction_mse(p, q, m),
 }
+COST_LOSS = "cum_l1+logmse+cost"  # LOSSES' second entry plus cost_gap, needs the waypoints
 
 
 def predict(model, split: Split, rows=None, batch: int = 256) -> np.ndarray:
@@ -90,7 +121,10 @@ def train(args) -> dict:
     config = json.loads(args.config) if args.config else {}
     model = build_model(args.model, config)
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
-    loss_fn = LOSSES[args.loss]
+    with_cost = args.loss == COST_LOSS
+    loss_fn = LOSSES["cum_l1+logmse" if with_cost else args.loss]
+    # fractions are scale-free: cost at total time 1, so log J_opt shifts by 7 log T
+    log_j_opt = torch.from_numpy(np.log(ds["J_opt"][tr.idx]) + 7 * np.log(ds["total_time"][tr.idx])) if with_cost else None
     state = dict(step=0, elapsed=0.0, best=math.inf, history=[], loss_ema=None)
     last = run / "last.pt"
     if last.is_file() and not args.fresh:
@@ -133,6 +167,8 @@ def train(args) -> dict:
         x, mask, y = tr.batch(rows)
         p = model(x, mask, y)
         loss = loss_fn(p, y, mask)
+        if with_cost:
+            loss = loss + args.cost_weight * cost_gap(p, [ds.waypoints(tr.idx[r]) for r in rows], log_j_opt[rows])
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -186,7 +222,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--data", required=True, help="dataset .npz from python -m models.dataset")
     ap.add_argument("--model", default="conv_encoder", choices=["seed", "mlp", "conv_encoder"])
     ap.add_argument("--config", default=None, help="JSON architecture overrides, e.g. '{\"layers\": 2}'")
-    ap.add_argument("--loss", default=None, choices=sorted(LOSSES), help="default: cum_l1 (seed, mlp), cum_l1+logmse (ours)")
+    ap.add_argument("--loss", default=None, choices=sorted(LOSSES) + [COST_LOSS],
+                    help="default: cum_l1 (seed, mlp, as published), cum_l1+logmse+cost (ours)")
+    ap.add_argument("--cost-weight", type=float, default=1.0, help="weight of the cost term in " + COST_LOSS)
     ap.add_argument("--minutes", type=float, default=10.0, help="wall-clock training budget")
     ap.add_argument("--max-steps", type=int, default=None)
     ap.add_argument("--run", required=True, help="run directory (checkpoints, summary)")
@@ -207,7 +245,7 @@ def parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
     if args.loss is None:
-        args.loss = "cum_l1+logmse" if args.model == "conv_encoder" else "cum_l1"
+        args.loss = COST_LOSS if args.model == "conv_encoder" else "cum_l1"
     try:
         s = train(args)
     except (FileNotFoundError, ValueError) as exc:
