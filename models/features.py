@@ -62,15 +62,17 @@ def internal_coordinates(waypoints) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     sin_t = np.linalg.norm(cross, axis=1)
     turn = np.arctan2(sin_t, np.einsum("ij,ij->i", a, b))
     torsion = np.zeros_like(turn)
-    prev_n = None
-    for k in range(turn.shape[0]):
-        if sin_t[k] <= _PLANE_EPS:
-            continue  # no bend plane here: keep the previous one as reference
-        n = cross[k] / sin_t[k]
-        if prev_n is not None:
-            # signed angle from the previous plane normal to this one, about the incoming direction
-            torsion[k] = np.arctan2(np.dot(np.cross(prev_n, n), a[k]), np.dot(prev_n, n))
-        prev_n = n
+    valid = sin_t > _PLANE_EPS  # bends that define a plane
+    n = np.zeros_like(cross)
+    n[valid] = cross[valid] / sin_t[valid, None]
+    # for each waypoint, the latest earlier waypoint with a plane (-1: none yet)
+    last = np.maximum.accumulate(np.where(valid, np.arange(len(turn)), -1))
+    prev = np.r_[-1, last[:-1]]
+    k = np.flatnonzero(valid & (prev >= 0))
+    if k.size:
+        pn = n[prev[k]]
+        # signed angle from the previous plane normal to this one, about the incoming direction
+        torsion[k] = np.arctan2(np.einsum("ij,ij->i", np.cross(pn, n[k]), a[k]), np.einsum("ij,ij->i", pn, n[k]))
     # map -pi to pi so the range is (-pi, pi]
     torsion = np.where(torsion <= -np.pi + 1e-12, np.pi, torsion)
     return length / scale, turn, torsion
