@@ -194,8 +194,25 @@ class Companion:
         return self.report
 
     # --- steps -----------------------------------------------------------------------------
+    def _warm_up(self) -> None:
+        """Load the allocator before a mission arrives (the learned one imports torch: seconds)."""
+        import planner
+        w = np.array([[0.0, 0.0, 0.0], [4.0, 0.0, 0.0], [4.0, 3.0, -1.0], [0.0, 5.0, -2.0]])
+        try:
+            planner.allocate(w, None, self.cfg.allocator)
+        except Exception as exc:
+            if self.cfg.allocator in ("learned", "learned+refine"):
+                self.status(f"note: the {self.cfg.allocator} allocator is not available ({exc}); "
+                            "missions will be planned with tvp")
+            else:
+                self.status(f"note: the {self.cfg.allocator} allocator failed a warm-up run ({exc})")
+
     def _run(self) -> None:
         cfg = self.cfg
+        from .planning import ALLOCATORS
+        if cfg.allocator not in ALLOCATORS:
+            raise CompanionError(f"unknown allocator {cfg.allocator!r}; choose one of {', '.join(ALLOCATORS)}.")
+        self._pool.submit(self._warm_up)
         key = cfg.signing_key
         if key is None and cfg.signing_key_file:
             try:

@@ -89,8 +89,10 @@ class FlightPlan:
     def allocator_flown(self) -> str:
         """e.g. "learned" or "learned on 2 legs, tvp on 1" or "tvp (learned unavailable)"."""
         counts: dict[str, int] = {}
+        unavailable = next((pl.allocator_flown for pl in self.legs if "unavailable" in pl.allocator_flown), None)
         for pl in self.legs:
-            counts[pl.allocator_flown] = counts.get(pl.allocator_flown, 0) + 1
+            name = unavailable if unavailable and pl.allocator_flown == "tvp" else pl.allocator_flown
+            counts[name] = counts.get(name, 0) + 1
         if len(counts) == 1:
             return next(iter(counts))
         return ", ".join(f"{k} on {v} leg{'s' if v > 1 else ''}" for k, v in counts.items())
@@ -117,7 +119,12 @@ class FlightPlan:
         """Setpoint at plan time t (clipped to [0, total_time])."""
         if not self.legs:
             raise PlanningError("the plan has no legs")
-        t = min(max(t, 0.0), self.total_time)
+        if t >= self.total_time:
+            pl = self.legs[-1]
+            z = np.zeros(3)
+            return PlanState(pl.trajectory.waypoints[-1].astype(float), z, z.copy(), len(self.legs) - 1, "done",
+                             pl.leg.targets[-1].yaw_deg)
+        t = max(t, 0.0)
         for i, pl in enumerate(self.legs):
             if t <= pl.t_end + pl.hold_s or i == len(self.legs) - 1:
                 tau = t - pl.t_start
@@ -125,8 +132,7 @@ class FlightPlan:
                 if tau >= traj.total_time:
                     p = traj.waypoints[-1].astype(float)
                     z = np.zeros(3)
-                    done = i == len(self.legs) - 1 and t >= self.total_time
-                    return PlanState(p, z, z.copy(), i, "done" if done else "holding", pl.leg.targets[-1].yaw_deg)
+                    return PlanState(p, z, z.copy(), i, "holding", pl.leg.targets[-1].yaw_deg)
                 return PlanState(np.asarray(traj(tau)), np.asarray(traj(tau, 1)), np.asarray(traj(tau, 2)), i, "moving")
         raise AssertionError("unreachable")
 
@@ -183,12 +189,17 @@ def _durations(w: np.ndarray, method: str, lim: Limits, notes: list[str]) -> tup
 
 
 def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = None, *,
-               start: np.ndarray | None = None) -> FlightPlan:
+               start: np.ndarray | None = None, start_velocity: np.ndarray | None = None,
+               start_acceleration: np.ndarray | None = None) -> FlightPlan:
     """Plan every leg of `route` (see the module docstring).
 
     start: the vehicle's present NED position; it becomes the first point of leg 0 (the
     route's own first point is kept after it unless they coincide). Without it the plan
-    starts at the route's first point, as `companion plan` does offline.
+    starts at the route's first point, as `companion plan` does offline. A route that starts
+    with a takeoff climbs from `start` (its ground point is replaced); if `start` is already
+    at or above the takeoff altitude the takeoff leg is dropped (noted).
+    start_velocity / start_acceleration: a moving start (a re-plan handed over mid-flight);
+    leg 0 then starts in that state instead of at rest.
     """
     if allocator not in ALLOCATORS and allocator not in planner.available_allocators():
         raise PlanningError(f"unknown allocator {allocator!r}; choose one of {', '.join(ALLOCATORS)}.")
@@ -200,6 +211,11 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
         s = np.asarray(start, dtype=float).reshape(3)
         if not np.all(np.isfinite(s)):
             raise PlanningError(f"the vehicle position {s.tolist()} is not finite; wait for a valid LOCAL_POSITION_NED.")
+        if legs[0].kind == "takeoff" and s[2] <= legs[0].targets[-1].position[2] + 0.5 and len(legs) > 1:
+            notes.append("the vehicle is already at the takeoff altitude: the takeoff leg is skipped")
+            legs = legs[1:]
+        if legs[0].targets[0].kind == "ground":
+            legs[0].targets[0] = Target(s, -1, legs[0].targets[0].acceptance_radius, 0.0, None, "start")
         first = legs[0].targets[0]
         start_target = Target(s, -1, first.acceptance_radius, 0.0, None, "start")
         if np.linalg.norm(first.position - s) <= 0.1:
@@ -226,7 +242,17 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
             continue
         lim = _leg_limits(leg, limits)
         durations, flown, cost, tvp_cost = _durations(w, allocator, lim, notes)
-        traj = _scale(planner.min_snap(w, durations), lim)
+        boundary = None
+        if i == 0 and (start_velocity is not None or start_acceleration is not None):
+            boundary = {"velocity": np.zeros(3) if start_velocity is None else np.asarray(start_velocity, float),
+                        "acceleration": np.zeros(3) if start_acceleration is None else np.asarray(start_acceleration, float)}
+        try:
+            traj = _scale(planner.min_snap(w, durations, start=boundary), lim)
+        except ValueError as exc:
+            if boundary is None:
+                raise PlanningError(f"leg {i} cannot be planned within the limits ({exc}).") from exc
+            notes.append(f"the moving start could not be kept within the limits ({exc}); planned from rest")
+            traj = _scale(planner.min_snap(w, durations), lim)
         pl = PlannedLeg(leg, traj, allocator, flown, cost, tvp_cost, t_cursor, leg.hold_s)
         planned.append(pl)
         t_cursor = pl.t_end + pl.hold_s
