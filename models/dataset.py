@@ -211,8 +211,21 @@ class Dataset:
     def __getitem__(self, key):
         return self.arrays[key]
 
+    @property
+    def valid(self) -> np.ndarray:
+        """Rows whose labels are usable: finite positive costs and fractions summing to 1 (a
+        labelling run that overflowed is dropped, not learned from)."""
+        a = self.arrays
+        ok = np.isfinite(a["J_opt"]) & np.isfinite(a["J_bgd"]) & np.isfinite(a["J_tvp"]) & (a["J_opt"] > 0) & (a["J_bgd"] > 0)
+        for k in ("frac_opt", "frac_bgd"):
+            ok &= np.isfinite(a[k]).all(axis=1) & (np.abs(a[k].sum(axis=1) - 1) < 1e-3)
+        return ok
+
     def indices(self, part: str) -> np.ndarray:
-        return np.flatnonzero(self.arrays["part"] == self.part_names.index(part))
+        """Usable rows of one part (see `valid`)."""
+        if part not in self.part_names:
+            raise ValueError(f"dataset {self.path} has no part {part!r} (it has {', '.join(self.part_names)}); rebuild it.")
+        return np.flatnonzero((self.arrays["part"] == self.part_names.index(part)) & self.valid)
 
     def waypoints(self, i: int) -> np.ndarray:
         return self.arrays["waypoints"][i, :self.arrays["n_waypoints"][i], :self.arrays["dim"][i]].astype(float)
