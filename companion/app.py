@@ -212,7 +212,6 @@ class Companion:
         from .planning import ALLOCATORS
         if cfg.allocator not in ALLOCATORS:
             raise CompanionError(f"unknown allocator {cfg.allocator!r}; choose one of {', '.join(ALLOCATORS)}.")
-        self._pool.submit(self._warm_up)
         key = cfg.signing_key
         if key is None and cfg.signing_key_file:
             try:
@@ -224,6 +223,7 @@ class Companion:
                              tlog_path=cfg.log_path).open()
         except OSError as exc:
             raise CompanionError(str(exc)) from exc
+        self._pool.submit(self._warm_up)  # overlaps with waiting for the vehicle
         st = self.link.wait_vehicle(cfg.connect_timeout_s)
         self.report.autopilot, self.report.sysid = st.autopilot, st.sysid
         if st.autopilot not in ("px4", "ardupilot"):
@@ -621,7 +621,8 @@ class Companion:
         self.report.failsafe_seen |= why.failsafe
         self._finish_reason(why.reason)
         self.status(f"stop: {why.reason}")
-        if why.hold and self.link is not None and self.link.state.sysid is not None:
+        engaged = self.streamer is not None and self.streamer.guard_since is not None
+        if why.hold and engaged and self.link is not None and self.link.state.sysid is not None:
             try:
                 self._request_end_action("hold")
             except Exception as exc:
