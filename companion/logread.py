@@ -43,6 +43,7 @@ MAV_MISSION_TYPE_MISSION = 0
 # a record stamped this much earlier (later) than the one before starts a new recording
 SEGMENT_GAP_BACK_S = 2.0
 SEGMENT_GAP_FORWARD_S = 6 * 3600.0
+MAX_RECORD_BYTES = 8 + 280  # stamp + the longest MAVLink 2 frame (signed)
 
 
 class LogError(ValueError):
@@ -133,6 +134,7 @@ class FlightLog:
     warnings: list[str] = field(default_factory=list)
     segments: list[tuple[float, float, int]] = field(default_factory=list)  # (start, end, messages) per recording
     segment: int = 0
+    unknown_messages: int = 0                # frames with ids outside our dialect (not decoded)
 
     @property
     def duration(self) -> float:
@@ -215,6 +217,8 @@ def read_log(path: str | os.PathLike, *, segment: int | None = None) -> FlightLo
         raise LogError(f"{p} cannot be read ({e.strerror}); check its permissions.") from None
     if not head:
         raise LogError(f"{p} is empty; the recording stopped before anything was written, use another log.")
+    if head.lstrip(b"\xef\xbb\xbf \t\r\n")[:1] in (b"{", b"[") or head.upper().startswith(b"QGC WPL"):
+        raise LogError(f"{p} is a mission file, not a flight log; plan it with 'companion plan {p.name}'.")
     if head.startswith(b"ULog"):
         from .ulogread import read_ulog
         return read_ulog(p)
@@ -237,7 +241,7 @@ def read_tlog(path: str | os.PathLike, *, segment: int | None = None) -> FlightL
     conn.mav.robust_parsing = True
     conn.first_byte = False  # stop mavutil from swapping in its global dialect
     segments: list[list] = [[]]
-    bad = 0
+    bad = unknown = 0
     last_end = 0
     last_t = None
     stalls = 0
@@ -254,6 +258,9 @@ def read_tlog(path: str | os.PathLike, *, segment: int | None = None) -> FlightL
             stalls = 0
             if msg.get_type() == "BAD_DATA":
                 bad += 1
+                continue
+            if msg.get_type().startswith("UNKNOWN_"):
+                unknown += 1  # an id outside our dialect carries no CRC we can check: not evidence of a log
                 continue
             last_end = conn.f.tell()
             t = float(msg._timestamp)
@@ -287,9 +294,14 @@ def read_tlog(path: str | os.PathLike, *, segment: int | None = None) -> FlightL
                                f"segment {segment} ({log.duration:.0f} s) is used, pick another with segment=.")
     if bad:
         log.warnings.append(f"{bad} corrupt or unknown-CRC frame(s) were skipped.")
-    if size - last_end > 0:
-        log.warnings.append(f"the log ends inside a record: the last {size - last_end} bytes are a torn frame "
+    tail = size - last_end
+    if 0 < tail <= MAX_RECORD_BYTES:
+        log.warnings.append(f"the log ends inside a record: the last {tail} bytes are a torn frame "
                             "and were dropped (the file was truncated).")
+    elif tail > MAX_RECORD_BYTES:
+        log.warnings.append(f"the last {tail} bytes of the file could not be read as MAVLink and were skipped "
+                            "(corrupt or not part of the log).")
+    log.unknown_messages = unknown  # e.g. ArduPilot's own messages (AHRS, HWSTATUS): expected, not damage
     return log
 
 

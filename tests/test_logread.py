@@ -245,6 +245,8 @@ def test_mavlink1_generated_mission_download(tmp_path):
 
 @pytest.mark.parametrize("content, pattern", [
     (b"", "is empty"),
+    (b'{"fileType": "Plan"}', "is a mission file, not a flight log"),
+    (b"QGC WPL 110\n", "is a mission file, not a flight log"),
     (b"hello, this is not a log at all " * 20, "no readable MAVLink messages"),
 ])
 def test_unusable_logs(tmp_path, content, pattern):
