@@ -261,6 +261,8 @@ def read_tlog(path: str | os.PathLike, *, segment: int | None = None) -> FlightL
                 continue
             if msg.get_type().startswith("UNKNOWN_"):
                 unknown += 1  # an id outside our dialect carries no CRC we can check: not evidence of a log
+                if segments[-1]:
+                    last_end = conn.f.tell()  # between real messages it is a whole frame (ArduPilot's own)
                 continue
             last_end = conn.f.tell()
             t = float(msg._timestamp)

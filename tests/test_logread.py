@@ -411,3 +411,9 @@ def test_truncated_ulog_keeps_what_was_read(tmp_path):
     cut.write_bytes(full[:-30])  # ends inside the last position record
     log = read_log(cut)
     assert 97 <= len(log.local) < 100 and len(log.require_mission()) == 3
+
+
+def test_real_logs_have_no_damage_warnings():
+    for name in ("arducopter-auto-37items-2021-12-08.tlog", "apm-mavlink1-2013-10-13.tlog"):
+        warnings = " ".join(read_log(shared(name)).warnings)
+        assert not any(w in warnings for w in ("corrupt", "torn", "truncated", "could not be read"))
