@@ -136,6 +136,17 @@ def limits_from_params(autopilot: str, params: dict[str, float] | None) -> Limit
     return DEFAULT_LIMITS.combine(Limits.from_params(autopilot, params).scaled(DEFAULT_MARGIN))
 
 
+def _warm_up(name: str) -> None:
+    """Load a learned allocator's model before timing it: the first call imports torch and the weights."""
+    if not name.startswith("learned"):
+        return
+    import planner
+    try:
+        planner.allocate(np.array([[0.0, 0, 0], [10, 0, 0], [10, 10, 0]]), None, name)
+    except Exception:
+        pass  # unavailable: plan_route falls back to TVP and says so
+
+
 def plan_offline(mission: Mission, allocators=ALLOCATORS, *, autopilot: str | None = None,
                  limits: Limits | None = None, origin: tuple[float, float, float] | None = None) -> OfflinePlan:
     """Build the route once and plan it with every allocator; failures are kept per allocator."""
@@ -160,6 +171,7 @@ def plan_offline(mission: Mission, allocators=ALLOCATORS, *, autopilot: str | No
     out = OfflinePlan(mission=mission, route=route, autopilot=autopilot, origin=tuple(origin), limits=limits,
                       notes=notes)
     for name in allocators:
+        _warm_up(name)
         t0 = time.perf_counter()
         try:
             plan = plan_route(route, name, limits)
