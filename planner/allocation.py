@@ -117,7 +117,8 @@ class _SimplexObjective:
         self.evaluations = 0
 
     def durations(self, z):
-        e = np.exp(z - z.max(axis=-1, keepdims=True))
+        # no duration below e^-25 of the longest: keeps J finite where a line search overshoots
+        e = np.exp(np.maximum(z - z.max(axis=-1, keepdims=True), -25.0))
         return self.T * e / e.sum(axis=-1, keepdims=True)
 
     def __call__(self, z):
