@@ -182,6 +182,16 @@ class SimAutopilot:
         with self._lock:
             self._set_mode(mode, source="pilot")
 
+    def inject(self, link: str, data) -> None:
+        """Send raw bytes or a message object to the peer of `link` as if the autopilot sent it
+        (fuzzing the client); passes through that link's faults like everything else."""
+        with self._lock:
+            l = self.links[link]
+            if isinstance(data, (bytes, bytearray)):
+                l._outgoing(bytes(data))
+            else:
+                l.send(data)
+
     def set_param(self, name: str, value: float) -> None:
         with self._lock:
             self.params[name] = float(value)

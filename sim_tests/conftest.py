@@ -1,0 +1,254 @@
+"""Shared pieces of the end-to-end tests: the simulated autopilot, real GCS clients, the
+companion running in a thread, and checks against the simulator's ground truth (not the
+companion's own report)."""
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.mission import MissionItem
+from companion.sim import DEFAULT_ORIGIN, SimAutopilot
+from companion.sim.geo import latlon_to_ned
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared" / "data"
+LAT, LON, GROUND = DEFAULT_ORIGIN
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def shared_file(rel: str) -> Path:
+    p = SHARED / rel
+    if not p.exists():
+        pytest.skip(f"{p} is absent: the real mission files live in ../shared/data next to the repository")
+    return p
+
+
+def offset(north: float, east: float) -> tuple[float, float]:
+    """lat/lon `north`, `east` metres from the default origin (small offsets)."""
+    return (LAT + math.degrees(north / 6371000.0),
+            LON + math.degrees(east / (6371000.0 * math.cos(math.radians(LAT)))))
+
+
+def short_mission(autopilot: str, *, alt: float = 5.0, legs=((12.0, 0.0), (12.0, 10.0)), end: int = 20,
+                  origin=(LAT, LON)) -> list[MissionItem]:
+    """Takeoff, a few waypoints metres apart, then RTL (or LAND/none): a flight of ~15 s."""
+    items = [MissionItem(0, 3, 22, x=origin[0], y=origin[1], z=alt)]
+    for n, e in legs:
+        la, lo = offset(n, e)
+        items.append(MissionItem(len(items), 3, 16, param2=2.0, x=la, y=lo, z=alt))
+    if end == 21:      # NAV_LAND carries a position (PX4 refuses it in MAV_FRAME_MISSION): land at the last point
+        items.append(MissionItem(len(items), 3, 21, x=items[-1].x, y=items[-1].y, z=0.0))
+    elif end:
+        items.append(MissionItem(len(items), 2, end))
+    if autopilot == "ardupilot":
+        items = [MissionItem(0, 0, 16, x=origin[0], y=origin[1], z=GROUND)] + [it.with_seq(i + 1) for i, it in enumerate(items)]
+    return items
+
+
+def sim_for(autopilot: str, **kw) -> SimAutopilot:
+    # RTL altitudes low enough that the end state comes within seconds; ArduPilot's vertical
+    # acceleration raised from 1 m/s^2 so its flights stay short
+    params = {"RTL_RETURN_ALT": 6.0} if autopilot == "px4" else {"RTL_ALT": 600.0, "WPNAV_ACCEL_Z": 250.0}
+    params.update(kw.pop("params", {}))
+    kw.setdefault("ekf_settle_s", 1.0)
+    return SimAutopilot(autopilot, params=params, **kw)
+
+
+@pytest.fixture(params=["px4", "ardupilot"])
+def autopilot(request) -> str:
+    return request.param
+
+
+# ---------------------------------------------------------------- the companion in a thread
+@dataclass
+class Flight:
+    sim: SimAutopilot
+    app: object
+    thread: threading.Thread
+    lines: list = field(default_factory=list)
+    t0: float = field(default_factory=time.monotonic)
+
+    def wait_line(self, text: str, timeout: float) -> str | None:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for _, l in list(self.lines):
+                if text in l:
+                    return l
+            if not self.thread.is_alive():
+                break
+            time.sleep(0.05)
+        return next((l for _, l in list(self.lines) if text in l), None)
+
+    def finish(self, timeout: float):
+        self.thread.join(timeout)
+        if self.thread.is_alive():
+            self.app.stop("test timeout")
+            self.thread.join(10)
+            raise AssertionError(f"companion did not finish within {timeout:.0f} s; last lines: {self.lines[-8:]}")
+        return self.app.report
+
+    def transcript(self) -> str:
+        return "\n".join(f"[{t:6.2f}] {l}" for t, l in self.lines)
+
+
+def start_companion(sim: SimAutopilot, **cfg) -> Flight:
+    from companion.app import Companion, CompanionConfig
+    cfg.setdefault("connect", sim.url("onboard"))
+    cfg.setdefault("allocator", "tvp")
+    cfg.setdefault("arm", True)
+    lines: list = []
+    t0 = time.monotonic()
+    app = Companion(CompanionConfig(**cfg), status=lambda l: lines.append((time.monotonic() - t0, l)))
+    th = threading.Thread(target=app.run, name="companion", daemon=True)
+    fl = Flight(sim, app, th, lines, t0)
+    th.start()
+    return fl
+
+
+# ---------------------------------------------------------------- ground truth checks
+def waypoints_ned(sim: SimAutopilot, items: list[MissionItem]) -> list[tuple[int, np.ndarray, float]]:
+    """(seq, NED about the EKF origin, acceptance radius) of every NAV_WAYPOINT, computed here
+    with the simulator's own projection (independent of the companion's geodesy)."""
+    out = []
+    home_alt = sim.home_global()[2]
+    for it in items:
+        if it.command != 16 or (sim.personality.home_is_item0 and it.seq == 0):
+            continue
+        n, e = latlon_to_ned(it.x, it.y, sim.origin[0], sim.origin[1])
+        alt = it.z + home_alt if it.frame in (3, 6) else it.z
+        radius = it.param2 if it.param2 > 0 else 2.0
+        out.append((it.seq, np.array([n, e, sim.origin[2] - alt]), radius))
+    return out
+
+
+def closest_approach(sim: SimAutopilot, point: np.ndarray) -> float:
+    path = sim.flown_path()
+    return float(np.min(np.linalg.norm(path[:, 1:] - point, axis=1))) if len(path) else math.inf
+
+
+def truth_tracking_rms(sim: SimAutopilot) -> float:
+    """RMS distance between each accepted position setpoint and where the vehicle really was then."""
+    path = sim.flown_path()
+    sps = [s for s in list(sim.setpoints) if s.mode in ("OFFBOARD", "GUIDED") and np.all(np.isfinite(s.position))]
+    if not sps or len(path) < 2:
+        return math.nan
+    t = np.array([s.t for s in sps])
+    sp = np.array([s.position for s in sps])
+    flown = np.column_stack([np.interp(t, path[:, 0], path[:, k]) for k in (1, 2, 3)])
+    return float(np.sqrt(np.mean(np.sum((flown - sp) ** 2, axis=1))))
+
+
+def assert_flew(sim: SimAutopilot, items: list[MissionItem], report, *, rms_bound: float = 1.0,
+                end_modes=("AUTO.RTL", "RTL")) -> dict:
+    wps = waypoints_ned(sim, items)
+    assert wps, "mission has no waypoints"
+    misses = {seq: round(closest_approach(sim, p), 2) for seq, p, r in wps if closest_approach(sim, p) > r}
+    assert not misses, f"waypoints missed (closest m): {misses}"
+    assert not sim.events_of("failsafe"), sim.events_of("failsafe")
+    assert report.completed and not report.failsafe_seen, report.summary()
+    rms = truth_tracking_rms(sim)
+    assert rms <= rms_bound, f"tracking RMS {rms:.2f} m > {rms_bound} m"
+    assert report.tracking_rms_m is not None and report.tracking_rms_m <= rms_bound
+    assert sim.wait_for(lambda s: s.mode in end_modes, timeout=3), f"end mode {sim.mode}"
+    return {"rms": rms, "reported_rms": report.tracking_rms_m}
+
+
+def assert_not_moved(sim: SimAutopilot) -> None:
+    assert not sim.armed and sim.vehicle.landed
+    assert np.linalg.norm(sim.vehicle.position[:2] - sim.home_ned[:2]) < 0.01
+    assert not any(s.mode in ("OFFBOARD", "GUIDED") for s in list(sim.setpoints))
+    assert not sim.events_of("airborne")
+
+
+# ---------------------------------------------------------------- real GCS clients
+class MavsdkGcs:
+    """MAVSDK 4.x (native binding) as the ground station on the simulator's GCS link."""
+
+    def __init__(self, sim: SimAutopilot) -> None:
+        from mavsdk import ComponentType, Configuration, Mavsdk
+        from mavsdk.plugins.mission_raw import MissionRaw
+        self.mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        self.mavsdk.add_any_connection(f"udpout://127.0.0.1:{sim.port('gcs')}")
+        system = self.mavsdk.first_autopilot(10.0)
+        assert system is not None, "MAVSDK found no autopilot"
+        self.mission = MissionRaw(system)
+
+    def upload(self, items: list[MissionItem]):
+        from mavsdk.plugins.mission_raw import MissionItem as RawItem
+        raw = []
+        for i, it in enumerate(items):
+            x, y = it.wire_xy()
+            raw.append(RawItem(seq=i, frame=it.frame, command=it.command, current=int(i == 0), autocontinue=1,
+                               param1=it.param1, param2=it.param2, param3=it.param3, param4=it.param4,
+                               x=x, y=y, z=it.z, mission_type=0))
+        return self.mission.upload_mission(raw)
+
+    def upload_plan(self, path: Path):
+        data = self.mission.import_qgroundcontrol_mission(str(path))
+        self.mission.upload_mission(data.mission_items)
+        return [MissionItem(seq=i.seq, frame=i.frame, command=i.command, param1=i.param1, param2=i.param2,
+                            param3=i.param3, param4=i.param4,
+                            x=i.x / 1e7 if i.frame in (0, 3, 5, 6) else i.x / 1e4,
+                            y=i.y / 1e7 if i.frame in (0, 3, 5, 6) else i.y / 1e4, z=i.z)
+                for i in data.mission_items]
+
+    def close(self) -> None:
+        self.mavsdk.destroy()
+
+
+@pytest.fixture
+def mavsdk_gcs():
+    made = []
+
+    def make(sim):
+        g = MavsdkGcs(sim)
+        made.append(g)
+        return g
+    yield make
+    for g in made:
+        g.close()
+
+
+def write_wpl(path: Path, items: list[MissionItem]) -> Path:
+    lines = ["QGC WPL 110"]
+    for i, it in enumerate(items):
+        lines.append("\t".join(str(v) for v in (i, int(i == 0), it.frame, it.command, it.param1, it.param2, it.param3,
+                                                it.param4, f"{it.x:.7f}", f"{it.y:.7f}", f"{it.z:.6f}", 1)))
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def mavproxy_wp_load(sim: SimAutopilot, wpl: Path, workdir: Path, timeout: float = 40.0) -> int:
+    """`mavproxy.py --master=... --target-system=1 --non-interactive --cmd="wp load FILE"`; returns the
+    MISSION_ACK result the simulator gave (0 accepted), after MAVProxy is stopped."""
+    exe = Path(sys.executable).with_name("mavproxy.py")
+    if not exe.exists():
+        pytest.skip("mavproxy.py is not installed in this environment (pip install MAVProxy)")
+    before = len(sim.mission.upload_results)
+    proc = subprocess.Popen([sys.executable, str(exe), f"--master=udpout:127.0.0.1:{sim.port('gcs')}",
+                             "--target-system=1", "--non-interactive", f"--state-basedir={workdir}",
+                             f"--cmd=wp load {wpl}"], cwd=workdir, stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        ok = sim.wait_for(lambda s: len(s.mission.upload_results) > before, timeout=timeout)
+        time.sleep(0.3)
+    finally:
+        proc.terminate()
+        try:
+            out = proc.communicate(timeout=10)[0].decode(errors="replace")
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out = proc.communicate()[0].decode(errors="replace")
+    assert ok, f"MAVProxy did not finish the upload within {timeout:.0f} s:\n{out[-2000:]}"
+    return sim.mission.upload_results[before]
