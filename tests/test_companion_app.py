@@ -1,0 +1,118 @@
+"""The app against the project's simulated autopilot (companion.sim): fly, stop, refuse.
+
+Short missions, real time (each test a few tens of seconds at most).
+"""
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from companion.app import Companion, CompanionConfig
+from companion.mission import MissionItem
+from companion.sim import SimAutopilot
+from companion.sim.gcs import Gcs
+from companion.streamer import TYPE_MASK_POS_VEL_ACC_YAW
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def square(sim, side=12.0, alt=8.0, ardupilot=False):
+    lat0, lon0, alt0 = sim.origin
+    dlat, dlon = 1 / 111195.0, 1 / (111195.0 * np.cos(np.radians(lat0)))
+    items = [MissionItem(0, 3, 22, x=lat0, y=lon0, z=alt)]
+    for n, e in [(side, 0), (side, side)]:
+        items.append(MissionItem(0, 3, 16, x=lat0 + n * dlat, y=lon0 + e * dlon, z=alt))
+    items.append(MissionItem(0, 2, 20))
+    if ardupilot:
+        items.insert(0, MissionItem(0, 0, 16, x=lat0, y=lon0, z=alt0))
+    return items
+
+
+def upload(sim, items):
+    with Gcs(sim.url("gcs")) as g:
+        g.wait_heartbeat()
+        res = g.upload(items)
+    return res
+
+
+def config(sim, **kw):
+    kw.setdefault("allocator", "tvp")
+    kw.setdefault("arm", True)
+    kw.setdefault("mission_wait_s", 8.0)
+    return CompanionConfig(connect=sim.url("onboard"), **kw)
+
+
+def test_px4_mission_is_flown_in_offboard_with_pos_vel_acc_yaw_setpoints():
+    lines = []
+    with SimAutopilot("px4", ekf_settle_s=0) as sim:
+        assert upload(sim, square(sim)).accepted
+        report = Companion(config(sim), status=lines.append).run()
+        sps = [s for s in sim.setpoints if s.link == "onboard"]
+        modes = sim.events_of("mode")
+    assert report.completed, (report.stop_reason, lines)
+    assert report.all_reached and len(report.waypoints) == 3
+    assert report.tracking_rms_m is not None and report.tracking_rms_m < 1.0
+    assert report.end_action == "rtl" and not report.failsafe_seen
+    assert {s.type_mask for s in sps} == {TYPE_MASK_POS_VEL_ACC_YAW}
+    # setpoints flowed at least 1 s before the offboard switch
+    t_offboard = next(t for t, _, d in modes if "->OFFBOARD" in d)
+    assert t_offboard - sps[0].t >= 1.0
+    # fixed rate: 50 Hz
+    ts = np.array([s.t for s in sps])
+    assert np.median(np.diff(ts)) == pytest.approx(0.02, abs=0.004)
+    assert any(line.startswith("planned") for line in lines) and any("%" in line for line in lines)
+    assert lines[-1].startswith("done")
+
+
+def test_pilot_mode_switch_stops_the_stream_for_good():
+    lines = []
+    with SimAutopilot("px4", ekf_settle_s=0) as sim:
+        assert upload(sim, square(sim, side=40.0)).accepted
+        app = Companion(config(sim), status=lines.append)
+        result = {}
+        th = threading.Thread(target=lambda: result.setdefault("r", app.run()))
+        th.start()
+        assert sim.wait_for(lambda s: s.mode == "OFFBOARD" and s.vehicle.position[2] < -3.0, timeout=40)
+        sim.pilot_set_mode("POSCTL")
+        t_switch = time.monotonic()
+        th.join(20)
+        n_after = len([s for s in sim.setpoints if s.link == "onboard"])
+        time.sleep(1.5)
+        n_later = len([s for s in sim.setpoints if s.link == "onboard"])
+        mode_after = sim.mode
+    report = result["r"]
+    assert not report.completed
+    assert "left offboard" in report.stop_reason and "POSCTL" in report.stop_reason
+    assert n_later == n_after, "setpoints kept coming after the stop"
+    assert mode_after == "POSCTL", "the app took control back"
+    assert sum("stop:" in line for line in lines) == 1  # said once
+
+
+def test_unflyable_mission_is_refused_and_the_vehicle_not_moved():
+    lines = []
+    with SimAutopilot("px4", ekf_settle_s=0) as sim:
+        items = square(sim)
+        items.insert(2, MissionItem(0, 2, 177, param1=1, param2=-1))  # DO_JUMP forever
+        assert upload(sim, items).accepted
+        report = Companion(config(sim, mission_wait_s=3.0), status=lines.append).run()
+        armed_ever = bool(sim.events_of("armed"))
+        sps = [s for s in sim.setpoints if s.link == "onboard"]
+    assert not report.completed
+    assert any("loop" in e for e in report.errors)
+    assert "not moved" in report.stop_reason
+    assert not armed_ever and not sps
+
+
+def test_stop_while_flying_requests_hold():
+    with SimAutopilot("px4", ekf_settle_s=0) as sim:
+        assert upload(sim, square(sim, side=40.0)).accepted
+        app = Companion(config(sim))
+        result = {}
+        th = threading.Thread(target=lambda: result.setdefault("r", app.run()))
+        th.start()
+        assert sim.wait_for(lambda s: s.mode == "OFFBOARD" and s.vehicle.position[2] < -3.0, timeout=40)
+        app.stop()
+        th.join(10)
+        assert sim.wait_for(lambda s: s.mode == "AUTO.LOITER", timeout=3)
+    assert "stopped by the user" in result["r"].stop_reason
