@@ -734,7 +734,7 @@ class SimAutopilot:
                     goal = self.home_ned[2] - self._takeoff_alt
                     if v.position[2] <= goal + 0.1 and not v.landed:
                         self._takeoff_done = True
-                        self._hold_point = v.position.copy()
+                        self._hold_point = np.array([v.position[0], v.position[1], goal])
                         self._event("takeoff_done", "")
                     else:
                         return Target(position=np.array([self.home_ned[0] if v.landed else v.position[0],

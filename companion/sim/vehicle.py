@@ -102,13 +102,22 @@ class VehicleModel:
         if self.position[2] >= 0.0:
             self.touch_down()
 
+    def _position_loop(self, err: np.ndarray, lim: Limits) -> np.ndarray:
+        out = np.zeros(3)
+        h = math.hypot(err[0], err[1])
+        if h > 1e-9:
+            out[:2] = err[:2] / h * _sqrt_controller(h, self.kp_pos, 0.5 * lim.acc_xy)
+        # braking uses half the weaker vertical limit: margin for the velocity loop's lag
+        out[2] = _sqrt_controller(err[2], self.kp_pos, 0.5 * min(lim.acc_dn, lim.acc_up))
+        return out
+
     def _control(self, dt: float, t: Target, lim: Limits) -> np.ndarray:
         vel_sp = np.zeros(3)
         if t.velocity is not None:
             vel_sp += np.nan_to_num(t.velocity)
         if t.position is not None:
-            m = np.isfinite(t.position)        # NaN axis: not position-controlled (e.g. descent in LAND)
-            vel_sp[m] += self.kp_pos * (t.position[m] - self.position[m])
+            err = np.where(np.isfinite(t.position), t.position - self.position, 0.0)  # NaN axis: not controlled
+            vel_sp += self._position_loop(err, lim)
         vel_sp, clamped_xy, clamped_z = _clamp_velocity(vel_sp, lim)
         acc_sp = np.zeros(3)
         if t.acceleration is not None:
@@ -120,9 +129,22 @@ class VehicleModel:
                 ff[2] = 0.0
             acc_sp += ff
         err = vel_sp - self.velocity
-        self._vel_int = np.clip(self._vel_int + err * dt, -3.0, 3.0)
-        acc_sp += self.kp_vel * err + self.ki_vel * self._vel_int
-        return _clamp_acceleration(acc_sp, lim)
+        trial = np.clip(self._vel_int + err * dt, -3.0, 3.0)
+        raw = acc_sp + self.kp_vel * err + self.ki_vel * trial
+        out = _clamp_acceleration(raw, lim)
+        if np.allclose(out, raw):
+            self._vel_int = trial       # conditional integration: no wind-up while saturated
+        return out
+
+
+def _sqrt_controller(err: float, kp: float, acc: float) -> float:
+    """ArduPilot's sqrt_controller: P near the target, sqrt(2 a |e|) far from it, so that a large
+    step is approached at the braking limit without overshoot."""
+    a = max(acc, 1e-3)
+    lin = a / (kp * kp)                 # where the two branches meet with equal slope
+    e = abs(err)
+    v = kp * e if e <= lin else math.sqrt(2.0 * a * (e - lin / 2.0))
+    return math.copysign(v, err)
 
 
 def _clamp_velocity(v: np.ndarray, lim: Limits) -> tuple[np.ndarray, bool, bool]:
