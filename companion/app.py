@@ -99,7 +99,7 @@ class CompanionConfig:
     stray_m: float = 8.0
     stall_s: float = 0.5
     planning_timeout_s: float = 5.0
-    handover_s: float = 0.3             # a re-plan takes over this long after it was asked for
+    handover_s: float = 0.02            # least lead of a re-plan's hand-over (one tick at 50 Hz)
     poll_s: float = 1.0                 # ArduPilot mission re-download period
     download: DownloadConfig = field(default_factory=DownloadConfig)
     once: bool = True                   # end after the first mission is flown
@@ -165,6 +165,9 @@ class Companion:
         self.plan: FlightPlan | None = None
         self.limits: Limits | None = None
         self._last_progress = -1
+        self._allocator = config.allocator   # what we plan with (tvp if the learned one cannot load)
+        self._unavailable: str | None = None
+        self.timing: dict = {}  # monotonic times: last_item (of the latest download), for the benchmark
 
     # --- public ----------------------------------------------------------------------------
     def status(self, line: str) -> None:
@@ -202,8 +205,10 @@ class Companion:
             planner.allocate(w, None, self.cfg.allocator)
         except Exception as exc:
             if self.cfg.allocator in ("learned", "learned+refine"):
-                self.status(f"note: the {self.cfg.allocator} allocator is not available ({exc}); "
-                            "missions will be planned with tvp")
+                self._allocator = "tvp"  # don't pay for a failing load on every plan
+                self._unavailable = f"the {self.cfg.allocator} allocator is not available ({exc}); planned with tvp"
+                self.report.notes.append(self._unavailable)
+                self.status(f"note: {self._unavailable}")
             else:
                 self.status(f"note: the {self.cfg.allocator} allocator failed a warm-up run ({exc})")
 
@@ -318,7 +323,7 @@ class Companion:
     # --- missions and plans ------------------------------------------------------------------
     def _download(self, detector: ChangeDetector) -> Mission | None:
         try:
-            m = mission_transfer.download_mission(self.link, self.cfg.download)
+            m = mission_transfer.download_mission(self.link, self.cfg.download, timing=self.timing)
         except DownloadError as exc:
             self.status(f"mission download failed: {exc}")
             detector.downloaded(detector.known)  # wait a poll period before trying again
@@ -332,7 +337,7 @@ class Companion:
         route = build_route(mission, origin=st.origin, home=st.home, autopilot=st.autopilot)
         if skip_takeoff:
             route = route.without_takeoff()
-        fut = self._pool.submit(plan_route, route, self.cfg.allocator, self.limits, start=start,
+        fut = self._pool.submit(plan_route, route, self._allocator, self.limits, start=start,
                                 start_velocity=start_velocity, start_acceleration=start_acceleration)
         if self.monitor is not None:
             self.monitor.planning(True)
@@ -390,7 +395,7 @@ class Companion:
             self.mission, self.route, self.plan = m, route, plan
             self._note_plan(plan)
             self.status(f"planned {plan.total_time:.1f} s in {plan.planning_time_s * 1e3:.1f} ms "
-                        f"({plan.allocator_flown})")
+                        f"({self.report.allocator_flown})")
             return True
         return False
 
@@ -398,6 +403,8 @@ class Companion:
         self.report.planning_time_s = plan.planning_time_s
         self.report.planned_duration_s = plan.total_time
         self.report.allocator_flown = plan.allocator_flown
+        if self._unavailable and plan.allocator_flown == "tvp":
+            self.report.allocator_flown = f"tvp ({self.cfg.allocator} unavailable)"
         self.report.end_action = plan.end_action
         for n in plan.notes:
             if n not in self.report.notes:
@@ -470,7 +477,10 @@ class Companion:
             self._replan(m)
 
     def _replan(self, m: Mission) -> None:
-        handover = time.monotonic() + self.cfg.handover_s
+        # take over as soon as a plan can be ready: two ticks, or twice the last planning time
+        last = self.plan.planning_time_s if self.plan is not None else 0.05
+        lead = max(self.cfg.handover_s, min(0.5, 2.0 * last + 0.005))
+        handover = time.monotonic() + lead
         pos, vel, acc = self.streamer.state_at(handover)
         try:
             route, plan = self._make_plan(m, start=pos, start_velocity=vel, start_acceleration=acc)
@@ -496,7 +506,7 @@ class Companion:
         self._note_plan(plan)
         self.streamer.set_plan(plan, handover)
         self._last_progress = -1
-        self.status(f"re-planned {plan.total_time:.1f} s in {plan.planning_time_s * 1e3:.1f} ms ({plan.allocator_flown})")
+        self.status(f"re-planned {plan.total_time:.1f} s in {plan.planning_time_s * 1e3:.1f} ms ({self.report.allocator_flown})")
 
     def _progress(self) -> None:
         pp = self.streamer.plan_progress()

@@ -50,8 +50,9 @@ def _for_us(link, msg) -> bool:
     return ts in (0, link.sysid) and tc in (0, link.source_component)
 
 
-def download_mission(link, config: DownloadConfig | None = None, *, progress=None) -> Mission:
-    """Download the vehicle's mission. `progress(received, total)` is called as items arrive."""
+def download_mission(link, config: DownloadConfig | None = None, *, progress=None, timing: dict | None = None) -> Mission:
+    """Download the vehicle's mission. `progress(received, total)` is called as items arrive;
+    `timing["last_item"]` gets the time.monotonic() at which the last item was taken."""
     cfg = config or DownloadConfig()
     st = link.state
     ts, tc = st.sysid or 1, st.compid or 1
@@ -77,6 +78,8 @@ def download_mission(link, config: DownloadConfig | None = None, *, progress=Non
             if ok:
                 link.send(link.mav.mission_ack_encode(ts, tc, mavlink.MAV_MISSION_ACCEPTED, cfg.mission_type))
                 items = [cache[i] for i in range(count)]
+                if timing is not None:
+                    timing["last_item"] = time.monotonic()
                 log.info("downloaded %d mission items in %.2f s", count, time.monotonic() - t0)
                 return Mission(items=items, home=st.home, source=f"download from {link.url}",
                                mission_id=opaque or None)

@@ -91,6 +91,8 @@ class FlightPlan:
         counts: dict[str, int] = {}
         unavailable = next((pl.allocator_flown for pl in self.legs if "unavailable" in pl.allocator_flown), None)
         for pl in self.legs:
+            if pl.leg.kind == "brake":
+                continue
             name = unavailable if unavailable and pl.allocator_flown == "tvp" else pl.allocator_flown
             counts[name] = counts.get(name, 0) + 1
         if len(counts) == 1:
@@ -154,11 +156,65 @@ def _leg_limits(leg: Leg, limits: Limits) -> Limits:
     return limits.combine(Limits(v_horizontal=leg.v_horizontal, v_up=leg.v_up, v_down=leg.v_down))
 
 
-def _scale(traj: planner.Trajectory, lim: Limits) -> planner.Trajectory:
+def _limit_args(lim: Limits) -> dict:
     vertical = planner.AxisLimit(axis=2, v_pos=lim.v_down, v_neg=lim.v_up, a_pos=lim.a_down, a_neg=lim.a_up)
     has_vertical = any(v is not None for v in (lim.v_down, lim.v_up, lim.a_down, lim.a_up))
-    return planner.scale_to_limits(traj, vmax=lim.v_horizontal, amax=lim.a_horizontal, jmax=lim.jerk, axes=(0, 1),
-                                   axis_limits=(vertical,) if has_vertical else ())
+    return dict(vmax=lim.v_horizontal, amax=lim.a_horizontal, jmax=lim.jerk, axes=(0, 1),
+                axis_limits=(vertical,) if has_vertical else ())
+
+
+def _scale(traj: planner.Trajectory, lim: Limits) -> planner.Trajectory:
+    return planner.scale_to_limits(traj, **_limit_args(lim))
+
+
+def _worst_ratio(traj: planner.Trajectory, lim: Limits) -> float:
+    r = planner.limit_ratios(traj, **_limit_args(lim))
+    worst = max(r.values()) if r else 0.0
+    return worst if math.isfinite(worst) else math.inf
+
+
+def _brake(p0: np.ndarray, v0: np.ndarray, a0: np.ndarray, lim: Limits) -> planner.Trajectory:
+    """One min-snap segment from a moving state to rest, straight ahead, within the limits.
+
+    A re-plan mid-flight starts with this: stopping along the current direction keeps the
+    hand-over smooth (position, velocity and acceleration continuous) without asking one
+    trajectory to bend a moving start through waypoints that may lie behind the vehicle.
+    The stop point is p0 + v0 T / 2 (a linear slow-down covers that distance); T grows until
+    the limits hold (bisection), at least 0.5 s.
+    """
+    speed = float(np.linalg.norm(v0))
+    a_h = lim.a_horizontal or planner.allocation.DEFAULT_AMAX
+    T = max(0.5, 2.0 * speed / a_h)
+    boundary = {"velocity": v0, "acceleration": a0}
+
+    def solve(T):
+        w = np.vstack([p0, p0 + v0 * T / 2.0])
+        if np.linalg.norm(w[1] - w[0]) < 1e-3:  # only an acceleration to cancel: stop a few cm ahead
+            w[1] = w[0] + (a0 / (np.linalg.norm(a0) + 1e-12)) * 0.01
+        with np.errstate(all="ignore"):
+            traj = planner.min_snap(w, [T], start=boundary)
+        return traj, _worst_ratio(traj, lim)
+
+    lo, hi = None, None
+    for _ in range(30):
+        traj, r = solve(T)
+        if r <= 1.0:
+            hi = (T, traj)
+            break
+        lo = T
+        T *= 1.5
+    if hi is None:
+        raise ValueError("the vehicle's present speed/acceleration already exceed the limits")
+    if lo is not None:
+        a, b = lo, hi[0]
+        for _ in range(10):
+            mid = 0.5 * (a + b)
+            traj, r = solve(mid)
+            if r <= 1.0:
+                b, hi = mid, (mid, traj)
+            else:
+                a = mid
+    return hi[1]
 
 
 def _durations(w: np.ndarray, method: str, lim: Limits, notes: list[str]) -> tuple[np.ndarray, str, float, float | None]:
@@ -177,7 +233,7 @@ def _durations(w: np.ndarray, method: str, lim: Limits, notes: list[str]) -> tup
         msg = (f"the {method} allocator is not available ({exc}); this leg is planned with {FALLBACK} instead")
         if msg not in notes:
             notes.append(msg)
-            log.warning(msg)
+            log.info(msg)
         return tvp, f"{FALLBACK} ({method} unavailable)", float(planner.cost_and_gradient(w, tvp)[0]), None
     cost = float(planner.cost_and_gradient(w, t)[0])
     if method in LEARNED:
@@ -198,8 +254,9 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
     starts at the route's first point, as `companion plan` does offline. A route that starts
     with a takeoff climbs from `start` (its ground point is replaced); if `start` is already
     at or above the takeoff altitude the takeoff leg is dropped (noted).
-    start_velocity / start_acceleration: a moving start (a re-plan handed over mid-flight);
-    leg 0 then starts in that state instead of at rest.
+    start_velocity / start_acceleration: a moving start (a re-plan handed over mid-flight):
+    the plan then begins with a braking leg from that state to rest (see _brake), and the
+    route is flown from where it stops.
     """
     if allocator not in ALLOCATORS and allocator not in planner.available_allocators():
         raise PlanningError(f"unknown allocator {allocator!r}; choose one of {', '.join(ALLOCATORS)}.")
@@ -207,6 +264,19 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
     t0 = time.perf_counter()
     notes = list(route.notes)
     legs = [Leg(list(l.targets), l.kind, l.v_horizontal, l.v_up, l.v_down) for l in route.legs]
+    brake = None
+    v0 = np.zeros(3) if start_velocity is None else np.asarray(start_velocity, float).reshape(3)
+    a0 = np.zeros(3) if start_acceleration is None else np.asarray(start_acceleration, float).reshape(3)
+    if start is not None and (np.linalg.norm(v0) > 0.05 or np.linalg.norm(a0) > 0.05):
+        if not (np.all(np.isfinite(v0)) and np.all(np.isfinite(a0))):
+            raise PlanningError("the vehicle's velocity or acceleration is not finite; cannot hand over.")
+        p0 = np.asarray(start, float).reshape(3)
+        try:
+            brake = _brake(p0, v0, a0, limits.combine(_leg_limits(legs[0], limits)) if legs else limits)
+        except ValueError as exc:
+            raise PlanningError(f"cannot hand over to the new plan: {exc}.") from exc
+        start = brake.waypoints[-1]
+        notes.append(f"hand-over: braking to rest in {brake.total_time:.1f} s, then the new plan from there")
     if start is not None and legs:
         s = np.asarray(start, dtype=float).reshape(3)
         if not np.all(np.isfinite(s)):
@@ -218,12 +288,19 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
             legs[0].targets[0] = Target(s, -1, legs[0].targets[0].acceptance_radius, 0.0, None, "start")
         first = legs[0].targets[0]
         start_target = Target(s, -1, first.acceptance_radius, 0.0, None, "start")
-        if np.linalg.norm(first.position - s) <= 0.1:
+        # a start right next to the first point would make a tiny first segment, which min-snap
+        # can only fly by slowing the whole leg down: treat the vehicle as being at that point
+        if np.linalg.norm(first.position - s) <= min(1.0, 0.5 * first.acceptance_radius):
             legs[0].targets[0] = Target(s, first.seq, first.acceptance_radius, first.hold_s, first.yaw_deg, first.kind)
         else:
             legs[0].targets.insert(0, start_target)
     planned: list[PlannedLeg] = []
     t_cursor = 0.0
+    if brake is not None:
+        bt = [Target(brake.waypoints[0].astype(float), -1, 1.0, 0.0, None, "start"),
+              Target(brake.waypoints[-1].astype(float), -1, 1.0, 0.0, None, "brake")]
+        planned.append(PlannedLeg(Leg(bt, "brake"), brake, "none", "brake", float(brake.cost)))
+        t_cursor = brake.total_time
     for i, leg in enumerate(legs):
         if len(leg.targets) < 2:
             raise PlanningError("the route's first leg has a single point; plan it with the vehicle's position as "
@@ -242,17 +319,10 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
             continue
         lim = _leg_limits(leg, limits)
         durations, flown, cost, tvp_cost = _durations(w, allocator, lim, notes)
-        boundary = None
-        if i == 0 and (start_velocity is not None or start_acceleration is not None):
-            boundary = {"velocity": np.zeros(3) if start_velocity is None else np.asarray(start_velocity, float),
-                        "acceleration": np.zeros(3) if start_acceleration is None else np.asarray(start_acceleration, float)}
         try:
-            traj = _scale(planner.min_snap(w, durations, start=boundary), lim)
-        except ValueError as exc:
-            if boundary is None:
-                raise PlanningError(f"leg {i} cannot be planned within the limits ({exc}).") from exc
-            notes.append(f"the moving start could not be kept within the limits ({exc}); planned from rest")
             traj = _scale(planner.min_snap(w, durations), lim)
+        except ValueError as exc:
+            raise PlanningError(f"leg {i} cannot be planned within the limits ({exc}).") from exc
         pl = PlannedLeg(leg, traj, allocator, flown, cost, tvp_cost, t_cursor, leg.hold_s)
         planned.append(pl)
         t_cursor = pl.t_end + pl.hold_s

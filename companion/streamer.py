@@ -70,6 +70,8 @@ class Streamer:
         self._thread = threading.Thread(target=self._run, name="setpoints", daemon=True)
         self._t_boot = time.monotonic()
         self.first_plan_setpoint_time: float | None = None  # monotonic time of the first setpoint of the latest plan
+        self.first_send_time: float | None = None
+        self.plan_started: dict[int, float] = {}  # id(plan) -> monotonic time of its first setpoint
 
     # --- control from the app ------------------------------------------------------------
     def start(self, hold_position, yaw: float | None = None) -> "Streamer":
@@ -174,6 +176,7 @@ class Streamer:
                 self._plan, self._plan_t0 = self._pending
                 self._pending = None
                 self.first_plan_setpoint_time = None
+                self.plan_started[id(self._plan)] = now
                 self.targets = [[t, math.inf] for t in self._plan.targets]
             plan, t0 = self._plan, self._plan_t0
         if plan is None:
@@ -200,6 +203,8 @@ class Streamer:
             float(acc[0]), float(acc[1]), float(acc[2]), self._yaw, 0.0)
         self.link.send(msg)
         self.stats.sent += 1
+        if self.first_send_time is None:
+            self.first_send_time = now
         self._last_sp = (np.asarray(pos, float).copy(), now)
 
     def _account(self, sp, now: float) -> None:

@@ -137,6 +137,7 @@ class SimAutopilot:
         self.command_acks: list[tuple[float, int, int]] = []      # (t, command, result)
         self.peer_heartbeats: dict[str, float] = {}
         self.handler_errors: list[str] = []
+        self.observers: list = []            # callables (sim, link_name, msg), e.g. to cut a link mid-download
 
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
@@ -299,6 +300,8 @@ class SimAutopilot:
             self.handler_errors.append(f"{m.get_type()}: {type(e).__name__}: {e}")
 
     def _handle(self, link: SimLink, m) -> None:
+        for obs in list(self.observers):     # test hooks see every message first (sim thread, under the lock)
+            obs(self, link.name, m)
         t = m.get_type()
         if t == "HEARTBEAT":
             self.peer_heartbeats[link.name] = self.now
