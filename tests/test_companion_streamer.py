@@ -1,0 +1,202 @@
+"""Streamer timing and content, watchdog rules, stall monitor, change detection - without a network."""
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from companion.change_detect import ChangeDetector, changed
+from companion.dialect import mavlink
+from companion.link import VehicleState
+from companion.mission import Mission, MissionItem
+from companion.planning import plan_route
+from companion.limits import Limits
+from companion.route import build_route
+from companion.streamer import TYPE_MASK_POS_VEL_ACC_YAW, Streamer
+from companion.watchdog import StallMonitor, check_vehicle
+
+PX4_OFFBOARD = 6 << 16
+CUSTOM = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+class FakeLink:
+    """What the streamer uses of a Link: state, mav (encoder), send(); records what was sent."""
+
+    def __init__(self):
+        self.state = VehicleState(sysid=1, compid=1, autopilot="px4")
+        self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=191, use_native=False)
+        self.sent = []
+        self.lock = threading.Lock()
+        self.keep_fresh = True
+        self._t = threading.Thread(target=self._refresh, daemon=True)
+        self._t.start()
+
+    def engaged(self, position=(0.0, 0.0, -5.0)):
+        st = self.state
+        st.base_mode, st.custom_mode, st.armed = CUSTOM | ARMED, PX4_OFFBOARD, True
+        st.position = tuple(position)
+        st.heartbeat_time = st.position_time = time.monotonic()
+
+    def _refresh(self):  # the autopilot keeps talking
+        while True:
+            if self.keep_fresh and self.state.heartbeat_time is not None:
+                self.state.heartbeat_time = self.state.position_time = time.monotonic()
+            time.sleep(0.02)
+
+    def send(self, msg):
+        with self.lock:
+            self.sent.append((time.monotonic(), msg))
+        return True
+
+
+def setpoints(link):
+    with link.lock:
+        return [(t, m) for t, m in link.sent if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+
+
+def test_hold_stream_is_fixed_rate_with_pos_vel_acc_yaw_mask():
+    link = FakeLink()
+    s = Streamer(link, rate_hz=50).start((1.0, 2.0, -3.0), yaw=0.5)
+    time.sleep(1.0)
+    s.stop()
+    s.join()
+    sps = setpoints(link)
+    assert 40 <= len(sps) <= 52  # 50 expected; a loaded CI machine may delay the first ticks
+    for _, m in sps:
+        assert m.type_mask == TYPE_MASK_POS_VEL_ACC_YAW and m.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED
+        assert (m.x, m.y, m.z) == pytest.approx((1.0, 2.0, -3.0)) and (m.vx, m.vy, m.vz) == (0, 0, 0)
+        assert m.yaw == pytest.approx(0.5)
+        assert (m.target_system, m.target_component) == (1, 1)
+    gaps = np.diff([t for t, _ in sps])
+    assert np.median(gaps) == pytest.approx(0.02, abs=0.002)
+
+
+ORIGIN = (47.397742, 8.545594, 488.0)
+
+
+def small_plan():
+    dlat = 1 / 111195.0
+    items = [MissionItem(0, 3, 16, x=ORIGIN[0], y=ORIGIN[1], z=5.0),
+             MissionItem(1, 3, 16, x=ORIGIN[0] + 6 * dlat, y=ORIGIN[1], z=5.0)]
+    r = build_route(Mission(items), origin=ORIGIN, home=ORIGIN)
+    return plan_route(r, "tvp", Limits(v_horizontal=4, a_horizontal=3, v_up=2, v_down=1, a_up=2, a_down=2))
+
+
+def test_stream_follows_the_plan_and_yaws_along_the_track():
+    link = FakeLink()
+    plan = small_plan()
+    s = Streamer(link, rate_hz=50).start((0.0, 0.0, -5.0))
+    t0 = time.monotonic() + 0.1
+    s.set_plan(plan, t0)
+    assert s.wait_done(plan.total_time + 2)
+    s.stop()
+    s.join()
+    following = [(t, m) for t, m in setpoints(link) if t >= t0]
+    assert following
+    for _, m in following[::10]:
+        st = plan.state(s._t_boot + m.time_boot_ms / 1000.0 - t0)  # the message's own stamp (1 ms steps)
+        assert (m.x, m.y, m.z) == pytest.approx(tuple(st.position), abs=5e-3)
+        assert (m.vx, m.vy, m.vz) == pytest.approx(tuple(st.velocity), abs=2e-2)
+        assert (m.afx, m.afy, m.afz) == pytest.approx(tuple(st.acceleration), abs=5e-2)
+    fast = [m for _, m in following if math.hypot(m.vx, m.vy) > 1.0]
+    assert fast and all(abs(m.yaw) < 1e-6 for m in fast)  # heading north along the track
+
+
+@pytest.mark.parametrize("change,needle", [
+    (lambda st: setattr(st, "heartbeat_time", time.monotonic() - 2.0), "no heartbeat"),
+    (lambda st: setattr(st, "custom_mode", 3 << 16), "left offboard"),
+    (lambda st: setattr(st, "armed", False), "disarmed"),
+    (lambda st: setattr(st, "position", (30.0, 0.0, -5.0)), "from its setpoint"),
+])
+def test_watchdog_stops_the_stream_at_once_and_for_good(change, needle):
+    link = FakeLink()
+    link.engaged()
+    stops = []
+    s = Streamer(link, rate_hz=50, stray_m=8.0, on_stop=stops.append).start((0.0, 0.0, -5.0))
+    s.guard(True)
+    time.sleep(0.3)
+    if needle == "no heartbeat":
+        link.keep_fresh = False
+    change(link.state)
+    t_change = time.monotonic()
+    time.sleep(0.5)
+    sps = setpoints(link)
+    assert len(stops) == 1 and needle in stops[0].reason
+    assert s.stopped is stops[0]
+    late = [t for t, _ in sps if t > t_change + 0.025]  # at most the tick already under way
+    assert not late, f"{len(late)} setpoints after the stop"
+    hold = stops[0].hold
+    assert hold == (needle in ("no heartbeat", "from its setpoint"))
+
+
+def test_check_vehicle_accepts_a_healthy_engaged_vehicle():
+    st = VehicleState(sysid=1, compid=1, autopilot="px4", base_mode=CUSTOM | ARMED, custom_mode=PX4_OFFBOARD,
+                      armed=True, position=(0, 0, -5), heartbeat_time=time.monotonic(), position_time=time.monotonic())
+    assert check_vehicle(st, (0, 0, -5.5), engaged_since=time.monotonic() - 1, stray_m=8) is None
+    st.position_time = time.monotonic() - 2
+    assert "position" in check_vehicle(st, (0, 0, -5), engaged_since=0, stray_m=8).reason
+
+
+def test_stall_monitor_catches_a_stream_that_stops_ticking_and_a_stuck_planner():
+    stops = []
+    m = StallMonitor(stops.append, stall_s=0.2, planning_timeout_s=0.3).start()
+    for _ in range(10):
+        m.tick()
+        time.sleep(0.02)
+    assert not stops
+    time.sleep(0.4)
+    assert len(stops) == 1 and "stalled" in stops[0].reason and stops[0].hold
+    stops2 = []
+    m2 = StallMonitor(stops2.append, stall_s=10, planning_timeout_s=0.2).start()
+    m2.planning(True)
+    time.sleep(0.4)
+    assert len(stops2) == 1 and "planning took longer" in stops2[0].reason
+    m.close()
+    m2.close()
+
+
+class _StateOnly:
+    def __init__(self, autopilot):
+        self.state = VehicleState(sysid=1, compid=1, autopilot=autopilot)
+
+    def subscribe(self, *a, **k):
+        class Empty:
+            def get(self, timeout):
+                return None
+
+            def close(self):
+                pass
+        return Empty()
+
+
+def _mission(n, mission_id=None, shift=0.0):
+    return Mission([MissionItem(i, 3, 16, x=47.0 + i * 1e-4 + shift, y=8.0, z=10) for i in range(n)],
+                   mission_id=mission_id)
+
+
+def test_px4_change_is_seen_from_the_mission_id():
+    link = _StateOnly("px4")
+    d = ChangeDetector(link, "px4", poll_s=0.01)
+    assert d.reason_to_download() == "no mission downloaded yet"
+    d.downloaded(_mission(5, 0x1234))
+    link.state.mission_id, link.state.mission_total = 0x1234, 5
+    time.sleep(0.02)
+    assert d.reason_to_download() is None  # ids in use: no polling
+    link.state.mission_id = 0x9999
+    assert "mission id changed" in d.reason_to_download()
+
+
+def test_ardupilot_change_is_seen_from_the_total_and_by_polling():
+    link = _StateOnly("ardupilot")
+    d = ChangeDetector(link, "ardupilot", poll_s=0.2)
+    d.downloaded(_mission(6))  # home + 5 items: MISSION_CURRENT.total is 5
+    link.state.mission_total = 5
+    assert d.reason_to_download() is None
+    link.state.mission_total = 7
+    assert "7 items instead of 5" in d.reason_to_download()
+    link.state.mission_total = 5
+    time.sleep(0.25)
+    assert "periodic" in d.reason_to_download()
+    assert changed(_mission(6), _mission(6, shift=1e-3)) and not changed(_mission(6), _mission(6))
