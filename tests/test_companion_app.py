@@ -116,3 +116,26 @@ def test_stop_while_flying_requests_hold():
         th.join(10)
         assert sim.wait_for(lambda s: s.mode == "AUTO.LOITER", timeout=3)
     assert "stopped by the user" in result["r"].stop_reason
+
+
+def test_ardupilot_guided_takeoff_then_a_new_upload_is_replanned_within_2_s():
+    lines = []
+    with SimAutopilot("ardupilot", ekf_settle_s=0) as sim:
+        assert upload(sim, square(sim, side=40.0, ardupilot=True)).accepted
+        app = Companion(config(sim), status=lines.append)
+        result = {}
+        th = threading.Thread(target=lambda: result.setdefault("r", app.run()))
+        th.start()
+        assert sim.wait_for(lambda s: s.mode == "GUIDED" and len(s.setpoints) > 50, timeout=60), lines
+        took_off = bool(sim.events_of("takeoff"))
+        moved = square(sim, side=25.0, alt=10.0, ardupilot=True)  # same number of items: needs the compare
+        assert upload(sim, moved).accepted
+        t_up = time.monotonic()
+        while app.report.replans == 0 and time.monotonic() - t_up < 5:
+            time.sleep(0.02)
+        dt = time.monotonic() - t_up
+        app.stop()
+        th.join(10)
+    assert took_off, "ArduPilot must take off with MAV_CMD_NAV_TAKEOFF in GUIDED"
+    assert app.report.replans >= 1 and dt <= 2.0, (dt, lines)
+    assert any("new mission detected" in line for line in lines)
