@@ -151,6 +151,7 @@ def truth_tracking_rms(sim: SimAutopilot) -> float:
 
 def assert_flew(sim: SimAutopilot, items: list[MissionItem], report, *, rms_bound: float = 1.0,
                 end_modes=("AUTO.RTL", "RTL")) -> dict:
+    assert report.completed and not report.failsafe_seen, report.summary()
     wps = waypoints_ned(sim, items)
     assert wps, "mission has no waypoints"
     misses = {seq: round(closest_approach(sim, p), 2) for seq, p, r in wps if closest_approach(sim, p) > r}
