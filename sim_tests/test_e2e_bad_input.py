@@ -49,7 +49,7 @@ def test_bad_mission_clear_error_vehicle_not_moved(kind, autopilot):
             res = g.upload(items, timeout=60)
         assert res.accepted, f"the simulated {autopilot} refused the test mission itself ({res.result})"
         fl = start_companion(sim, mission_wait_s=8.0)
-        report = fl.finish(60)
+        report = fl.finish(30)
         assert_not_moved(sim)
         assert not report.completed
         said = " ".join(report.errors + [report.stop_reason])

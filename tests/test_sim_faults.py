@@ -67,8 +67,12 @@ def test_simulator_survives_garbage_and_keeps_answering():
         raw.close()
         assert sim._thread.is_alive()
         assert sim.links["gcs"].stats.rx_bad > 100
-        # absurd setpoints (non-finite, > 1e6) are ignored, as the autopilots do
-        assert sim.rejected_setpoints > 0
+        # absurd setpoints addressed to it (non-finite, > 1e6 m) are ignored, as the autopilots do
+        before = len(sim.setpoints)
+        for bad in (float("nan"), float("inf"), 1e30):
+            gcs.conn.mav.set_position_target_local_ned_send(0, 1, 1, 1, 0x0C00, bad, 0, -5, 0, 0, 0, 0, 0, 0, 0, 0)
+        assert sim.wait_for(lambda s: s.rejected_setpoints >= 3, timeout=2)
+        assert len(sim.setpoints) == before
         assert all(abs(v) <= 1e6 for s in list(sim.setpoints) for v in s.position if v == v)
         # still a working autopilot
         assert gcs.command(512, 242) == 0
