@@ -90,7 +90,7 @@ class CompanionConfig:
     limit_margin: float = DEFAULT_MARGIN
     # timing and thresholds
     connect_timeout_s: float = 10.0
-    setup_timeout_s: float = 30.0       # waiting for origin/home/position
+    setup_timeout_s: float = 90.0       # waiting for origin/home/position (ArduPilot SITL: ~40 s after boot)
     mission_wait_s: float | None = None  # how long to wait for a flyable mission (None: forever)
     arm_timeout_s: float = 90.0         # ArduPilot's EKF takes ~40 s after boot
     takeoff_timeout_s: float = 60.0
@@ -424,7 +424,7 @@ class Companion:
                 if self._stopped():
                     return
             elif ardupilot:
-                self._set_mode(ARDUPILOT_GUIDED, 0, "GUIDED")
+                self._guided_when_ready()
                 self._arm()
                 took_off = self._takeoff_ardupilot()
             # PX4 arms after the offboard switch below (setpoints already flowing)
@@ -522,9 +522,15 @@ class Companion:
     def _end_of_mission(self) -> None:
         action = self.plan.end_action if self.plan else "hold"
         self._collect()
+        # keep sending the final (rest) setpoint until the autopilot has switched: a stream that
+        # ended before the mode change would trip PX4's offboard-loss failsafe on a lossy link
+        self.streamer.guard(False)
+        self._request_end_action(action)
+        deadline = time.monotonic() + 2.0
+        while self.link.state.in_offboard and time.monotonic() < deadline:
+            time.sleep(0.02)
         self.streamer.stop()
         self.monitor.pause()
-        self._request_end_action(action)
         self.report.completed = True
         self._finish_reason(f"mission done, {action} requested")
         self.status(f"done ({action})")
@@ -549,6 +555,23 @@ class Companion:
             time.sleep(0.02)
         raise CompanionError(f"the autopilot accepted {name} mode but its heartbeat still shows {st.mode_name}; "
                              "check the mode switch on the transmitter.")
+
+    def _guided_when_ready(self) -> None:
+        """ArduPilot refuses GUIDED until its EKF has a position: retry, saying why, until arm_timeout_s."""
+        deadline = time.monotonic() + self.cfg.arm_timeout_s
+        last = None
+        while not self._stopped():
+            try:
+                self._set_mode(ARDUPILOT_GUIDED, 0, "GUIDED")
+                return
+            except CompanionError as exc:
+                if time.monotonic() > deadline:
+                    raise
+                line = f"waiting for GUIDED to be accepted: {exc}"
+                if line != last:
+                    self.status(line)
+                    last = line
+                self._sleep(2.0)
 
     def _arm(self) -> None:
         st = self.link.state
@@ -604,7 +627,7 @@ class Companion:
             main = {"hold": COPTER_LOITER, "land": COPTER_LAND, "rtl": COPTER_RTL}[action]
             sub = 0
         ack = self.link.command_long(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                     main, sub, timeout=0.5, retries=2)
+                                     main, sub, timeout=0.4, retries=5)
         if ack is None or ack.result != mavlink.MAV_RESULT_ACCEPTED:
             self.report.errors.append(f"the {action} request was not accepted "
                                       f"({'no answer' if ack is None else _result(ack.result)})")

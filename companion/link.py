@@ -94,6 +94,7 @@ class VehicleState:
     mission_current_time: float | None = None
     landed_state: int | None = None
     yaw: float | None = None                            # ATTITUDE yaw, rad
+    last_rx_time: float | None = None                   # any message from the autopilot component
     statustext: list[tuple[float, int, str]] = field(default_factory=list)  # (time, severity, text), last 50
 
     @property
@@ -343,6 +344,8 @@ class Link:
         if self.tlog is not None:
             self.tlog.record(msg.get_msgbuf())
         now = time.monotonic()
+        if msg.get_srcComponent() == st.compid:
+            st.last_rx_time = now
         if mtype == "HEARTBEAT":
             if msg.get_srcComponent() == st.compid:
                 st.base_mode, st.custom_mode = int(msg.base_mode), int(msg.custom_mode)

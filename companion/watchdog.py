@@ -9,7 +9,10 @@ Rules (each stop is final: the app never re-engages by itself):
   pilot's choice stands;
 - the vehicle disarmed -> stop;
 - no autopilot heartbeat for more than 1.5 s -> stop and request hold (the autopilot runs
-  its own offboard-loss failsafe; we must not resume into it);
+  its own offboard-loss failsafe; we must not resume into it). On a lossy link two heartbeats
+  in a row go missing often (at 40% loss, every few seconds) while its 30 Hz telemetry still
+  arrives: a heartbeat gap counts as link loss when nothing else came from the autopilot for
+  0.5 s either, and in any case past 5 s (the mode and armed state would be too old);
 - no position estimate for more than 1 s, or the vehicle further than `stray_m` from the
   setpoint -> stop and request hold;
 - our own setpoint loop late by more than `stall_s`, or a plan not ready `planning_timeout_s`
@@ -23,6 +26,8 @@ import time
 from dataclasses import dataclass
 
 HEARTBEAT_TIMEOUT_S = 1.5
+SILENCE_S = 0.5            # nothing at all from the autopilot for this long, with a heartbeat gap: link lost
+HEARTBEAT_HARD_TIMEOUT_S = 5.0
 POSITION_TIMEOUT_S = 1.0
 
 
@@ -37,7 +42,8 @@ def check_vehicle(state, setpoint_position, *, engaged_since: float, stray_m: fl
                   now: float | None = None) -> Stop | None:
     now = time.monotonic() if now is None else now
     age = state.heartbeat_age(now)
-    if age > HEARTBEAT_TIMEOUT_S:
+    silent = state.last_rx_time is None or now - state.last_rx_time > SILENCE_S
+    if age > HEARTBEAT_HARD_TIMEOUT_S or (age > HEARTBEAT_TIMEOUT_S and silent):
         return Stop(f"no heartbeat from the autopilot for {age:.1f} s (link lost): streaming stopped; "
                     "the autopilot runs its own failsafe.", hold=True, failsafe=True)
     if state.heartbeat_time is not None and state.heartbeat_time > engaged_since:

@@ -37,12 +37,12 @@ class FakeLink:
         st = self.state
         st.base_mode, st.custom_mode, st.armed = CUSTOM | ARMED, PX4_OFFBOARD, True
         st.position = tuple(position)
-        st.heartbeat_time = st.position_time = time.monotonic()
+        st.heartbeat_time = st.position_time = st.last_rx_time = time.monotonic()
 
     def _refresh(self):  # the autopilot keeps talking
         while True:
             if self.keep_fresh and self.state.heartbeat_time is not None:
-                self.state.heartbeat_time = self.state.position_time = time.monotonic()
+                self.state.heartbeat_time = self.state.position_time = self.state.last_rx_time = time.monotonic()
             time.sleep(0.02)
 
     def send(self, msg):
@@ -105,7 +105,8 @@ def test_stream_follows_the_plan_and_yaws_along_the_track():
 
 
 @pytest.mark.parametrize("change,needle", [
-    (lambda st: setattr(st, "heartbeat_time", time.monotonic() - 2.0), "no heartbeat"),
+    (lambda st: (setattr(st, "heartbeat_time", time.monotonic() - 2.0),
+                 setattr(st, "last_rx_time", time.monotonic() - 0.6)), "no heartbeat"),
     (lambda st: setattr(st, "custom_mode", 3 << 16), "left offboard"),
     (lambda st: setattr(st, "armed", False), "disarmed"),
     (lambda st: setattr(st, "position", (30.0, 0.0, -5.0)), "from its setpoint"),
@@ -131,9 +132,19 @@ def test_watchdog_stops_the_stream_at_once_and_for_good(change, needle):
     assert hold == (needle in ("no heartbeat", "from its setpoint"))
 
 
+def test_a_heartbeat_gap_on_a_lossy_but_live_link_is_not_a_link_loss():
+    now = time.monotonic()
+    st = VehicleState(sysid=1, compid=1, autopilot="px4", base_mode=CUSTOM | ARMED, custom_mode=PX4_OFFBOARD,
+                      armed=True, position=(0, 0, -5), heartbeat_time=now - 2.5, position_time=now, last_rx_time=now)
+    assert check_vehicle(st, (0, 0, -5), engaged_since=now - 10, stray_m=8, now=now) is None
+    st.heartbeat_time = now - 5.5  # but not forever
+    assert "no heartbeat" in check_vehicle(st, (0, 0, -5), engaged_since=now - 10, stray_m=8, now=now).reason
+
+
 def test_check_vehicle_accepts_a_healthy_engaged_vehicle():
     st = VehicleState(sysid=1, compid=1, autopilot="px4", base_mode=CUSTOM | ARMED, custom_mode=PX4_OFFBOARD,
-                      armed=True, position=(0, 0, -5), heartbeat_time=time.monotonic(), position_time=time.monotonic())
+                      armed=True, position=(0, 0, -5), heartbeat_time=time.monotonic(), position_time=time.monotonic(),
+                      last_rx_time=time.monotonic())
     assert check_vehicle(st, (0, 0, -5.5), engaged_since=time.monotonic() - 1, stray_m=8) is None
     st.position_time = time.monotonic() - 2
     assert "position" in check_vehicle(st, (0, 0, -5), engaged_since=0, stray_m=8).reason
