@@ -204,8 +204,9 @@ def export(best: Path, stem: Path, summary: dict, ds: Dataset) -> None:
     ck = torch.load(best, weights_only=False)
     stem.parent.mkdir(parents=True, exist_ok=True)
     pt = stem.with_suffix(".pt")
-    torch.save(dict(kind=ck["model"], config=ck["config"], state_dict=ck["state_dict"]), pt)
-    meta = dict(version=WEIGHTS_VERSION, name=stem.name, architecture=dict(kind=ck["model"], config=ck["config"],
+    config = build_model(ck["model"], ck["config"]).config  # every hyper-parameter, not just the overrides
+    torch.save(dict(kind=ck["model"], config=config, state_dict=ck["state_dict"]), pt)
+    meta = dict(version=WEIGHTS_VERSION, name=stem.name, architecture=dict(kind=ck["model"], config=config,
                 parameters=summary["parameters"]),
                 data=dict(dataset=ds.path.name, parts=ds.params["parts"], seed=ds.params["seed"],
                           frac_3d=ds.params["frac_3d"], n_train=summary["n_train"], fraction=summary["fraction"],
@@ -239,6 +240,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--eval-every", type=float, default=60.0, help="seconds between validation passes")
     ap.add_argument("--checkpoint-every", type=float, default=60.0)
     ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--export-only", action="store_true", help="write --export from the run's best.pt and summary, no training")
     return ap
 
 
@@ -247,6 +249,12 @@ def main(argv=None) -> int:
     if args.loss is None:
         args.loss = COST_LOSS if args.model == "conv_encoder" else "cum_l1"
     try:
+        if args.export_only:
+            if not args.export:
+                raise ValueError("--export-only needs --export <stem>; give the weights stem to write.")
+            s = json.loads((Path(args.run) / "summary.json").read_text())
+            export(Path(args.run) / "best.pt", Path(args.export), s, Dataset(args.data))
+            return 0
         s = train(args)
     except (FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
