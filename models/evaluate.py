@@ -157,16 +157,22 @@ def _plt():
 
 
 def plot_histograms(results, out: Path):
+    """Top: every method on a wide range (TVP is far off); bottom: the learned ones, zoomed."""
     plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
-    for ax, part in zip(axes, ("test30", "test40")):
-        for k, v in results[part].items():
-            if k.startswith("BGD"):
-                continue
-            ax.hist(np.clip(v["E"], -20, 150), bins=60, histtype="step", label=f"{k} ({v['E'].mean():.1f}%)")
-        ax.axvline(0, color="k", lw=0.5)
-        ax.set(title=f"cost error vs BGD, {part[4:]} waypoints", xlabel="E % (clipped to [-20, 150])", ylabel="sets")
-        ax.legend(fontsize=7)
+    fig, axes = plt.subplots(2, 2, figsize=(12, 8))
+    for col, part in enumerate(("test30", "test40")):
+        for row, (lo, hi, keep) in enumerate([(-25, 300, lambda k: True),
+                                              (-25, 40, lambda k: k not in ("TVP", "BGD (reference)"))]):
+            ax = axes[row, col]
+            for k, v in results[part].items():
+                if k.startswith("BGD") or not keep(k):
+                    continue
+                ax.hist(np.clip(v["E"], lo, hi), bins=np.linspace(lo, hi, 80), histtype="step",
+                        label=f"{k} ({v['E'].mean():.1f}%)")
+            ax.axvline(0, color="k", lw=0.5)
+            ax.set(title=f"cost error vs BGD, {part[4:]} waypoints", xlabel=f"E % (clipped to [{lo}, {hi}])",
+                   ylabel="sets")
+            ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "error_histograms.png", dpi=110)
     plt.close(fig)

@@ -3,8 +3,11 @@ padding mask (B, m) (True = real segment) to time fractions (B, m) that sum to 1
 
 * SeedTransformer: Tankasala & Pryor's encoder-decoder as published (linear embedding,
   sinusoidal positions, 3 + 3 layers, d_model 32, 16 heads, FFN 256, decoder fed the shifted
-  fractions starting with 0 under a causal mask, linear head, outputs normalised to sum 1,
-  autoregressive decoding at inference).
+  fractions starting with 0 under a causal mask, linear head, autoregressive decoding at
+  inference with the outputs normalised to sum 1 at the end). In training (teacher forcing)
+  it returns its raw outputs, which the loss compares with the fractions: were the loss on
+  normalised outputs, their scale would be free and decoding would feed back values the
+  decoder never saw (we measured val E of several hundred % that way).
 * PerSizeMLP: de Almeida & Akella's baseline as the seed paper ran it: one MLP per waypoint
   count (3..30), flattened tokens in, fractions out.
 * ConvEncoder (ours): one shot, no autoregressive loop. A small 1D convolution gives every
@@ -68,8 +71,10 @@ class SeedTransformer(nn.Module):
         """Teacher forcing with `target` (training); autoregressive decoding without it."""
         mem = self._encode(x, mask)
         if target is not None:
+            # training returns the raw outputs: the loss ties them to the fractions themselves, so
+            # what decoding feeds back at inference is on the scale the decoder was trained on
             y_in = torch.cat([torch.zeros_like(target[:, :1]), target[:, :-1]], dim=1)
-            return _normalise(self._decode(mem, y_in, mask, mask), mask)
+            return (self._decode(mem, y_in, mask, mask).abs() + 1e-4) * mask
         B, m = mask.shape
         y_in = torch.zeros(B, 1)
         for k in range(m):
