@@ -525,10 +525,7 @@ class Companion:
         # keep sending the final (rest) setpoint until the autopilot has switched: a stream that
         # ended before the mode change would trip PX4's offboard-loss failsafe on a lossy link
         self.streamer.guard(False)
-        self._request_end_action(action)
-        deadline = time.monotonic() + 2.0
-        while self.link.state.in_offboard and time.monotonic() < deadline:
-            time.sleep(0.02)
+        self._request_end_action(action, persist_s=10.0)
         self.streamer.stop()
         self.monitor.pause()
         self.report.completed = True
@@ -618,7 +615,9 @@ class Companion:
                                  f"{self.cfg.takeoff_timeout_s:g} s.")
         return False
 
-    def _request_end_action(self, action: str) -> None:
+    def _request_end_action(self, action: str, persist_s: float = 0.0) -> None:
+        """Ask for hold/land/RTL. With persist_s, keep asking (the stream still running) until the
+        heartbeat shows the vehicle out of offboard/guided, at most persist_s seconds."""
         st = self.link.state
         if st.autopilot == "px4":
             sub = {"hold": PX4_AUTO_LOITER, "land": PX4_AUTO_LAND, "rtl": PX4_AUTO_RTL}[action]
@@ -628,6 +627,14 @@ class Companion:
             sub = 0
         ack = self.link.command_long(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                                      main, sub, timeout=0.4, retries=5)
+        deadline = time.monotonic() + persist_s
+        while persist_s and st.in_offboard and time.monotonic() < deadline:
+            # accepted but not yet seen, or lost on the way: ask again until the heartbeat agrees
+            again = self.link.command_long(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                           main, sub, timeout=0.4, retries=0)
+            ack = again or ack
+        if persist_s and not st.in_offboard:
+            return
         if ack is None or ack.result != mavlink.MAV_RESULT_ACCEPTED:
             self.report.errors.append(f"the {action} request was not accepted "
                                       f"({'no answer' if ack is None else _result(ack.result)})")

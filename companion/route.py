@@ -29,6 +29,9 @@ used by `companion plan`). Its rules, applied in item order:
   each with a note. Any other navigation command or unknown command is refused.
 - Hold > 0, takeoff, loiter and land points end a leg: legs are rest to rest.
 - Consecutive points closer than `merge_tol` (0.1 m) are merged into one (noted; holds add).
+- More than `max_waypoints` (1000) points are refused: a companion re-plans the whole mission
+  in the hand-over budget of a few tens of milliseconds, and no real mission needs more
+  (split a longer one).
 
 Refusals raise RouteError with one sentence saying which item and what to do.
 """
@@ -171,7 +174,7 @@ def _finite(*vals) -> bool:
 def build_route(mission: Mission | list[MissionItem], *, origin: tuple[float, float, float],
                 home: tuple[float, float, float] | None = None, autopilot: str = "px4",
                 default_acceptance_radius: float = 2.0, merge_tol: float = 0.1,
-                max_distance_m: float = 50_000.0) -> Route:
+                max_distance_m: float = 50_000.0, max_waypoints: int = 1000) -> Route:
     """Turn mission items into a Route (see the module docstring for every rule).
 
     origin: GPS_GLOBAL_ORIGIN (lat, lon deg, alt AMSL m) - LOCAL_NED's zero.
@@ -202,6 +205,10 @@ def build_route(mission: Mission | list[MissionItem], *, origin: tuple[float, fl
         items = items[1:]
     if not items:
         raise RouteError("the mission has no items to fly; upload a mission with at least one waypoint.")
+    n_nav = sum(1 for it in items if it.command in (NAV_WAYPOINT, NAV_SPLINE_WAYPOINT, NAV_LOITER_TIME))
+    if n_nav > max_waypoints:
+        raise RouteError(f"the mission has {n_nav} waypoints, more than the {max_waypoints} this app plans at once; "
+                         "split it into shorter missions.")
 
     def position(it: MissionItem, *, allow_here: bool = False) -> np.ndarray | None:
         """NED of an item; None where lat/lon 0/NaN means 'where the vehicle is' (allow_here)."""

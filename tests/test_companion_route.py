@@ -256,3 +256,9 @@ def test_limits_from_parameters_convert_units():
     assert both.v_horizontal == 4.0 and both.v_down == 1.5
     with pytest.raises(ValueError, match="positive"):
         Limits(v_up=-1)
+
+
+def test_too_many_waypoints_are_refused():
+    items = [wp(i, (i % 40) * 3.0, (i // 40) * 3.0, 10) for i in range(1001)]
+    with pytest.raises(RouteError, match="1001 waypoints"):
+        route(items)
