@@ -68,15 +68,21 @@ class Gcs:
         send_count_at = 0.0
         requests = legacy = 0
         started = False
+        last_seq, last_heard = -1, time.monotonic()
         while time.monotonic() < end:
             now = time.monotonic()
             if not started and now >= send_count_at:
                 self.conn.mav.mission_count_send(self.ts, self.tc, len(items), mission_type)
                 send_count_at = now + retry
+            elif started and last_seq >= 0 and now - last_heard > retry:
+                # silence after an item: it or the vehicle's answer was lost; send it again (as QGC does)
+                self._send_item(items[last_seq], mission_type)
+                last_heard = now
             m = self.conn.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"],
                                      blocking=True, timeout=0.1)
             if m is None or m.get_srcSystem() != self.ts:
                 continue
+            last_heard = time.monotonic()
             if m.get_type() == "MISSION_ACK":
                 if int(getattr(m, "mission_type", 0) or 0) != mission_type:
                     continue
@@ -89,12 +95,15 @@ class Gcs:
                 continue
             requests += 1
             legacy += m.get_type() == "MISSION_REQUEST"
-            it = items[seq]
-            x, y = it.wire_xy()
-            self.conn.mav.mission_item_int_send(self.ts, self.tc, seq, it.frame, it.command, it.current,
-                                                it.autocontinue, it.param1, it.param2, it.param3, it.param4,
-                                                x, y, it.z, mission_type)
+            self._send_item(items[seq], mission_type)
+            last_seq = seq
         raise GcsError(f"mission upload of {len(items)} items did not finish within {timeout:.0f} s")
+
+    def _send_item(self, it: MissionItem, mission_type: int) -> None:
+        x, y = it.wire_xy()
+        self.conn.mav.mission_item_int_send(self.ts, self.tc, it.seq, it.frame, it.command, it.current,
+                                            it.autocontinue, it.param1, it.param2, it.param3, it.param4,
+                                            x, y, it.z, mission_type)
 
     def set_mode(self, custom_main: int, custom_sub: int = 0, *, timeout: float = 3.0) -> int:
         """MAV_CMD_DO_SET_MODE with the custom-mode flag; returns the COMMAND_ACK result."""
