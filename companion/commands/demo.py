@@ -103,11 +103,13 @@ def main(args) -> int:
         flown = sim.flown_path()
         engaged = [s.t for s in list(sim.setpoints) if s.mode in ("OFFBOARD", "GUIDED")]
         t_engaged = engaged[0] if engaged else (flown[0, 0] if len(flown) else 0.0)
+        # the setpoints as the vehicle received them, on the simulator's clock like the flown path
+        streamed = [(s.t, s.position[2]) for s in list(sim.setpoints) if s.mode in ("OFFBOARD", "GUIDED")]
         truth = _truth(sim, app)
         end_mode = sim.mode
 
     png = out / "demo_path.png"
-    plot_error = _plot(app, flown, t_engaged, png, args.autopilot)
+    plot_error = _plot(app, flown, streamed, t_engaged, png, args.autopilot)
     n_ok = sum(w.reached for w in report.waypoints)
     print()
     print(f"summary ({args.autopilot}):")
@@ -142,7 +144,7 @@ def _truth(sim, app) -> str:
     return f"RMS {math.sqrt(float(np.mean(err ** 2))):.2f} m, max {float(err.max()):.2f} m"
 
 
-def _plot(app, flown, t_engaged: float, png: Path, autopilot: str) -> str | None:
+def _plot(app, flown, streamed, t_engaged: float, png: Path, autopilot: str) -> str | None:
     try:
         import matplotlib
         matplotlib.use("Agg")
@@ -154,12 +156,15 @@ def _plot(app, flown, t_engaged: float, png: Path, autopilot: str) -> str | None
     if plan is not None and plan.legs:
         t, pos, _, _ = plan.sample(20.0)
         ax.plot(pos[:, 1], pos[:, 0], "-", color="tab:blue", lw=2, label="planned (min-snap)")
-        az.plot(t, -pos[:, 2], "-", color="tab:blue", lw=2, label="planned altitude")
         wp = [tg.position for tg in plan.targets]
         if wp:
             import numpy as np
             wp = np.array(wp)
             ax.plot(wp[:, 1], wp[:, 0], "o", color="k", ms=6, label="waypoints")
+    if streamed:
+        import numpy as np
+        ts = np.array(streamed)
+        az.plot(ts[:, 0] - t_engaged, -ts[:, 1], "-", color="tab:blue", lw=2, label="planned altitude (setpoints as received)")
     if len(flown):
         ax.plot(flown[:, 2], flown[:, 1], "--", color="tab:orange", lw=1.5, label="flown (simulator)")
         az.plot(flown[:, 0] - t_engaged, -flown[:, 3], "--", color="tab:orange", lw=1.5, label="flown altitude")
