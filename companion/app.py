@@ -95,7 +95,7 @@ class CompanionConfig:
     arm_timeout_s: float = 90.0         # ArduPilot's EKF takes ~40 s after boot
     takeoff_timeout_s: float = 60.0
     prime_s: float = 1.2                # setpoints before the mode request (PX4 wants >= 1 s of them)
-    mode_timeout_s: float = 3.0
+    mode_timeout_s: float = 6.0
     stray_m: float = 8.0
     stall_s: float = 0.5
     planning_timeout_s: float = 5.0
@@ -292,7 +292,7 @@ class Companion:
         names = param_names(st.autopilot)
         values: dict[str, float] = {}
         with link.subscribe("PARAM_VALUE") as sub:
-            for attempt in range(3):
+            for attempt in range(6):
                 missing = [n for n in names if n not in values]
                 if not missing:
                     break
@@ -534,24 +534,38 @@ class Companion:
 
     # --- commands ------------------------------------------------------------------------------
     def _set_mode(self, main: int, sub: int, name: str) -> None:
+        """DO_SET_MODE until the heartbeat shows the mode (an ack lost on a lossy link is not a refusal)."""
         st = self.link.state
-        ack = self.link.command_long(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                     main, sub, timeout=1.0, retries=2)
-        if ack is None:
-            raise CompanionError(f"the autopilot did not answer the {name} mode request; check the link.")
-        if ack.result != mavlink.MAV_RESULT_ACCEPTED:
-            raise CompanionError(f"the autopilot refused {name} mode ({_result(ack.result)}{self._why()}); "
-                                 "check its pre-flight status and parameters.")
-        deadline = time.monotonic() + self.cfg.mode_timeout_s
         want_px4 = st.autopilot == "px4"
-        while time.monotonic() < deadline:
+
+        def there() -> bool:
             cm = st.custom_mode
-            if (want_px4 and ((cm >> 16) & 0xFF) == main and (main != PX4_AUTO or ((cm >> 24) & 0xFF) == sub)) \
-                    or (not want_px4 and cm == main):
+            if want_px4:
+                return ((cm >> 16) & 0xFF) == main and (main != PX4_AUTO or ((cm >> 24) & 0xFF) == sub)
+            return cm == main
+
+        deadline = time.monotonic() + self.cfg.mode_timeout_s
+        accepted = False
+        while time.monotonic() < deadline and not self._stopped():
+            if there():
                 return
-            time.sleep(0.02)
-        raise CompanionError(f"the autopilot accepted {name} mode but its heartbeat still shows {st.mode_name}; "
-                             "check the mode switch on the transmitter.")
+            ack = self.link.command_long(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                         main, sub, timeout=0.5, retries=0)
+            if ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED:
+                accepted = True
+                t = time.monotonic()
+                while time.monotonic() - t < 1.0 and not there():
+                    time.sleep(0.02)
+            elif ack is not None:
+                raise CompanionError(f"the autopilot refused {name} mode ({_result(ack.result)}{self._why()}); "
+                                     "check its pre-flight status and parameters.")
+        if there() or self._stopped():
+            return
+        if accepted:
+            raise CompanionError(f"the autopilot accepted {name} mode but its heartbeat still shows {st.mode_name}; "
+                                 "check the mode switch on the transmitter.")
+        raise CompanionError(f"the autopilot did not answer the {name} mode request within "
+                             f"{self.cfg.mode_timeout_s:g} s; check the link.")
 
     def _guided_when_ready(self) -> None:
         """ArduPilot refuses GUIDED until its EKF has a position: retry, saying why, until arm_timeout_s."""
@@ -575,7 +589,10 @@ class Companion:
         deadline = time.monotonic() + self.cfg.arm_timeout_s
         last_line = None
         while not self._stopped():
-            ack = self.link.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=1.0, retries=1)
+            if st.armed:  # an ack lost on the way back
+                self.status("armed")
+                return
+            ack = self.link.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=0.5, retries=3)
             if ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED:
                 t = time.monotonic()
                 while not st.armed and time.monotonic() - t < 2.0:
@@ -598,7 +615,7 @@ class Companion:
         alt = self.route.takeoff_altitude if self.route is not None else None
         if alt is None:
             return False
-        ack = self.link.command_long(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, alt, timeout=1.0, retries=2)
+        ack = self.link.command_long(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, alt, timeout=0.5, retries=5)
         if ack is None or ack.result != mavlink.MAV_RESULT_ACCEPTED:
             raise CompanionError(f"the autopilot refused the takeoff to {alt:.1f} m "
                                  f"({'no answer' if ack is None else _result(ack.result)}{self._why()}).")
