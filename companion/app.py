@@ -613,6 +613,11 @@ class Companion:
     def _takeoff_ardupilot(self) -> bool:
         st = self.link.state
         alt = self.route.takeoff_altitude if self.route is not None else None
+        if alt is None and self.route is not None and self.route.legs and st.position is not None:
+            # no takeoff item: ArduPilot still leaves the ground only on NAV_TAKEOFF, so climb to
+            # the first point's height first (at least 2 m)
+            alt = max(2.0, float(st.position[2] - self.route.legs[0].targets[0].position[2]))
+            self.report.notes.append(f"the mission has no takeoff item: taking off to {alt:.1f} m first")
         if alt is None:
             return False
         ack = self.link.command_long(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, alt, timeout=0.5, retries=5)
