@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .fileio import read_head
 from .mission import Mission, MissionItem
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
@@ -206,15 +207,7 @@ class FlightLog:
 def read_log(path: str | os.PathLike, *, segment: int | None = None) -> FlightLog:
     """Read a .tlog or PX4 .ulg (decided by content). Raises LogError when nothing usable is in it."""
     p = Path(path)
-    try:
-        with open(p, "rb") as f:
-            head = f.read(16)
-    except FileNotFoundError:
-        raise LogError(f"{p}: no such file; check the path.") from None
-    except IsADirectoryError:
-        raise LogError(f"{p} is a directory; give a .tlog or .ulg file.") from None
-    except OSError as e:
-        raise LogError(f"{p} cannot be read ({e.strerror}); check its permissions.") from None
+    head = read_head(p, 16, LogError, "give a .tlog or .ulg file")
     if not head:
         raise LogError(f"{p} is empty; the recording stopped before anything was written, use another log.")
     if head.lstrip(b"\xef\xbb\xbf \t\r\n")[:1] in (b"{", b"[") or head.upper().startswith(b"QGC WPL"):

@@ -19,6 +19,7 @@ import os
 from dataclasses import replace
 from pathlib import Path
 
+from .fileio import read_head
 from .mission import (FRAME_GLOBAL, FRAME_GLOBAL_INT, GLOBAL_FRAMES, Mission,
                       MissionItem)
 
@@ -45,15 +46,8 @@ class MissionFileError(ValueError):
 def sniff_format(path: str | os.PathLike) -> str:
     """'plan', 'wpl', 'tlog' or 'ulog', decided from the first bytes of the file."""
     p = Path(path)
-    try:
-        with open(p, "rb") as f:
-            head = f.read(4096)
-    except FileNotFoundError:
-        raise MissionFileError(f"{p}: no such file; check the path.") from None
-    except IsADirectoryError:
-        raise MissionFileError(f"{p} is a directory; give a mission file (.plan, .txt/.waypoints) or a log (.tlog, .ulg).") from None
-    except OSError as e:
-        raise MissionFileError(f"{p} cannot be read ({e.strerror}); check its permissions.") from None
+    head = read_head(p, 4096, MissionFileError,
+                     "give a mission file (.plan, .txt/.waypoints) or a log (.tlog, .ulg)")
     if not head:
         raise MissionFileError(f"{p} is empty; save the mission again from the ground station.")
     if head.startswith(ULOG_MAGIC):

@@ -7,21 +7,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from shared_data import shared_file
 from pymavlink.dialects.v10 import common as mav1
 
 from companion.dialect import mavlink as mav2
 from companion.logread import LogError, read_log
 from companion.missionfiles import MissionFileError, read_mission
 
-TLOGS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "tlogs"
 T0 = 1_700_000_000.0
 
 
 def shared(name: str) -> Path:
-    p = TLOGS / name
-    if not p.exists():
-        pytest.skip(f"shared log {name} not present (../shared/data/tlogs is absent on this machine)")
-    return p
+    return shared_file("tlogs", name)
 
 
 # ------------------------------------------------------------------ real logs
@@ -282,7 +279,7 @@ def test_companion_written_tlog_reads_back_mission_and_setpoints(tmp_path):
     sim_mod = pytest.importorskip("companion.sim", reason="the simulated autopilot has not landed")
     from companion.sim.gcs import Gcs
 
-    plan = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "missions" / "qgroundcontrol_sample.plan"
+    plan = shared_file("missions", "qgroundcontrol_sample.plan")
     if not plan.exists():
         pytest.skip("shared sample qgroundcontrol_sample.plan not present")
     items = for_autopilot(read_mission(plan), "px4").items

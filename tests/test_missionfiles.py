@@ -6,19 +6,16 @@ import math
 from pathlib import Path
 
 import pytest
+from shared_data import shared_file
 
 from companion.mission import Mission, MissionItem
 from companion.missionfiles import (MissionFileError, for_autopilot, is_home_item, parse_plan, parse_wpl,
                                     read_mission, sniff_format, write_plan, write_wpl)
 
-MISSIONS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "missions"
 
 
 def sample(name: str) -> Path:
-    p = MISSIONS / name
-    if not p.exists():
-        pytest.skip(f"shared sample {name} not present (../shared/data/missions is absent on this machine)")
-    return p
+    return shared_file("missions", name)
 
 
 # ------------------------------------------------------------------ real samples
