@@ -90,9 +90,9 @@ class FlightPlan:
         """e.g. "learned" or "learned on 2 legs, tvp on 1" or "tvp (learned unavailable)"."""
         counts: dict[str, int] = {}
         unavailable = next((pl.allocator_flown for pl in self.legs if "unavailable" in pl.allocator_flown), None)
-        for pl in self.legs:
-            if pl.leg.kind == "brake":
-                continue
+        # a one-segment leg (a takeoff, a hand-over brake) has nothing to allocate: it does not count
+        choosing = [pl for pl in self.legs if pl.leg.kind != "brake" and len(pl.trajectory.durations) > 1]
+        for pl in choosing or [pl for pl in self.legs if pl.leg.kind != "brake"]:
             name = unavailable if unavailable and pl.allocator_flown == "tvp" else pl.allocator_flown
             counts[name] = counts.get(name, 0) + 1
         if len(counts) == 1:
