@@ -121,9 +121,9 @@ def main() -> int:
         while app.report.replans == before and time.monotonic() < t_wait:
             time.sleep(0.01)
         t_wait = time.monotonic() + 2
-        while id(app.plan) not in app.streamer.plan_started and time.monotonic() < t_wait:
+        while app.streamer.plan_started_at(app.plan) is None and time.monotonic() < t_wait:
             time.sleep(0.005)
-        started = app.streamer.plan_started.get(id(app.plan))
+        started = app.streamer.plan_started_at(app.plan)
         if app.report.replans > before and started is not None:
             replans.append(((started - app.timing["last_item"]) * 1e3, app.report.planning_time_s * 1e3))
         if os.environ.get("BENCH_VERBOSE"):

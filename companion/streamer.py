@@ -19,6 +19,7 @@ the stream for good: `stopped` is set and nothing is sent afterwards.
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -71,10 +72,14 @@ class Streamer:
         self._t_boot = time.monotonic()
         self.first_plan_setpoint_time: float | None = None  # monotonic time of the first setpoint of the latest plan
         self.first_send_time: float | None = None
-        self.plan_started: dict[int, float] = {}  # id(plan) -> monotonic time of its first setpoint
+        self._started: list = []  # (plan, monotonic time of its first setpoint), the last few
 
     # --- control from the app ------------------------------------------------------------
     def start(self, hold_position, yaw: float | None = None) -> "Streamer":
+        # a planner thread running Python code keeps the GIL for up to the switch interval
+        # (5 ms by default) after our sleep ends: 1 ms keeps the tick jitter within the budget
+        if sys.getswitchinterval() > 0.001:
+            sys.setswitchinterval(0.001)
         self._hold_pos = np.asarray(hold_position, float)
         if yaw is not None and math.isfinite(yaw):
             self._yaw = float(yaw)
@@ -118,6 +123,10 @@ class Streamer:
             return hold.copy(), z, z.copy()
         s = plan.state(when - t0)
         return s.position, s.velocity, s.acceleration
+
+    def plan_started_at(self, plan) -> float | None:
+        """When the stream first sent a setpoint of `plan` (None if not yet)."""
+        return next((t for p, t in reversed(self._started) if p is plan), None)
 
     def wait_done(self, timeout: float | None = None) -> bool:
         return self._done_event.wait(timeout)
@@ -176,7 +185,7 @@ class Streamer:
                 self._plan, self._plan_t0 = self._pending
                 self._pending = None
                 self.first_plan_setpoint_time = None
-                self.plan_started[id(self._plan)] = now
+                self._started = (self._started + [(self._plan, now)])[-8:]
                 self.targets = [[t, math.inf] for t in self._plan.targets]
             plan, t0 = self._plan, self._plan_t0
         if plan is None:
