@@ -44,3 +44,36 @@ def test_run_flies_and_writes_a_tlog_pymavlink_reads(capsys, tmp_path):
     res = subprocess.run([sys.executable, "-c", code, str(log)], capture_output=True, text=True, timeout=60)
     sp, pos, hb = map(int, res.stdout.split())
     assert sp > 500 and pos > 200 and hb >= 5
+
+
+@pytest.mark.timeout(120)
+def test_ctrl_c_stops_streaming_and_requests_hold():
+    import os
+    import signal
+    import time
+    with SimAutopilot("px4", ekf_settle_s=0) as sim:
+        assert upload(sim, square(sim, side=40.0)).accepted
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "run", "--connect", sim.url("onboard"), "--arm",
+                                 "--allocator", "tvp"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                env=env)
+        out = []
+        try:
+            t_end = time.monotonic() + 60
+            while time.monotonic() < t_end:
+                line = proc.stdout.readline()
+                out.append(line)
+                if "10%" in line:
+                    break
+            assert any("offboard engaged" in line for line in out), "".join(out)
+            proc.send_signal(signal.SIGINT)
+            rest, _ = proc.communicate(timeout=20)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        n = len(sim.setpoints)
+        assert sim.wait_for(lambda s: s.mode == "AUTO.LOITER", timeout=3)
+        time.sleep(0.5)
+        assert len(sim.setpoints) == n  # nothing streamed after the exit
+    assert proc.returncode == 1
+    assert "Ctrl-C" in rest and "hold requested" in rest
