@@ -242,7 +242,13 @@ def plot_efficiency(eff_dir: Path, ds: Dataset, out: Path, summary: dict):
     for kind, pts in curves.items():
         pts.sort()
         ax.plot([p for p, _ in pts], [e for _, e in pts], "o-", label=kind)
-    ax.set(xscale="log", xlabel="% of the training sets", ylabel="mean E % at 30 waypoints", title="sample efficiency")
+    for name, v in summary["test30"].items():  # models trained only on all the data: reference lines
+        if name not in curves and not name.startswith(("BGD", "optimal")) and "refine" not in name:
+            ax.axhline(v["mean_E"], ls=":", lw=1, color="grey")
+            ax.annotate(f"{name} (100%)", (10, v["mean_E"]), fontsize=7, color="grey")
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set(xscale="log", yscale="symlog", xlabel="% of the training sets", ylabel="mean E % at 30 waypoints (symlog)",
+           title="sample efficiency")
     ax.set_xticks([10, 30, 100], ["10", "30", "100"])
     ax.legend()
     fig.tight_layout()
