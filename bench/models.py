@@ -1,6 +1,6 @@
 """Latency of the learned allocators on one CPU thread, 30 (and 40) waypoints: p50 / p99.
 
-    .venv/bin/python bench/models.py [--sets 200]
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/models.py [--sets 200]
 
 Times one call of planner.allocate(method=...) per set (features, network, normalisation),
 with BGD, optimal and TVP beside them for scale. Prints a table.
@@ -8,13 +8,19 @@ with BGD, optimal and TVP beside them for scale. Prints a table.
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import time
 
-import numpy as np
-import torch
+# this file is named like the package it measures (and bench/planner.py like the other): keep
+# its own folder off the import path
+_here = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _here]
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
 
-import planner
-from models.allocator import WEIGHTS_DIR, load
+import planner  # noqa: E402
+from models.allocator import WEIGHTS_DIR, load  # noqa: E402
 
 
 def routes(n_sets: int, n: int, seed: int = 0):
