@@ -245,7 +245,7 @@ def plot_efficiency(eff_dir: Path, ds: Dataset, out: Path, summary: dict):
     for name, v in summary["test30"].items():  # models trained only on all the data: reference lines
         if name not in curves and not name.startswith(("BGD", "optimal")) and "refine" not in name:
             ax.axhline(v["mean_E"], ls=":", lw=1, color="grey")
-            ax.annotate(f"{name} (100%)", (10, v["mean_E"]), fontsize=7, color="grey")
+            ax.annotate(name if name == "TVP" else f"{name} (100%)", (10, v["mean_E"]), fontsize=7, color="grey")
     ax.axhline(0, color="k", lw=0.5)
     ax.set(xscale="log", yscale="symlog", xlabel="% of the training sets", ylabel="mean E % at 30 waypoints (symlog)",
            title="sample efficiency")
@@ -256,7 +256,8 @@ def plot_efficiency(eff_dir: Path, ds: Dataset, out: Path, summary: dict):
     plt.close(fig)
     summary["sample_efficiency"] = curves
     (out / "results.json").write_text(json.dumps(summary, indent=1))
-    lines = ["| model | " + " | ".join(f"{p:g}% data" for p in sorted({p for v in curves.values() for p, _ in v})) + " |"]
+    pcts = sorted({p for v in curves.values() for p, _ in v})
+    lines = ["| model | " + " | ".join(f"{p:g}% data" for p in pcts) + " |", "|---" * (len(pcts) + 1) + "|"]
     (out / "sample_efficiency.md").write_text("\n".join(lines + [f"| {k} | " + " | ".join(f"{e:.2f}" for _, e in sorted(v)) + " |"
                                                               for k, v in curves.items()]) + "\n")
 
