@@ -5,20 +5,12 @@ import numpy as np
 import pytest
 import torch
 
-from models.dataset import build
 from models.nets import ConvEncoder, PerSizeMLP, SeedTransformer, build_model, n_parameters
 from models.train import LOSSES, main as train_main, parser
 from models.training_data import load_split
 from models.dataset import Dataset
 
-from test_models_dataset import tiny_params
-
-
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    out = tmp_path_factory.mktemp("ds") / "tiny.npz"
-    build(tiny_params(), out, workers=1, progress=False)
-    return out
+from test_models_dataset import tiny  # noqa: F401  (the tiny dataset fixture)
 
 
 def test_seed_transformer_has_the_published_size():
