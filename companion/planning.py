@@ -244,6 +244,25 @@ def _durations(w: np.ndarray, method: str, lim: Limits, notes: list[str]) -> tup
     return t, method, cost, None
 
 
+GROUND_CLEARANCE_M = 1.0  # a plan may come no closer to the ground than this, unless a waypoint does
+
+
+def _check_ground_clearance(i: int, traj: planner.Trajectory, w: np.ndarray, route: Route) -> None:
+    """Refuse a leg whose trajectory sinks towards the ground below all of its waypoints.
+
+    Min-snap undershoots between waypoints of different altitude; high up that is harmless,
+    near the ground it is a crash. The ground is home's altitude (the EKF origin's when home
+    is unknown); the floor is GROUND_CLEARANCE_M above it, or the lowest waypoint if lower.
+    """
+    ground_z = 0.0 if route.home is None else route.origin[2] - route.home[2]
+    floor_z = max(float(w[:, 2].max()), ground_z - GROUND_CLEARANCE_M)  # NED: larger z is lower
+    lowest_z = traj.axis_extremes(0, 2)[1]
+    if lowest_z > floor_z + 1e-3:
+        raise PlanningError(f"leg {i} would dip to {ground_z - lowest_z:.1f} m above home between its waypoints "
+                            f"(the smooth path undershoots; the floor is {ground_z - floor_z:.1f} m): raise the low "
+                            "waypoints or add one between them.")
+
+
 def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = None, *,
                start: np.ndarray | None = None, start_velocity: np.ndarray | None = None,
                start_acceleration: np.ndarray | None = None) -> FlightPlan:
@@ -323,6 +342,7 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
             traj = _scale(planner.min_snap(w, durations), lim)
         except ValueError as exc:
             raise PlanningError(f"leg {i} cannot be planned within the limits ({exc}).") from exc
+        _check_ground_clearance(i, traj, w, route)
         pl = PlannedLeg(leg, traj, allocator, flown, cost, tvp_cost, t_cursor, leg.hold_s)
         planned.append(pl)
         t_cursor = pl.t_end + pl.hold_s

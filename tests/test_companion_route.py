@@ -168,7 +168,8 @@ LIM = Limits(v_horizontal=6.0, a_horizontal=3.0, v_up=2.5, v_down=1.2, a_up=2.0,
 
 def test_plan_keeps_horizontal_and_vertical_limits_separately():
     # a long descent and a long horizontal run: each must hit its own limit, not the other's
-    r = route([wp(0, 0, 0, 30), wp(1, 5, 0, 5), wp(2, 80, 0, 5), wp(3, 80, 10, 25)])
+    # (high enough that the path's undershoot below the 35 m points stays clear of the ground)
+    r = route([wp(0, 0, 0, 60), wp(1, 5, 0, 35), wp(2, 80, 0, 35), wp(3, 80, 10, 55)])
     plan = plan_route(r, "optimal", LIM)
     traj = plan.legs[0].trajectory
     vz_min, vz_max = traj.axis_extremes(1, 2)
