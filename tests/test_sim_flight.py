@@ -131,7 +131,8 @@ def test_ardupilot_streams_nothing_until_asked():
         c.command(511, 32, 50_000)                     # then LOCAL_POSITION_NED every 50 ms
         seen = c.drain(1.0)
         assert 15 <= seen.get("LOCAL_POSITION_NED", 0) <= 25
-        assert 2 <= seen.get("GLOBAL_POSITION_INT", 0) <= 6
+        # 4 Hz over the 1 s drain, plus what queued during the command's round trip
+        assert 2 <= seen.get("GLOBAL_POSITION_INT", 0) <= 9
         assert "ATTITUDE" not in seen
 
 
