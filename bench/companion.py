@@ -112,7 +112,7 @@ def main() -> int:
     time.sleep(5.0)
     cpu = (time.process_time() - c0) / (time.monotonic() - w0) * 100
 
-    n0 = len(app.streamer.stats.intervals)
+    n0 = app.streamer.stats.interval_count
     replans = []
     for k in range(args.replans):
         before = app.report.replans
@@ -130,7 +130,7 @@ def main() -> int:
             print([(pl.leg.kind, len(pl.leg.targets), round(pl.trajectory.total_time, 1)) for pl in app.plan.legs],
                   app.plan.notes[-3:])
         time.sleep(1.0)
-    iv = np.array(app.streamer.stats.intervals[n0:]) * 1e3
+    iv = np.array(app.streamer.stats.intervals_since(n0)) * 1e3
     app.stop("benchmark finished")
     th.join(10)
     call("stop")

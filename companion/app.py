@@ -197,6 +197,10 @@ class Companion:
         return self.report
 
     # --- steps -----------------------------------------------------------------------------
+    @property
+    def _unavailable_prefix(self) -> str:
+        return f"the {self.cfg.allocator} allocator is not available"
+
     def _warm_up(self) -> None:
         """Load the allocator before a mission arrives (the learned one imports torch: seconds)."""
         import planner
@@ -207,7 +211,8 @@ class Companion:
             if self.cfg.allocator in ("learned", "learned+refine"):
                 self._allocator = "tvp"  # don't pay for a failing load on every plan
                 self._unavailable = f"the {self.cfg.allocator} allocator is not available ({exc}); planned with tvp"
-                self.report.notes.append(self._unavailable)
+                if not any(n.startswith(self._unavailable_prefix) for n in self.report.notes):
+                    self.report.notes.append(self._unavailable)
                 self.status(f"note: {self._unavailable}")
             else:
                 self.status(f"note: the {self.cfg.allocator} allocator failed a warm-up run ({exc})")
@@ -337,8 +342,11 @@ class Companion:
         route = build_route(mission, origin=st.origin, home=st.home, autopilot=st.autopilot)
         if skip_takeoff:
             route = route.without_takeoff()
-        fut = self._pool.submit(plan_route, route, self._allocator, self.limits, start=start,
-                                start_velocity=start_velocity, start_acceleration=start_acceleration)
+        # the allocator is read when the job runs: the warm-up queued ahead of it may have found
+        # the learned one unavailable and switched to tvp
+        fut = self._pool.submit(lambda: plan_route(route, self._allocator, self.limits, start=start,
+                                                   start_velocity=start_velocity,
+                                                   start_acceleration=start_acceleration))
         if self.monitor is not None:
             self.monitor.planning(True)
         try:
@@ -407,7 +415,10 @@ class Companion:
             self.report.allocator_flown = f"tvp ({self.cfg.allocator} unavailable)"
         self.report.end_action = plan.end_action
         for n in plan.notes:
-            if n not in self.report.notes:
+            # a plan made while the warm-up was still loading the model says the same as the warm-up
+            same_as_warm_up = n.startswith(self._unavailable_prefix) and any(
+                m.startswith(self._unavailable_prefix) for m in self.report.notes)
+            if n not in self.report.notes and not same_as_warm_up:
                 self.report.notes.append(n)
 
     # --- engaging ------------------------------------------------------------------------------

@@ -22,6 +22,7 @@ import math
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,15 +32,30 @@ from .watchdog import Stop, check_vehicle
 
 TYPE_MASK_POS_VEL_ACC_YAW = 0x0800
 YAW_ALONG_TRACK_MIN_SPEED = 0.5
+INTERVALS_KEPT = 30_000
 
 
 @dataclass
 class StreamStats:
     sent: int = 0
-    intervals: list[float] = field(default_factory=list)  # seconds between consecutive sends
+    # seconds between consecutive sends: the latest ones only (about 10 min at 50 Hz), so a
+    # multi-hour flight holds a bounded buffer; the count and the worst gap cover the whole flight
+    intervals: deque = field(default_factory=lambda: deque(maxlen=INTERVALS_KEPT))
+    interval_count: int = 0
+    interval_max: float = 0.0
     track_sq_sum: float = 0.0
     track_n: int = 0
     track_max: float = 0.0
+
+    def add_interval(self, dt: float) -> None:
+        self.intervals.append(dt)
+        self.interval_count += 1
+        self.interval_max = max(self.interval_max, dt)
+
+    def intervals_since(self, count: int) -> list[float]:
+        """The intervals recorded after `interval_count` was `count` (as many as are still kept)."""
+        n = min(self.interval_count - count, len(self.intervals))
+        return list(self.intervals)[len(self.intervals) - n:] if n > 0 else []
 
     @property
     def tracking_rms(self) -> float | None:
@@ -170,7 +186,7 @@ class Streamer:
                     break
             self._send(sp, now)
             if last_send is not None:
-                self.stats.intervals.append(now - last_send)
+                self.stats.add_interval(now - last_send)
             last_send = now
             if self.monitor is not None:
                 self.monitor.tick()

@@ -139,3 +139,27 @@ def test_ardupilot_guided_takeoff_then_a_new_upload_is_replanned_within_2_s():
     assert took_off, "ArduPilot must take off with MAV_CMD_NAV_TAKEOFF in GUIDED"
     assert app.report.replans >= 1 and dt <= 2.0, (dt, lines)
     assert any("new mission detected" in line for line in lines)
+
+
+def test_learned_allocator_that_cannot_load_falls_back_to_tvp_with_one_note(monkeypatch):
+    import planner
+    real = planner.allocate
+    calls = []
+
+    def allocate(w, T=None, method="tvp", **kw):
+        if method.startswith("learned"):
+            calls.append(method)
+            time.sleep(2.0)  # slow like a torch import, so the mission arrives while the warm-up runs
+            raise RuntimeError("model weights x.pt: the file is missing")
+        return real(w, T, method, **kw)
+
+    monkeypatch.setattr(planner, "allocate", allocate)
+    lines = []
+    with SimAutopilot("px4", ekf_settle_s=0) as sim:
+        assert upload(sim, square(sim)).accepted
+        report = Companion(config(sim, allocator="learned"), status=lines.append).run()
+    assert report.completed, (report.stop_reason, lines)
+    assert calls == ["learned"], "the plan queued behind the warm-up tried the broken allocator again"
+    assert report.allocator_flown == "tvp (learned unavailable)"
+    notes = [n for n in report.notes if "not available" in n]
+    assert len(notes) == 1 and "the file is missing" in notes[0]

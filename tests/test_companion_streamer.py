@@ -13,7 +13,7 @@ from companion.mission import Mission, MissionItem
 from companion.planning import plan_route
 from companion.limits import Limits
 from companion.route import build_route
-from companion.streamer import TYPE_MASK_POS_VEL_ACC_YAW, Streamer
+from companion.streamer import INTERVALS_KEPT, TYPE_MASK_POS_VEL_ACC_YAW, StreamStats, Streamer
 from companion.watchdog import StallMonitor, check_vehicle
 
 PX4_OFFBOARD = 6 << 16
@@ -82,6 +82,22 @@ def small_plan():
              MissionItem(1, 3, 16, x=ORIGIN[0] + 6 * dlat, y=ORIGIN[1], z=5.0)]
     r = build_route(Mission(items), origin=ORIGIN, home=ORIGIN)
     return plan_route(r, "tvp", Limits(v_horizontal=4, a_horizontal=3, v_up=2, v_down=1, a_up=2, a_down=2))
+
+
+def test_stream_interval_record_is_bounded_but_counts_the_whole_flight():
+    st = StreamStats()
+    for k in range(INTERVALS_KEPT + 500):
+        st.add_interval(0.020 if k != 7 else 0.5)   # one long gap early in the flight
+    assert len(st.intervals) == INTERVALS_KEPT
+    assert st.interval_count == INTERVALS_KEPT + 500
+    assert st.interval_max == 0.5                  # the worst gap is kept although its sample is gone
+    assert max(st.intervals) == 0.020
+    mark = st.interval_count
+    st.add_interval(0.021)
+    st.add_interval(0.019)
+    assert st.intervals_since(mark) == [0.021, 0.019]
+    assert len(st.intervals_since(0)) == INTERVALS_KEPT   # older than the buffer: what is kept
+    assert st.intervals_since(st.interval_count) == []
 
 
 def test_stream_follows_the_plan_and_yaws_along_the_track():
