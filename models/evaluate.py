@@ -115,9 +115,9 @@ def evaluate(args) -> dict:
     (out / "results.json").write_text(json.dumps(summary, indent=1))
     plot_histograms(results, out)
     plot_latency(results, out)
-    if SeedTransformer.kind in {a.kind for a in models.values()}:
-        seed = next(a for a in models.values() if a.kind == SeedTransformer.kind)
-        plot_attention(seed.model, load_split(ds, "test30"), out)
+    for name, a in models.items():
+        if a.kind == SeedTransformer.kind:
+            plot_attention(a.model, load_split(ds, "test30"), out, name)
     if args.efficiency:
         plot_efficiency(Path(args.efficiency), ds, out, summary)
     print(table)
@@ -192,9 +192,9 @@ def plot_latency(results, out: Path):
     plt.close(fig)
 
 
-def plot_attention(model: SeedTransformer, split, out: Path):
+def plot_attention(model: SeedTransformer, split, out: Path, name: str = "seed"):
     """Mean encoder-decoder attention (decoder step x encoder token) per decoder layer, 30 waypoints,
-    teacher-forced on the optimal fractions."""
+    teacher-forced on the optimal fractions; attention.png for the model named seed, else attention_<name>.png."""
     plt = _plt()
     maps = []
     hooks = []
@@ -217,9 +217,9 @@ def plot_attention(model: SeedTransformer, split, out: Path):
         im = ax.imshow(a.numpy(), cmap="viridis")
         ax.set(title=f"decoder layer {k + 1}", xlabel="encoder token (segment)", ylabel="decoder step")
         fig.colorbar(im, ax=ax, fraction=0.046)
-    fig.suptitle("seed transformer: mean encoder-decoder attention, 30 waypoints")
+    fig.suptitle(f"seed transformer ({name}): mean encoder-decoder attention, 30 waypoints")
     fig.tight_layout()
-    fig.savefig(out / "attention.png", dpi=110)
+    fig.savefig(out / ("attention.png" if name == "seed" else f"attention_{name}.png"), dpi=110)
     plt.close(fig)
 
 

@@ -46,10 +46,11 @@ class SeedTransformer(nn.Module):
     kind = "seed"
 
     # dropout 0: dropout's random masks cost twice the rest of a training step on this CPU
-    def __init__(self, d_model=32, nhead=16, layers=3, ffn=256, dropout=0.0, max_len=64, n_features=N_FEATURES):
+    def __init__(self, d_model=32, nhead=16, layers=3, ffn=256, dropout=0.0, max_len=64, n_features=N_FEATURES,
+                 count_scaled=False):
         super().__init__()
         self.config = dict(d_model=d_model, nhead=nhead, layers=layers, ffn=ffn, dropout=dropout, max_len=max_len,
-                           n_features=n_features)
+                           n_features=n_features, count_scaled=count_scaled)
         self.embed = nn.Linear(n_features, d_model)
         self.embed_y = nn.Linear(1, d_model)
         self.register_buffer("pe", sinusoidal(max_len, d_model), persistent=False)
@@ -67,14 +68,29 @@ class SeedTransformer(nn.Module):
                               tgt_key_padding_mask=~mask_tgt, memory_key_padding_mask=~mask_src)
         return self.head(h)[..., 0]
 
-    def forward(self, x, mask, target=None):
-        """Teacher forcing with `target` (training); autoregressive decoding without it."""
+    def forward(self, x, mask, target=None, sample_p: float = 0.0):
+        """Teacher forcing with `target` (training); autoregressive decoding without it.
+
+        sample_p > 0: parallel scheduled sampling (Duckworth et al., 2019) - a first, gradient-free
+        teacher-forced pass predicts every fraction, and each decoder input is that prediction
+        instead of the true fraction with probability sample_p, so training also sees the
+        decoder's own (imperfect) outputs, as autoregressive decoding does.
+        """
         mem = self._encode(x, mask)
+        # count_scaled: the decoder reads and writes m * fraction (1 = this set's mean), so its
+        # values are O(1) for every set size instead of O(1/m)
+        scale = mask.sum(dim=1, keepdim=True).float() if self.config["count_scaled"] else torch.ones(mask.shape[0], 1)
         if target is not None:
             # training returns the raw outputs: the loss ties them to the fractions themselves, so
             # what decoding feeds back at inference is on the scale the decoder was trained on
-            y_in = torch.cat([torch.zeros_like(target[:, :1]), target[:, :-1]], dim=1)
-            return (self._decode(mem, y_in, mask, mask).abs() + 1e-4) * mask
+            t = target * scale
+            y_in = torch.cat([torch.zeros_like(t[:, :1]), t[:, :-1]], dim=1)
+            if sample_p > 0:
+                with torch.no_grad():
+                    own = self._decode(mem.detach(), y_in, mask, mask).abs() + 1e-4
+                t = torch.where(torch.rand(t.shape) < sample_p, own, t)
+                y_in = torch.cat([torch.zeros_like(t[:, :1]), t[:, :-1]], dim=1)
+            return (self._decode(mem, y_in, mask, mask).abs() + 1e-4) / scale * mask
         B, m = mask.shape
         y_in = torch.zeros(B, 1)
         for k in range(m):

@@ -100,8 +100,10 @@ def validation_error(model, ds: Dataset, split: Split, rows) -> float:
     return float(np.mean([cost_error(ds, split.idx[r], frac[j]) for j, r in enumerate(rows)]))
 
 
-def _sample(split: Split, rng, batch: int, per_size: bool):
+def _sample(split: Split, rng, batch: int, per_size: bool, by_segments: bool = False):
     if not per_size:
+        if by_segments:  # a set is drawn in proportion to its segment count: long sets more often
+            return rng.choice(len(split), batch, p=split.n_seg / split.n_seg.sum())
         return rng.integers(0, len(split), batch)
     # one waypoint count per batch, chosen in proportion to how many sets have it
     m = split.n_seg[rng.integers(0, len(split))]
@@ -110,12 +112,16 @@ def _sample(split: Split, rng, batch: int, per_size: bool):
 
 
 def train(args) -> dict:
+    if args.scheduled_sampling and args.model != "seed":
+        raise ValueError(f"--scheduled-sampling applies to the seed transformer's decoder only; drop it for {args.model}.")
+    if not 0.0 <= args.scheduled_sampling <= 1.0:
+        raise ValueError(f"--scheduled-sampling {args.scheduled_sampling} is not a probability; give 0..1.")
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     run = Path(args.run)
     run.mkdir(parents=True, exist_ok=True)
     ds = Dataset(args.data)
-    tr = load_split(ds, "train", args.fraction, args.seed)
+    tr = load_split(ds, "train", args.fraction, args.seed, add_reversed=args.reversed)
     va = load_split(ds, "val")
     val_rows = np.random.default_rng(1).choice(len(va), min(args.val_sets, len(va)), replace=False)
     config = json.loads(args.config) if args.config else {}
@@ -163,12 +169,12 @@ def train(args) -> dict:
         for g in opt.param_groups:  # warm-up, then cosine decay over the time budget
             frac = state["elapsed"] / budget
             g["lr"] = args.lr * min(1.0, (state["step"] + 1) / 200) * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
-        rows = _sample(tr, rng, args.batch, per_size)
+        rows = _sample(tr, rng, args.batch, per_size, args.by_segments)
         x, mask, y = tr.batch(rows)
-        p = model(x, mask, y)
+        p = model(x, mask, y, sample_p=args.scheduled_sampling) if args.scheduled_sampling else model(x, mask, y)
         loss = loss_fn(p, y, mask)
         if with_cost:
-            loss = loss + args.cost_weight * cost_gap(p, [ds.waypoints(tr.idx[r]) for r in rows], log_j_opt[rows])
+            loss = loss + args.cost_weight * cost_gap(p, [tr.waypoints(ds, r) for r in rows], log_j_opt[rows])
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -191,8 +197,10 @@ def train(args) -> dict:
     checkpoint()
     bar.close()
     summary = dict(model=args.model, config=config, parameters=n_parameters(model), steps=state["step"],
-                   train_seconds=round(state["elapsed"], 1), best_val_E=state["best"], n_train=len(tr),
-                   fraction=args.fraction, loss=args.loss, history=state["history"])
+                   train_seconds=round(state["elapsed"], 1), best_val_E=state["best"], n_train=len(np.unique(tr.idx)),
+                   reversed=bool(args.reversed), scheduled_sampling=args.scheduled_sampling,
+                   by_segments=bool(args.by_segments), fraction=args.fraction,
+                   loss=args.loss, history=state["history"])
     (run / "summary.json").write_text(json.dumps(summary, indent=1))
     if args.export:
         export(run / "best.pt", Path(args.export), summary, ds)
@@ -210,6 +218,7 @@ def export(best: Path, stem: Path, summary: dict, ds: Dataset) -> None:
                 parameters=summary["parameters"]),
                 data=dict(dataset=ds.path.name, parts=ds.params["parts"], seed=ds.params["seed"],
                           frac_3d=ds.params["frac_3d"], n_train=summary["n_train"], fraction=summary["fraction"],
+                          reversed_copies=summary.get("reversed", False),
                           labels="planner.allocate(method='optimal') fractions at TVP total time (vmax 5, amax 2.5)"),
                 training=dict(seconds=summary["train_seconds"], steps=summary["steps"], loss=summary["loss"],
                               hardware="CPU, 1 torch thread"),
@@ -232,6 +241,12 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
     ap.add_argument("--export", default=None, help="weights stem to write, e.g. models/weights/conv_encoder")
     ap.add_argument("--fraction", type=float, default=1.0, help="share of the training sets to use")
+    ap.add_argument("--reversed", action="store_true",
+                    help="also train on every set flown backwards (time-reversal symmetry: twice the sets)")
+    ap.add_argument("--scheduled-sampling", type=float, default=0.0, metavar="P",
+                    help="seed model: feed the decoder its own predictions with probability P (not in the paper)")
+    ap.add_argument("--by-segments", action="store_true",
+                    help="draw training sets in proportion to their segment count (more long sets), not uniformly")
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--seed", type=int, default=0)

@@ -102,3 +102,28 @@ def test_weights_of_another_architecture_are_refused(exported, tmp_path):
     (tmp_path / "swapped.json").write_text("{not json")
     with pytest.raises(WeightsError, match="not valid JSON"):
         LearnedAllocator(pt)
+
+
+def test_evaluation_command_writes_the_table_plots_and_consistent_errors(exported, tmp_path):
+    from models.dataset import Dataset
+    from models.evaluate import main as evaluate_main
+    data = exported["seed"].parent.parent / "tiny.npz"
+    out = tmp_path / "report"
+    assert evaluate_main(["--data", str(data), "--out", str(out), "--weights", str(exported["seed"].parent),
+                          "--default", "conv_encoder", "--refine-iters", "2", "--latency-sets", "3"]) == 0
+    res = json.loads((out / "results.json").read_text())
+    ds = Dataset(data)
+    for part in ("test30", "test40"):
+        r = res[part]
+        assert {"TVP", "BGD (reference)", "optimal (L-BFGS)", "conv_encoder", "seed", "conv_encoder+refine (2 it)"} <= set(r)
+        assert r["BGD (reference)"]["mean_E"] == 0
+        # TVP's E recomputed by the evaluation agrees with the cost stored when the set was labelled
+        idx = ds.indices(part)
+        J, Jb = ds["J_tvp"][idx], ds["J_bgd"][idx]
+        assert r["TVP"]["mean_E"] == pytest.approx(np.mean((J ** (1 / 7) - Jb ** (1 / 7)) / Jb ** (1 / 7) * 100), rel=1e-6)
+        assert r["optimal (L-BFGS)"]["mean_E"] <= 1e-6   # optimal never loses to BGD
+        assert r["conv_encoder+refine (2 it)"]["mean_E"] <= r["conv_encoder"]["mean_E"] + 1e-6
+    table = (out / "table.md").read_text()
+    assert table.startswith("| method |") and "conv_encoder+refine (2 it)" in table
+    for png in ("error_histograms.png", "latency.png", "attention.png"):
+        assert (out / png).stat().st_size > 10_000

@@ -99,3 +99,37 @@ def test_resuming_with_another_architecture_is_refused(tiny, tmp_path):
     base = ["--data", str(tiny), "--run", str(run), "--max-steps", "2", "--quiet", "--val-sets", "5"]
     assert train_main(base + ["--model", "conv_encoder"]) == 0
     assert train_main(base + ["--model", "seed"]) == 2
+
+
+def test_reversed_copies_are_the_reversed_polylines_with_their_optimal_fractions(tiny):
+    import planner
+    ds = Dataset(tiny)
+    plain = load_split(ds, "train")
+    both = load_split(ds, "train", add_reversed=True)
+    n = len(plain)
+    assert len(both) == 2 * n and not both.reversed[:n].any() and both.reversed[n:].all()
+    for r in range(0, n, max(1, n // 5)):
+        m = int(plain.n_seg[r])
+        w, wr = both.waypoints(ds, r), both.waypoints(ds, n + r)
+        assert np.array_equal(wr, w[::-1])
+        assert torch.equal(both.target[n + r, :m], plain.target[r, :m].flip(0))
+        # the symmetry the copies stand on: min-snap cost is unchanged under time reversal
+        t = plain.target[r, :m].double().numpy() * ds["total_time"][plain.idx[r]]
+        assert planner.cost_and_gradient(wr, t[::-1])[0] == pytest.approx(planner.cost_and_gradient(w, t)[0], rel=1e-9)
+        # and the reversed set's tokens are its own features, not the forward ones re-ordered
+        from models.features import segment_tokens
+        assert np.allclose(both.tokens[n + r, :m].numpy(), segment_tokens(wr))
+
+
+def test_count_scaled_seed_decoder_sees_values_near_one_for_every_set_size():
+    torch.manual_seed(0)
+    m = SeedTransformer(count_scaled=True).eval()
+    seen = []
+    m.embed_y.register_forward_hook(lambda mod, inp, out: seen.append(inp[0].detach()))
+    for k in (4, 25):
+        x, mask = torch.rand(1, k, 3), torch.ones(1, k, dtype=torch.bool)
+        y = torch.full((1, k), 1.0 / k)
+        with torch.no_grad():
+            out = m(x, mask, y)
+        assert torch.allclose(seen[-1][0, 1:, 0], torch.ones(k - 1))   # m * (1/m), after the leading 0
+        assert out.shape == (1, k) and (out > 0).all()
