@@ -91,12 +91,49 @@ class SeedTransformer(nn.Module):
                 t = torch.where(torch.rand(t.shape) < sample_p, own, t)
                 y_in = torch.cat([torch.zeros_like(t[:, :1]), t[:, :-1]], dim=1)
             return (self._decode(mem, y_in, mask, mask).abs() + 1e-4) / scale * mask
+        return _normalise(self._autoregress(mem, mask), mask)
+
+    def _autoregress(self, mem, mask):
+        """Raw decoder outputs (B, m), each step fed the previous one, one token per step.
+
+        Incremental: under the causal mask a token's activations never change once computed, so
+        each layer keeps the projected keys and values of the tokens so far, the memory's keys
+        and values are projected once, and a step runs only the new token through the layers -
+        the same outputs as re-decoding the whole prefix every step (tested) for a fraction of
+        the calls (nn.MultiheadAttention's per-call overhead dominates at this size)."""
+        F = torch.nn.functional
         B, m = mask.shape
-        y_in = torch.zeros(B, 1)
+        d = self.config["d_model"]
+        H = self.config["nhead"]
+        split = lambda t: t.view(B, -1, H, d // H).transpose(1, 2)  # (B, L, d) -> (B, H, L, d/H)
+        keep = mask[:, None, None, :]  # cross-attention: real encoder tokens only
+        layers = self.core.decoder.layers
+        mem_kv, self_kv = [], []
+        for layer in layers:
+            w, b = layer.multihead_attn.in_proj_weight, layer.multihead_attn.in_proj_bias
+            mem_kv.append((split(F.linear(mem, w[d:2 * d], b[d:2 * d])), split(F.linear(mem, w[2 * d:], b[2 * d:]))))
+            self_kv.append(([], []))
+        y_prev = torch.zeros(B, 1)
+        out = []
         for k in range(m):
-            y = self._decode(mem, y_in, mask, mask[:, :k + 1])
-            y_in = torch.cat([y_in, y[:, -1:].abs()], dim=1)
-        return _normalise(y_in[:, 1:], mask)
+            h = self.embed_y(y_prev[..., None]) + self.pe[k]
+            for layer, (km, vm), (ks, vs) in zip(layers, mem_kv, self_kv):
+                # post-LN decoder layer, as nn.TransformerDecoderLayer (norm_first=False, no dropout at eval)
+                sa = layer.self_attn
+                q, kk, vv = F.linear(h, sa.in_proj_weight, sa.in_proj_bias).chunk(3, dim=-1)
+                ks.append(split(kk)); vs.append(split(vv))
+                a = F.scaled_dot_product_attention(split(q), torch.cat(ks, 2), torch.cat(vs, 2))
+                h = layer.norm1(h + sa.out_proj(a.transpose(1, 2).reshape(B, 1, d)))
+                ca = layer.multihead_attn
+                q = F.linear(h, ca.in_proj_weight[:d], ca.in_proj_bias[:d])
+                a = F.scaled_dot_product_attention(split(q), km, vm, attn_mask=keep)
+                h = layer.norm2(h + ca.out_proj(a.transpose(1, 2).reshape(B, 1, d)))
+                h = layer.norm3(h + layer.linear2(layer.activation(layer.linear1(h))))
+            if self.core.decoder.norm is not None:
+                h = self.core.decoder.norm(h)
+            y_prev = self.head(h)[..., 0].abs()
+            out.append(y_prev)
+        return torch.cat(out, dim=1)
 
 
 class PerSizeMLP(nn.Module):

@@ -180,7 +180,7 @@ def train(args) -> dict:
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
         state["step"] += 1
-        li = float(loss)
+        li = float(loss.detach())
         state["loss_ema"] = li if state["loss_ema"] is None else 0.98 * state["loss_ema"] + 0.02 * li
         dt = time.perf_counter() - t0
         state["elapsed"] += dt

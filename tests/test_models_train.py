@@ -133,3 +133,21 @@ def test_count_scaled_seed_decoder_sees_values_near_one_for_every_set_size():
             out = m(x, mask, y)
         assert torch.allclose(seen[-1][0, 1:, 0], torch.ones(k - 1))   # m * (1/m), after the leading 0
         assert out.shape == (1, k) and (out > 0).all()
+
+
+@pytest.mark.parametrize("count_scaled", [False, True])
+def test_incremental_decoding_equals_re_decoding_the_whole_prefix(count_scaled):
+    torch.manual_seed(3)
+    m = SeedTransformer(count_scaled=count_scaled).eval()
+    x, mask = torch.rand(3, 12, 3), torch.ones(3, 12, dtype=torch.bool)
+    mask[1, 7:] = False  # a shorter set padded in the batch
+    with torch.no_grad():
+        mem = m._encode(x, mask)
+        fast = m._autoregress(mem, mask)
+        # reference: nn.TransformerDecoder on the whole prefix (causal mask) at every step
+        y_in = torch.zeros(3, 1)
+        for k in range(12):
+            y = m._decode(mem, y_in, mask, mask[:, :k + 1])
+            y_in = torch.cat([y_in, y[:, -1:].abs()], dim=1)
+    assert torch.allclose(fast[mask], y_in[:, 1:][mask], atol=1e-5)
+    assert fast[mask].std() > 1e-3  # not a constant that would match trivially
