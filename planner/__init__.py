@@ -1,8 +1,8 @@
 """planner: minimum-snap trajectories and their time allocation. Pure numerics, no I/O."""
-from .trajectory import Samples, Trajectory, cost_and_gradient, min_snap, rescaled
+from .trajectory import Samples, Trajectory, cost_and_gradient, cost_hessian, min_snap, rescaled
 from .validation import merge_repeated
 
-__all__ = ["Samples", "Trajectory", "cost_and_gradient", "min_snap", "rescaled", "merge_repeated"]
+__all__ = ["Samples", "Trajectory", "cost_and_gradient", "cost_hessian", "min_snap", "rescaled", "merge_repeated"]
 from .allocation import allocate, available_allocators, register_allocator, tvp_durations
 
 __all__ += ["allocate", "available_allocators", "register_allocator", "tvp_durations"]

@@ -17,6 +17,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from . import minsnap
+from .hessian import hessian_from_coefficients
 from .validation import as_boundary, as_durations, as_waypoints
 
 Allocator = Callable[..., np.ndarray]
@@ -104,10 +105,12 @@ def _bgd(w, total_time, *, vmax=DEFAULT_VMAX, amax=DEFAULT_AMAX, initial=None, m
 
 
 class _SimplexObjective:
-    """f(z) = log J(T softmax(z)) and its exact gradient, single or batched over rows of z.
+    """f(z) = log J(T softmax(z)) with its exact gradient and Hessian.
 
     log J makes the objective scale-free; softmax keeps every duration positive with the
-    sum fixed. f is invariant to z + c (a null direction the Newton step ignores).
+    sum fixed. f is invariant to z + c; `penalised` adds (sum z)^2 / 2m, which removes that
+    null direction without moving the minimiser in durations (the gradient of f is
+    orthogonal to it), so a Newton step is well defined.
     """
 
     def __init__(self, w, total_time, start, end):
@@ -115,35 +118,58 @@ class _SimplexObjective:
         self.start = as_boundary(start, w.shape[1], "start")
         self.end = as_boundary(end, w.shape[1], "end")
         self.evaluations = 0
+        self._last = None
 
     def durations(self, z):
         # no duration below e^-25 of the longest: keeps J finite where a line search overshoots
         e = np.exp(np.maximum(z - z.max(axis=-1, keepdims=True), -25.0))
         return self.T * e / e.sum(axis=-1, keepdims=True)
 
+    def _solve(self, z):
+        if self._last is None or not np.array_equal(self._last[0], z):
+            t = self.durations(z)
+            self.evaluations += 1
+            a = minsnap.solve_coefficients(self.w, t, self.start, self.end)
+            self._last = (z.copy(), t, a, minsnap.cost_from_coefficients(a, t), minsnap.gradient_from_coefficients(a, t))
+        return self._last[1:]
+
     def __call__(self, z):
-        t = self.durations(np.atleast_2d(z))
-        self.evaluations += t.shape[0]
-        a = minsnap.solve_coefficients_batch(self.w, t, self.start, self.end)
-        J = np.atleast_1d(minsnap.cost_from_coefficients(a, t))
-        g = minsnap.gradient_from_coefficients(a, t)
+        """(f, df/dz) at z (m,)."""
+        t, _, J, g = self._solve(z)
         frac = t / self.T
         # d log J / dz_k = t_k (g_k - frac . g) / J
-        grad = t * (g - (frac * g).sum(axis=-1, keepdims=True)) / J[:, None]
-        if np.ndim(z) == 1:
-            return float(np.log(J[0])), grad[0]
-        return np.log(J), grad
+        return float(np.log(J)), t * (g - frac @ g) / J
+
+    # the penalised objective for the trust-region Newton method
+    def fun(self, z):
+        return self(z)[0] + 0.5 * z.sum() ** 2 / z.size
+
+    def jac(self, z):
+        return self(z)[1] + z.sum() / z.size
+
+    def hess(self, z):
+        t, a, J, g = self._solve(z)
+        s = t / self.T
+        gbar = s @ g
+        dT = np.diag(t) - np.outer(t, s)                     # dT_i / dz_k
+        H = hessian_from_coefficients(a, t)
+        second = dT.T @ (H / J - np.outer(g, g) / J ** 2) @ dT
+        # the curvature of softmax itself, weighted by dlogJ/dT = g / J
+        curv = (self.T / J) * (np.diag(s * (g - gbar)) - np.outer(s, s) * (g[:, None] + g[None, :] - 2 * gbar))
+        return second + curv + 1.0 / z.size
 
 
-def _optimal(w, total_time, *, vmax=DEFAULT_VMAX, amax=DEFAULT_AMAX, initial=None, max_iter=400,
-             starts=("tvp", "uniform"), start=None, end=None, info=None, gtol=1e-9, **_):
-    """L-BFGS on z with t = T softmax(z), minimising log J with its exact gradient.
+def _optimal(w, total_time, *, vmax=DEFAULT_VMAX, amax=DEFAULT_AMAX, initial=None, max_iter=200,
+             starts=("tvp", "uniform"), start=None, end=None, info=None, gtol=1e-6, **_):
+    """Trust-region Newton (scipy's trust-exact) on z with t = T softmax(z), minimising log J
+    with its exact gradient and exact Hessian (planner.hessian).
 
     Starts from `initial` alone when given (learned+refine uses it with a small max_iter),
-    otherwise from each of `starts` ("tvp", "uniform"), keeping the best; at most
-    `max_iter` iterations per start. J(t) is not convex: on densely collocated curves with
-    very uneven segments (the handwriting sets) L-BFGS needs hundreds of iterations and
-    different starts can end in different local minima, hence several starts.
+    otherwise from each of `starts` ("tvp", "uniform"), keeping the best; at most `max_iter`
+    iterations per start. J(t) is not convex: on densely collocated curves with very uneven
+    segments (the handwriting sets) different starts can end in different local minima,
+    hence several starts; the trust region keeps the steps sound where the Hessian is
+    indefinite. (L-BFGS with the exact gradient needed 5-10x the iterations on those sets.)
     """
     m = w.shape[0] - 1
     if m == 1:
@@ -158,16 +184,20 @@ def _optimal(w, total_time, *, vmax=DEFAULT_VMAX, amax=DEFAULT_AMAX, initial=Non
         if unknown:
             raise ValueError(f"unknown start(s) {sorted(unknown)} for the optimal allocator; use 'tvp' and/or 'uniform'.")
         guesses = [table[name]() for name in starts]
-    best, iterations = None, 0
+    best, best_f, iterations = None, np.inf, 0
     for t0 in guesses:
-        res = minimize(obj, np.log(t0 / total_time), jac=True, method="L-BFGS-B",
-                       options={"maxiter": max_iter, "ftol": 1e-13, "gtol": gtol, "maxcor": 30})
+        z0 = np.log(t0 / total_time)
+        z0 -= z0.mean()
+        res = minimize(obj.fun, z0, jac=obj.jac, hess=obj.hess, method="trust-exact",
+                       options={"maxiter": max_iter, "gtol": gtol})
         iterations += int(res.nit)
-        if best is None or res.fun < best.fun:
-            best = res
+        for z in (res.x, z0):  # the start too: never return worse than it
+            f = obj(z)[0]
+            if np.isfinite(f) and f < best_f:
+                best, best_f = z, f
     if info is not None:
-        info.update(iterations=iterations, evaluations=obj.evaluations, cost=float(np.exp(best.fun)))
-    return obj.durations(best.x)
+        info.update(iterations=iterations, evaluations=obj.evaluations, cost=float(np.exp(best_f)))
+    return obj.durations(best)
 
 
 def register_allocator(name: str, fn: Allocator, *, overwrite: bool = False) -> None:

@@ -109,7 +109,7 @@ def solve_coefficients(w: np.ndarray, T: np.ndarray, start: np.ndarray, end: np.
 
 def solve_coefficients_batch(w: np.ndarray, T: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
     """Coefficients (B, m, 8, D) for B duration vectors T (B, m) over the same waypoints, in one
-    banded solve (used for finite-difference Hessians of the exact gradient)."""
+    banded solve (many candidate allocations of one set at once)."""
     B, m = T.shape
     D = w.shape[1]
     lT = np.log(T)

@@ -8,6 +8,7 @@ import numpy as np
 from scipy.interpolate import PPoly
 
 from . import minsnap
+from .hessian import hessian_from_coefficients
 from .validation import as_boundary, as_durations, as_waypoints
 
 
@@ -146,6 +147,12 @@ def cost_and_gradient(waypoints, durations, *, start=None, end=None) -> tuple[fl
     w, T, s, e = _prepare(waypoints, durations, start, end)
     a = minsnap.solve_coefficients(w, T, s, e)
     return minsnap.cost_from_coefficients(a, T), minsnap.gradient_from_coefficients(a, T)
+
+
+def cost_hessian(waypoints, durations, *, start=None, end=None) -> np.ndarray:
+    """d2J/dT2, the exact (m, m) Hessian of the optimal cost in the durations (planner.hessian)."""
+    w, T, s, e = _prepare(waypoints, durations, start, end)
+    return hessian_from_coefficients(minsnap.solve_coefficients(w, T, s, e), T)
 
 
 def rescaled(traj: Trajectory, factor: float) -> Trajectory:

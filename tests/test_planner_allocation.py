@@ -46,6 +46,30 @@ def test_optimal_is_stationary_on_the_simplex():
     assert np.abs(projected).max() <= 1e-4 * np.abs(g).max()
 
 
+def test_optimal_is_a_local_minimum_second_order():
+    # the projected Hessian on the simplex (tangent space sum dt = 0) is positive semidefinite there
+    w = next(_problems(13, 1))
+    t = allocate(w, 20.0, method="optimal")
+    m = len(t)
+    P = np.eye(m) - 1.0 / m
+    ev = np.linalg.eigvalsh(P @ planner.cost_hessian(w, t) @ P)
+    assert ev.min() >= -1e-8 * ev.max()
+
+
+@pytest.mark.parametrize("moving", [False, True])
+def test_newton_objective_hessian_matches_differences_of_its_gradient(moving):
+    from planner.allocation import _SimplexObjective
+    rng = np.random.default_rng(4)
+    w = np.cumsum(rng.normal(size=(9, 3)) * 5, axis=0)
+    obj = _SimplexObjective(w, 20.0, {"velocity": [1.0, 0.5, 0.0]} if moving else None, None)
+    z = rng.normal(size=8) * 0.5
+    h = 1e-5
+    fd = np.array([(obj.jac(z + h * e) - obj.jac(z - h * e)) / (2 * h) for e in np.eye(8)]).T
+    assert np.abs(obj.hess(z) - fd).max() <= 1e-6 * np.abs(fd).max()
+    gfd = np.array([(obj.fun(z + h * e) - obj.fun(z - h * e)) / (2 * h) for e in np.eye(8)])
+    assert np.abs(obj.jac(z) - gfd).max() <= 1e-7
+
+
 def test_fractions_do_not_depend_on_total_time_or_pose():
     rng = np.random.default_rng(12)
     w = next(_problems(12, 1))

@@ -129,6 +129,41 @@ def test_gradient_matches_central_differences():
         assert (T @ g) == pytest.approx(-7 * J, rel=1e-9)  # Euler's relation for J(aT) = a^-7 J
 
 
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_hessian_matches_central_differences_of_the_exact_gradient(dim):
+    rng = np.random.default_rng(11 + dim)
+    for m, moving in [(1, False), (2, False), (7, False), (7, True), (25, False)]:
+        w = rng.normal(size=(m + 1, dim)) * 4
+        T = rng.uniform(0.3, 3.0, m)
+        ends = dict(start=rng.normal(size=(3, dim)), end=rng.normal(size=(3, dim))) if moving else {}
+        H = planner.cost_hessian(w, T, **ends)
+        fd = np.empty((m, m))
+        for j in range(m):
+            h = 1e-4 * T[j]  # truncation ~1e-8 relative; smaller steps drown in the solve's rounding
+            e = np.zeros(m); e[j] = h
+            fd[:, j] = (cost_and_gradient(w, T + e, **ends)[1] - cost_and_gradient(w, T - e, **ends)[1]) / (2 * h)
+        assert np.abs(H - fd).max() <= 1e-6 * np.abs(fd).max()
+        np.testing.assert_allclose(H, H.T, rtol=1e-9, atol=1e-12 * np.abs(H).max())
+        if not moving:  # dJ/dT is homogeneous of degree -8: Euler's relation H T = -8 g
+            np.testing.assert_allclose(H @ T, -8 * cost_and_gradient(w, T)[1], rtol=1e-7,
+                                       atol=1e-9 * np.abs(H @ T).max())
+
+
+def test_hessian_matches_second_differences_of_the_dense_kkt_cost():
+    # an independent route: the dense monomial KKT's cost, differenced twice
+    rng = np.random.default_rng(3)
+    w = rng.normal(size=(5, 2)) * 3
+    T = rng.uniform(0.6, 1.8, 4)
+    J = lambda t: dense_kkt(w, t)[0]
+    h = 1e-3
+    fd = np.empty((4, 4))
+    for i in range(4):
+        for j in range(4):
+            ei, ej = np.eye(4)[i] * h, np.eye(4)[j] * h
+            fd[i, j] = (J(T + ei + ej) - J(T + ei - ej) - J(T - ei + ej) + J(T - ei - ej)) / (4 * h * h)
+    np.testing.assert_allclose(planner.cost_hessian(w, T), fd, rtol=2e-4, atol=1e-5 * np.abs(fd).max())
+
+
 def test_single_segment_and_long_chain():
     tr = min_snap([[0.0], [1.0]], [2.0])
     # rest-to-rest degree-7 minimum-snap over one segment has cost 100800 d^2 / T^7 (1D)
