@@ -50,6 +50,23 @@ def curve(n, rng):
     return np.stack([(amp[d] * np.sin(2 * np.pi * f[d] * s[:, None] + ph[d])).sum(1) for d in range(3)], axis=1)
 
 
+def lbfgs_reference(w, T, info):
+    """The previous optimal allocator, kept here as the reference: L-BFGS on the same objective
+    (log J over T softmax(z), exact gradient) from the same starts, no Hessian."""
+    from scipy.optimize import minimize
+    from planner.allocation import _SimplexObjective, _tvp
+    obj = _SimplexObjective(w, T, None, None)
+    best, its = None, 0
+    for t0 in (_tvp(w, T), np.full(len(w) - 1, T / (len(w) - 1))):
+        r = minimize(obj, np.log(t0 / T), jac=True, method="L-BFGS-B",
+                     options={"maxiter": 400, "ftol": 1e-13, "gtol": 1e-9, "maxcor": 30})
+        its += int(r.nit)
+        if best is None or r.fun < best.fun:
+            best = r
+    info["iterations"] = its
+    return obj.durations(best.x)
+
+
 def err(J, Jb):
     return (J ** (1 / 7) - Jb ** (1 / 7)) / Jb ** (1 / 7) * 100
 
@@ -102,7 +119,7 @@ def main(argv=None):
     count = 5 if args.quick else 20
     families = {"random walk": lambda n: np.cumsum(rng.normal(size=(n, 3)) * 5, axis=0), "curve": lambda n: curve(n, rng)}
     for (family, make), n in ((f, n) for f in families.items() for n in (30, 40)):
-        rows = {m: ([], [], []) for m in ("tvp", "bgd", "optimal")}
+        rows = {m: ([], [], []) for m in ("tvp", "bgd", "optimal", "L-BFGS (reference)")}
         for _ in range(count):
             w, _ = planner.merge_repeated(make(n))
             T = allocate(w, method="tvp").sum()
@@ -110,7 +127,7 @@ def main(argv=None):
             for m in rows:
                 info = {}
                 t0 = time.perf_counter()
-                t = allocate(w, T, method=m, info=info)
+                t = lbfgs_reference(w, T, info) if m.startswith("L-BFGS") else allocate(w, T, method=m, info=info)
                 rows[m][0].append(time.perf_counter() - t0)
                 rows[m][1].append(info.get("iterations", 0))
                 res[m] = cost_and_gradient(w, t)[0]
@@ -119,7 +136,8 @@ def main(argv=None):
         for m, (ts, its, es) in rows.items():
             print(f"| {family} | {n} | {m} | {np.median(ts) * 1e3:.2f} | {np.median(its):.0f} | {np.mean(es):.3f} | {np.max(es):.3f} |")
     print("\nTargets (issue 2): 30-waypoint solve <= 100 µs; µs/segment flat (±30%) from 100 to 10,000; "
-          "optimal at 30 waypoints <= 20 ms with cost <= bgd's (max E <= 0).")
+          "optimal at 30 waypoints <= 20 ms with cost <= bgd's (max E <= 0). optimal is trust-region Newton "
+          "with the exact Hessian; the L-BFGS row is the same objective without it (the previous allocator).")
 
 
 if __name__ == "__main__":

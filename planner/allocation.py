@@ -14,7 +14,6 @@ from importlib.metadata import entry_points
 from typing import Callable
 
 import numpy as np
-from scipy.optimize import minimize
 
 from . import minsnap
 from .hessian import hessian_from_coefficients
@@ -159,10 +158,76 @@ class _SimplexObjective:
         return second + curv + 1.0 / z.size
 
 
+def _trust_region_newton(obj: _SimplexObjective, z: np.ndarray, max_iter: int, gtol: float) -> tuple[np.ndarray, int]:
+    """Minimise obj.fun by trust-region Newton steps with the exact Hessian (Nocedal & Wright,
+    ch. 4): each step minimises the quadratic model within a ball, solved exactly in the
+    Hessian's eigenbasis (m is small: one eigh per step is cheaper than scipy's trust-exact
+    machinery), so indefinite Hessians on the non-convex parts are handled. Returns (z, steps)."""
+    f, g, H = obj.fun(z), obj.jac(z), obj.hess(z)
+    radius, rejected = 1.0, 0
+    for it in range(max_iter):
+        if not np.linalg.norm(g) > gtol:  # also stops on NaN
+            return z, it
+        lam, Q = np.linalg.eigh(H)
+        gq = Q.T @ g
+        p = _trust_step(lam, gq, radius)
+        step = Q @ p
+        predicted = gq @ p + 0.5 * (lam * p * p).sum()    # model change, < 0
+        if not predicted < -1e-12:
+            # nothing left that f (log J) can show: on very uneven durations the solve's rounding
+            # puts noise of ~1e-9..1e-5 in J, below which steps cannot be judged
+            return z, it
+        z_new = z + step
+        f_new = obj.fun(z_new)
+        rho = (f_new - f) / predicted if predicted < 0 else -1.0
+        if not np.isfinite(f_new) or rho < 0.25:
+            radius = 0.25 * np.linalg.norm(p)
+        elif rho > 0.75 and np.linalg.norm(p) > 0.99 * radius:
+            radius = min(2.0 * radius, 1e3)
+        if np.isfinite(f_new) and rho > 1e-4:
+            z, f = z_new, f_new
+            g, H = obj.jac(z), obj.hess(z)
+            rejected = 0
+        else:
+            rejected += 1
+            if rejected == 4:  # the model predicts a gain that f does not show even on tiny steps:
+                return z, it + 1  # the solve's rounding noise, not curvature (see above)
+    return z, max_iter
+
+
+def _trust_step(lam: np.ndarray, gq: np.ndarray, radius: float) -> np.ndarray:
+    """argmin of g.p + p.diag(lam).p / 2 subject to |p| <= radius, in the eigenbasis."""
+    if lam[0] > 0:
+        p = -gq / lam
+        if np.linalg.norm(p) <= radius:
+            return p  # the Newton step
+    # on the boundary: p(s) = -g / (lam + s) with s > max(0, -lam_min) and |p(s)| = radius
+    lo = max(0.0, -lam[0])
+    norm_at = lambda s: np.linalg.norm(gq / (lam + s))
+    if abs(gq[0]) < 1e-12 * (np.abs(gq).max() + 1e-300) and norm_at(lo + 1e-12 * (1 + abs(lo))) < radius:
+        # hard case: no s reaches the boundary; go along the lowest eigenvector for the rest
+        p = -gq / np.where(np.arange(len(lam)) == 0, np.inf, lam + lo)
+        p[0] = np.sqrt(max(radius ** 2 - p @ p, 0.0))
+        return p
+    # Newton on the secular equation 1/|p(s)| = 1/radius (Moré & Sorensen), kept inside the
+    # bracket [lo, hi] with a bisection step whenever it would leave it
+    hi = lo + np.linalg.norm(gq) / radius + 1e-12
+    s = hi
+    for _ in range(50):
+        d = lam + s
+        n = np.linalg.norm(gq / d)
+        if abs(n - radius) <= 1e-6 * radius:
+            break
+        (lo, hi) = (s, hi) if n > radius else (lo, s)
+        s_new = s + (n / radius - 1.0) * n * n / ((gq * gq / d ** 3).sum())
+        s = s_new if lo < s_new < hi else 0.5 * (lo + hi)
+    return -gq / (lam + s)
+
+
 def _optimal(w, total_time, *, vmax=DEFAULT_VMAX, amax=DEFAULT_AMAX, initial=None, max_iter=200,
              starts=("tvp", "uniform"), start=None, end=None, info=None, gtol=1e-6, **_):
-    """Trust-region Newton (scipy's trust-exact) on z with t = T softmax(z), minimising log J
-    with its exact gradient and exact Hessian (planner.hessian).
+    """Trust-region Newton on z with t = T softmax(z), minimising log J with its exact gradient
+    and exact Hessian (planner.hessian).
 
     Starts from `initial` alone when given (learned+refine uses it with a small max_iter),
     otherwise from each of `starts` ("tvp", "uniform"), keeping the best; at most `max_iter`
@@ -188,10 +253,9 @@ def _optimal(w, total_time, *, vmax=DEFAULT_VMAX, amax=DEFAULT_AMAX, initial=Non
     for t0 in guesses:
         z0 = np.log(t0 / total_time)
         z0 -= z0.mean()
-        res = minimize(obj.fun, z0, jac=obj.jac, hess=obj.hess, method="trust-exact",
-                       options={"maxiter": max_iter, "gtol": gtol})
-        iterations += int(res.nit)
-        for z in (res.x, z0):  # the start too: never return worse than it
+        z, nit = _trust_region_newton(obj, z0, max_iter, gtol)
+        iterations += nit
+        for z in (z, z0):  # the start too: never return worse than it
             f = obj(z)[0]
             if np.isfinite(f) and f < best_f:
                 best, best_f = z, f
