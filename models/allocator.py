@@ -120,7 +120,8 @@ def learned(waypoints, total_time, *, model=None, weights=None, **_limits) -> np
 
 def learned_refine(waypoints, total_time, *, model=None, weights=None, max_iter=REFINE_ITERATIONS,
                    vmax=5.0, amax=2.5, **options) -> np.ndarray:
-    """The learned guess, then `max_iter` exact-gradient L-BFGS steps of planner's optimal allocator."""
+    """The learned guess, then at most `max_iter` trust-region Newton steps (exact gradient and Hessian)
+    of planner's optimal allocator."""
     import planner
     t0 = learned(waypoints, total_time, model=model, weights=weights)
     if len(t0) == 1:

@@ -90,8 +90,16 @@ def evaluate(args) -> dict:
             tvp[j, : len(w) - 1] = planner.allocate(w, T, method="tvp") / T
         R["TVP"] = dict(E=errors_of(ds, idx, tvp), sec=time_per_set(lambda w, T: planner.allocate(w, T, method="tvp"), lat_sets))
         R["BGD (reference)"] = dict(E=np.zeros(len(rows)), sec=time_per_set(lambda w, T: planner.allocate(w, T, method="bgd"), lat_sets))
-        R["optimal (L-BFGS)"] = dict(E=stored_error(ds, idx, "J_opt"), sec=time_per_set(
-            lambda w, T: planner.allocate(w, T, method="optimal"), lat_sets[: max(5, len(lat_sets) // 4)]))
+        # the labels as stored (the optimal allocator of the build, with its timing then) and the
+        # optimal allocator as it is now (trust-region Newton), run here
+        R["optimal (labels)"] = dict(E=stored_error(ds, idx, "J_opt"), sec=ds["sec_opt"][idx])
+        opt = np.zeros((len(rows), split.mask.shape[1]))
+        sec = np.zeros(len(rows))
+        for j, (w, T) in enumerate(sets):
+            t0 = time.perf_counter()
+            opt[j, : len(w) - 1] = planner.allocate(w, T, method="optimal") / T
+            sec[j] = time.perf_counter() - t0
+        R["optimal"] = dict(E=errors_of(ds, idx, opt), sec=sec)
         for name, alloc in models.items():
             if isinstance(alloc.model, PerSizeMLP) and part != "test30":
                 continue  # one network per size 3..30: nothing to run at 40 waypoints

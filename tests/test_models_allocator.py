@@ -115,13 +115,13 @@ def test_evaluation_command_writes_the_table_plots_and_consistent_errors(exporte
     ds = Dataset(data)
     for part in ("test30", "test40"):
         r = res[part]
-        assert {"TVP", "BGD (reference)", "optimal (L-BFGS)", "conv_encoder", "seed", "conv_encoder+refine (2 it)"} <= set(r)
+        assert {"TVP", "BGD (reference)", "optimal (labels)", "optimal", "conv_encoder", "seed", "conv_encoder+refine (2 it)"} <= set(r)
         assert r["BGD (reference)"]["mean_E"] == 0
         # TVP's E recomputed by the evaluation agrees with the cost stored when the set was labelled
         idx = ds.indices(part)
         J, Jb = ds["J_tvp"][idx], ds["J_bgd"][idx]
         assert r["TVP"]["mean_E"] == pytest.approx(np.mean((J ** (1 / 7) - Jb ** (1 / 7)) / Jb ** (1 / 7) * 100), rel=1e-6)
-        assert r["optimal (L-BFGS)"]["mean_E"] <= 1e-6   # optimal never loses to BGD
+        assert r["optimal (labels)"]["mean_E"] <= 1e-6 and r["optimal"]["mean_E"] <= 1e-6   # never loses to BGD
         assert r["conv_encoder+refine (2 it)"]["mean_E"] <= r["conv_encoder"]["mean_E"] + 1e-6
     table = (out / "table.md").read_text()
     assert table.startswith("| method |") and "conv_encoder+refine (2 it)" in table
