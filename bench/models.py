@@ -56,7 +56,7 @@ def main():
         for name in names:
             if name == "mlp" and n > 30:
                 continue
-            few = sets[:20] if name == "seed" else sets  # autoregressive: slow, fewer sets
+            few = sets[:50] if name.startswith("seed") else sets  # autoregressive: slower, fewer sets
             rows.append((f"learned ({name})", lambda w, T, m=name: load(model=m)(w, T), few))
         rows.append(("learned+refine (default)", lambda w, T: planner.allocate(w, T, method="learned+refine"), sets[:50]))
         rows.append(("bgd", lambda w, T: planner.allocate(w, T, method="bgd"), sets[:20]))

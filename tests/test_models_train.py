@@ -151,3 +151,13 @@ def test_incremental_decoding_equals_re_decoding_the_whole_prefix(count_scaled):
             y_in = torch.cat([y_in, y[:, -1:].abs()], dim=1)
     assert torch.allclose(fast[mask], y_in[:, 1:][mask], atol=1e-5)
     assert fast[mask].std() > 1e-3  # not a constant that would match trivially
+
+
+def test_sampling_by_segments_draws_long_sets_in_proportion_to_their_length():
+    from models.train import _sample
+    split = type("S", (), {"n_seg": np.array([2, 6, 2, 6]), "__len__": lambda self: 4})()
+    rows = _sample(split, np.random.default_rng(0), 40_000, per_size=False, by_segments=True)
+    share_long = np.isin(rows, [1, 3]).mean()
+    assert share_long == pytest.approx(0.75, abs=0.01)      # 6 / (2 + 6)
+    uniform = _sample(split, np.random.default_rng(0), 40_000, per_size=False)
+    assert np.isin(uniform, [1, 3]).mean() == pytest.approx(0.5, abs=0.01)
