@@ -221,7 +221,8 @@ def export(best: Path, stem: Path, summary: dict, ds: Dataset) -> None:
                           reversed_copies=summary.get("reversed", False),
                           labels="planner.allocate(method='optimal') fractions at TVP total time (vmax 5, amax 2.5)"),
                 training=dict(seconds=summary["train_seconds"], steps=summary["steps"], loss=summary["loss"],
-                              hardware="CPU, 1 torch thread"),
+                              scheduled_sampling=summary.get("scheduled_sampling", 0.0),
+                              by_segments=summary.get("by_segments", False), hardware="CPU, 1 torch thread"),
                 metrics=dict(val_mean_E_percent=summary["best_val_E"]),
                 sha256=hashlib.sha256(pt.read_bytes()).hexdigest())
     stem.with_suffix(".json").write_text(json.dumps(meta, indent=1) + "\n")
