@@ -24,7 +24,7 @@ from .nets import ARCHITECTURES, PerSizeMLP, build_model
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 SUPPORTED_VERSIONS = {1}
-REFINE_ITERATIONS = 8
+REFINE_ITERATIONS = 4   # Newton steps: -4.7 % vs BGD in ~5 ms on the test writers (8: -4.9 %, ~7 ms)
 
 
 class WeightsError(RuntimeError):
