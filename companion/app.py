@@ -197,10 +197,6 @@ class Companion:
         return self.report
 
     # --- steps -----------------------------------------------------------------------------
-    @property
-    def _unavailable_prefix(self) -> str:
-        return f"the {self.cfg.allocator} allocator is not available"
-
     def _warm_up(self) -> None:
         """Load the allocator before a mission arrives (the learned one imports torch: seconds)."""
         import planner
@@ -211,8 +207,7 @@ class Companion:
             if self.cfg.allocator in ("learned", "learned+refine"):
                 self._allocator = "tvp"  # don't pay for a failing load on every plan
                 self._unavailable = f"the {self.cfg.allocator} allocator is not available ({exc}); planned with tvp"
-                if not any(n.startswith(self._unavailable_prefix) for n in self.report.notes):
-                    self.report.notes.append(self._unavailable)
+                self.report.notes.append(self._unavailable)
                 self.status(f"note: {self._unavailable}")
             else:
                 self.status(f"note: the {self.cfg.allocator} allocator failed a warm-up run ({exc})")
@@ -415,10 +410,7 @@ class Companion:
             self.report.allocator_flown = f"tvp ({self.cfg.allocator} unavailable)"
         self.report.end_action = plan.end_action
         for n in plan.notes:
-            # a plan made while the warm-up was still loading the model says the same as the warm-up
-            same_as_warm_up = n.startswith(self._unavailable_prefix) and any(
-                m.startswith(self._unavailable_prefix) for m in self.report.notes)
-            if n not in self.report.notes and not same_as_warm_up:
+            if n not in self.report.notes:
                 self.report.notes.append(n)
 
     # --- engaging ------------------------------------------------------------------------------

@@ -87,7 +87,7 @@ class SeedTransformer(nn.Module):
             y_in = torch.cat([torch.zeros_like(t[:, :1]), t[:, :-1]], dim=1)
             if sample_p > 0:
                 with torch.no_grad():
-                    own = self._decode(mem.detach(), y_in, mask, mask).abs() + 1e-4
+                    own = self._decode(mem, y_in, mask, mask).abs() + 1e-4
                 t = torch.where(torch.rand(t.shape) < sample_p, own, t)
                 y_in = torch.cat([torch.zeros_like(t[:, :1]), t[:, :-1]], dim=1)
             return (self._decode(mem, y_in, mask, mask).abs() + 1e-4) / scale * mask

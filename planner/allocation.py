@@ -255,10 +255,10 @@ def _optimal(w, total_time, *, vmax=DEFAULT_VMAX, amax=DEFAULT_AMAX, initial=Non
         z0 -= z0.mean()
         z, nit = _trust_region_newton(obj, z0, max_iter, gtol)
         iterations += nit
-        for z in (z, z0):  # the start too: never return worse than it
-            f = obj(z)[0]
+        for candidate in (z, z0):  # the start too: never return worse than it
+            f = obj(candidate)[0]
             if np.isfinite(f) and f < best_f:
-                best, best_f = z, f
+                best, best_f = candidate, f
     if info is not None:
         info.update(iterations=iterations, evaluations=obj.evaluations, cost=float(np.exp(best_f)))
     return obj.durations(best)

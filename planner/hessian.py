@@ -73,8 +73,7 @@ def _layout(m: int):
     glob[:, 3:] = 3 * i[:, None] + np.arange(3)              # its end knot i + 1
     glob[0, :3] = -1                                         # knot 0 and knot m are fixed ends
     glob[-1, 3:] = -1
-    r = glob[:, :, None] + 0 * glob[:, None, :]
-    c = glob[:, None, :] + 0 * glob[:, :, None]
+    r, c = np.broadcast_arrays(glob[:, :, None], glob[:, None, :])   # (m, 6, 6) row / column of each entry
     ok = ((r >= 0) & (c >= 0) & (r <= c)).ravel()
     band_idx = ((5 + r - c) * n + c).ravel()[ok]
     band_src = np.flatnonzero(ok)
