@@ -1,5 +1,6 @@
 """planner: minimum-snap trajectories and their time allocation. Pure numerics, no I/O."""
-from .trajectory import Samples, Trajectory, cost_and_gradient, cost_hessian, min_snap, rescaled
+from .solve import cost_and_gradient, cost_hessian, min_snap, rescaled
+from .trajectory import Samples, Trajectory
 from .validation import merge_repeated
 
 __all__ = ["Samples", "Trajectory", "cost_and_gradient", "cost_hessian", "min_snap", "rescaled", "merge_repeated"]

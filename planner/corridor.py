@@ -20,7 +20,8 @@ import osqp
 import scipy.sparse as sp
 
 from . import minsnap
-from .trajectory import Trajectory, _prepare
+from .trajectory import Trajectory
+from .validation import prepare_problem
 
 _F = minsnap._F
 _FACT = minsnap._FACT
@@ -47,7 +48,7 @@ def _normals(direction: np.ndarray) -> tuple[np.ndarray, float]:
 def min_snap_constrained(waypoints, durations, *, start=None, end=None, corridor=None, vmax=None, amax=None,
                          samples: int = 16, eps: float = 1e-9, max_iter: int = 200000) -> Trajectory:
     """Minimum-snap trajectory with a corridor and/or per-axis velocity/acceleration bounds (OSQP)."""
-    w, T, s0, s1 = _prepare(waypoints, durations, start, end)
+    w, T, s0, s1 = prepare_problem(waypoints, durations, start, end)
     m, D = T.shape[0], w.shape[1]
     for name, val in (("corridor", corridor), ("vmax", vmax), ("amax", amax)):
         if val is not None and not (np.isfinite(val) and val > 0):

@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .trajectory import Trajectory, rescaled
+from .solve import rescaled
+from .trajectory import Trajectory
 
 
 @dataclass(frozen=True)

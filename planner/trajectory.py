@@ -1,4 +1,4 @@
-"""The public min-snap entry points and the Trajectory they return."""
+"""The Trajectory a min-snap solve returns: evaluation, sampling, exact peaks (planner.solve makes it)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -8,8 +8,6 @@ import numpy as np
 from scipy.interpolate import PPoly
 
 from . import minsnap
-from .hessian import hessian_from_coefficients
-from .validation import as_boundary, as_durations, as_waypoints
 
 
 @dataclass(frozen=True)
@@ -117,53 +115,3 @@ class Trajectory:
     def __repr__(self) -> str:
         return (f"Trajectory({len(self.durations)} segments, {self.dim}D, T={self.total_time:.3f} s, "
                 f"cost={self.cost:.6g})")
-
-
-def _prepare(waypoints, durations, start, end):
-    w = as_waypoints(waypoints)
-    T = as_durations(durations, w.shape[0] - 1)
-    s = as_boundary(start, w.shape[1], "start")
-    e = as_boundary(end, w.shape[1], "end")
-    return w, T, s, e
-
-
-def min_snap(waypoints, durations, *, start=None, end=None, corridor=None, **constraints) -> Trajectory:
-    """Minimum-snap trajectory through `waypoints` (N, D) with segment `durations` (N-1,).
-
-    Rest to rest unless `start`/`end` give velocity, acceleration and jerk (a dict with
-    those keys, or up to three rows). With `corridor=r` (and/or vmax/amax bounds) the
-    inequality-constrained variant is solved by OSQP (planner.corridor).
-    """
-    if corridor is not None or constraints:
-        from .corridor import min_snap_constrained
-        return min_snap_constrained(waypoints, durations, start=start, end=end, corridor=corridor, **constraints)
-    w, T, s, e = _prepare(waypoints, durations, start, end)
-    a = minsnap.solve_coefficients(w, T, s, e)
-    return Trajectory(w, T, a, s, e, minsnap.cost_from_coefficients(a, T))
-
-
-def cost_and_gradient(waypoints, durations, *, start=None, end=None) -> tuple[float, np.ndarray]:
-    """(J, dJ/dT) for the min-snap trajectory with these durations; the gradient is exact."""
-    w, T, s, e = _prepare(waypoints, durations, start, end)
-    a = minsnap.solve_coefficients(w, T, s, e)
-    return minsnap.cost_from_coefficients(a, T), minsnap.gradient_from_coefficients(a, T)
-
-
-def cost_hessian(waypoints, durations, *, start=None, end=None) -> np.ndarray:
-    """d2J/dT2, the exact (m, m) Hessian of the optimal cost in the durations (planner.hessian)."""
-    w, T, s, e = _prepare(waypoints, durations, start, end)
-    return hessian_from_coefficients(minsnap.solve_coefficients(w, T, s, e), T)
-
-
-def rescaled(traj: Trajectory, factor: float) -> Trajectory:
-    """The same path flown with every duration multiplied by `factor`.
-
-    Exact for rest-to-rest boundaries (the normalised coefficients do not change; speed
-    scales by 1/factor, acceleration 1/factor^2, cost factor^-7). With moving boundaries
-    the problem is re-solved with the boundary derivatives kept.
-    """
-    T = traj.durations * factor
-    if not traj.start.any() and not traj.end.any():
-        return Trajectory(traj.waypoints, T, traj.coefficients, traj.start, traj.end, traj.cost * factor ** -7.0)
-    a = minsnap.solve_coefficients(traj.waypoints, T, traj.start, traj.end)
-    return Trajectory(traj.waypoints, T, a, traj.start, traj.end, minsnap.cost_from_coefficients(a, T))

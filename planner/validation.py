@@ -95,3 +95,12 @@ def merge_repeated(waypoints, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray
             keep.append(i)
     idx = np.asarray(keep)
     return w[idx], idx
+
+
+def prepare_problem(waypoints, durations, start, end):
+    """Validated (waypoints, durations, start, end) arrays for a min-snap solve."""
+    w = as_waypoints(waypoints)
+    T = as_durations(durations, w.shape[0] - 1)
+    s = as_boundary(start, w.shape[1], "start")
+    e = as_boundary(end, w.shape[1], "end")
+    return w, T, s, e
