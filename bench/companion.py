@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 
 
 def mission_items(origin, n: int, seed: int, alt_base: float = 12.0):
-    from companion.mission import MissionItem
+    from companion.mission.model import MissionItem
     rng = np.random.default_rng(seed)
     lat0, lon0, _ = origin
     dlat, dlon = 1 / 111195.0, 1 / (111195.0 * np.cos(np.radians(lat0)))
@@ -75,7 +75,7 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=50.0)
     args = ap.parse_args()
 
-    from companion.app import Companion, CompanionConfig
+    from companion.flight.app import Companion, CompanionConfig
 
     parent, child = mp.Pipe()
     proc = mp.get_context("spawn").Process(target=sim_process, args=(child,), daemon=True)

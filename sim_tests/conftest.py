@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.mission import MissionItem
+from companion.mission.model import MissionItem
 from companion.sim import DEFAULT_ORIGIN, SimAutopilot
 from companion.sim.geo import latlon_to_ned
 
@@ -103,7 +103,7 @@ class Flight:
 
 
 def start_companion(sim: SimAutopilot, **cfg) -> Flight:
-    from companion.app import Companion, CompanionConfig
+    from companion.flight.app import Companion, CompanionConfig
     cfg.setdefault("connect", sim.url("onboard"))
     cfg.setdefault("allocator", "tvp")
     cfg.setdefault("arm", True)

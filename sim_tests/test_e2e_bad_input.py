@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from companion.mission import MissionItem
+from companion.mission.model import MissionItem
 from companion.sim.fuzz import absurd_message, random_bytes
 from companion.sim.gcs import Gcs
 from conftest import LAT, LON, assert_not_moved, shared_file, short_mission, sim_for, start_companion
@@ -63,7 +63,7 @@ def test_bad_mission_clear_error_vehicle_not_moved(kind, autopilot):
 
 def test_real_looping_mission_is_refused_without_moving():
     path = shared_file("missions/ardupilot_cmac_copter_circuit.txt")
-    from companion.missionfiles import read_mission
+    from companion.mission.files import read_mission
     mission = read_mission(path)
     with sim_for("ardupilot", origin=mission.home or (mission.items[0].x, mission.items[0].y, mission.items[0].z)) as sim:
         with Gcs(sim.url("gcs")) as g:

@@ -135,7 +135,7 @@ def test_second_upload_mid_flight_is_replanned(autopilot):
 
 
 def test_planner_exception_mid_flight_holds(monkeypatch):
-    import companion.app as app_mod
+    import companion.flight.app as app_mod
     real = app_mod.plan_route
     calls = []
 

@@ -8,11 +8,11 @@ import time
 import numpy as np
 import pytest
 
-from companion.app import Companion, CompanionConfig
-from companion.mission import MissionItem
+from companion.flight.app import Companion, CompanionConfig
+from companion.mission.model import MissionItem
 from companion.sim import SimAutopilot
 from companion.sim.gcs import Gcs
-from companion.streamer import TYPE_MASK_POS_VEL_ACC_YAW
+from companion.flight.streamer import TYPE_MASK_POS_VEL_ACC_YAW
 
 pytestmark = pytest.mark.timeout(120)
 

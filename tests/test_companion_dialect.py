@@ -6,7 +6,7 @@ import sys
 
 from pymavlink.dialects.v20 import common as stock
 
-from companion.dialect import connect, mavlink
+from companion.mavlink.dialect import connect, mavlink
 
 
 def _encode(msg, sysid=1, compid=1):

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from companion.planning import GROUND_CLEARANCE_M, PlanningError, plan_route
-from companion.route import Leg, Route, Target
+from companion.flight.planning import GROUND_CLEARANCE_M, PlanningError, plan_route
+from companion.mission.route import Leg, Route, Target
 
 HOME = (47.0, 8.0, 400.0)
 

@@ -6,12 +6,12 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import planner
-from companion.dialect import mavlink
-from companion.geodesy import EARTH_RADIUS_M, LocalProjection
-from companion.limits import Limits
-from companion.mission import Mission, MissionItem
-from companion.planning import PlanningError, plan_route
-from companion.route import RouteError, build_route
+from companion.mavlink.dialect import mavlink
+from companion.mission.geodesy import EARTH_RADIUS_M, LocalProjection
+from companion.flight.limits import Limits
+from companion.mission.model import Mission, MissionItem
+from companion.flight.planning import PlanningError, plan_route
+from companion.mission.route import RouteError, build_route
 
 ORIGIN = (47.397742, 8.545594, 488.0)
 HOME = (47.397842, 8.545694, 490.0)   # 11 m N, 7.5 m E and 2 m above the EKF origin

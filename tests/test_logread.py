@@ -10,9 +10,9 @@ import pytest
 from shared_data import shared_file
 from pymavlink.dialects.v10 import common as mav1
 
-from companion.dialect import mavlink as mav2
-from companion.logread import LogError, read_log
-from companion.missionfiles import MissionFileError, read_mission
+from companion.mavlink.dialect import mavlink as mav2
+from companion.logs.reader import LogError, read_log, read_mission
+from companion.mission.files import MissionFileError
 
 T0 = 1_700_000_000.0
 
@@ -44,7 +44,7 @@ def test_37_item_mission_is_rebuilt_exactly():
 
 
 def test_37_item_log_flown_path_and_modes():
-    from companion.geodesy import LocalProjection
+    from companion.mission.geodesy import LocalProjection
     log = read_log(shared("arducopter-auto-37items-2021-12-08.tlog"))
     assert log.duration == pytest.approx(326.1, abs=0.5)
     t, ned, source = log.flown_path(LocalProjection(*log.home))
@@ -58,7 +58,7 @@ def test_37_item_log_flown_path_and_modes():
 
 
 def test_modes_log_segments_and_real_flight():
-    from companion.geodesy import LocalProjection
+    from companion.mission.geodesy import LocalProjection
     log = read_log(shared("arducopter-modes-2021-12-02.tlog"))
     assert len(log.segments) == 3 and log.segment == 0  # three recordings back to back in one file
     assert "3 recordings" in log.warnings[0]
@@ -87,7 +87,7 @@ def test_modes_log_segments_and_real_flight():
 
 
 def test_mavlink1_log_reads_global_path_modes_and_home():
-    from companion.geodesy import LocalProjection
+    from companion.mission.geodesy import LocalProjection
     log = read_log(shared("apm-mavlink1-2013-10-13.tlog"))
     assert set(log.mavlink_versions) == {1}
     assert log.autopilot == "ardupilot" and log.local is None and len(log.global_) == 702
@@ -273,9 +273,9 @@ def test_companion_written_tlog_reads_back_mission_and_setpoints(tmp_path):
     records, both directions, gives back the downloaded mission, its PX4 id and our setpoints."""
     import time
 
-    from companion.missionfiles import for_autopilot
-    link_mod = pytest.importorskip("companion.link", reason="the companion link has not landed")
-    transfer = pytest.importorskip("companion.mission_transfer", reason="mission download has not landed")
+    from companion.mission.files import for_autopilot
+    link_mod = pytest.importorskip("companion.mavlink.link", reason="the companion link has not landed")
+    transfer = pytest.importorskip("companion.mavlink.mission_transfer", reason="mission download has not landed")
     sim_mod = pytest.importorskip("companion.sim", reason="the simulated autopilot has not landed")
     from companion.sim.gcs import Gcs
 
@@ -283,7 +283,7 @@ def test_companion_written_tlog_reads_back_mission_and_setpoints(tmp_path):
     if not plan.exists():
         pytest.skip("shared sample qgroundcontrol_sample.plan not present")
     items = for_autopilot(read_mission(plan), "px4").items
-    path = tmp_path / "companion.tlog"
+    path = tmp_path / "companion.mavlink.tlog"
     sent = []
     with sim_mod.SimAutopilot("px4") as sim:
         with Gcs(sim.url("gcs")) as gcs:

@@ -9,10 +9,9 @@ import numpy as np
 import pytest
 
 from companion.cli import main as cli
-from companion.logread import read_log
-from companion.missionfiles import read_mission
-from companion.offline import plan_offline
-from companion.replay import FIG_DPI, FIG_SIZE_IN, write_report
+from companion.logs.reader import read_log, read_mission
+from companion.logs.offline import plan_offline
+from companion.logs.replay import FIG_DPI, FIG_SIZE_IN, write_report
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
 PIXELS = (int(FIG_SIZE_IN[0] * FIG_DPI), int(FIG_SIZE_IN[1] * FIG_DPI))
@@ -147,7 +146,7 @@ def test_flown_path_in_report_agrees_with_plan_frame(tmp_path):
 
 def _short_px4_log(path: Path) -> Path:
     """A PX4 log: GCS uploads takeoff 5 m, two waypoints 10 m apart, land; an L-shaped local track."""
-    from companion.dialect import mavlink as d
+    from companion.mavlink.dialect import mavlink as d
     lat0, lon0, alt0 = 47.397742, 8.545594, 488.0
     buf, t = bytearray(), 1_700_000_000.0
     enc = {}
@@ -180,7 +179,7 @@ def _short_px4_log(path: Path) -> Path:
 
 
 def test_replay_into_sim_flies_the_logged_mission_again(tmp_path, capsys):
-    pytest.importorskip("companion.app", reason="the companion app has not landed")
+    pytest.importorskip("companion.flight.app", reason="the companion app has not landed")
     pytest.importorskip("companion.sim", reason="the simulated autopilot has not landed")
     log_path = _short_px4_log(tmp_path / "short.tlog")
     out = tmp_path / "rep"

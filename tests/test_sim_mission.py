@@ -7,7 +7,7 @@ import zlib
 
 import pytest
 
-from companion.mission import MissionItem
+from companion.mission.model import MissionItem
 from companion.sim import LinkFaults, SimAutopilot
 from companion.sim.gcs import Gcs
 from companion.sim.mission_crc import crc32part

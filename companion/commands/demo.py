@@ -34,8 +34,9 @@ def add_arguments(p) -> None:
 
 
 def main(args) -> int:
-    from companion.app import Companion, CompanionConfig
-    from companion.missionfiles import MissionFileError, for_autopilot, read_mission
+    from companion.flight.app import Companion, CompanionConfig
+    from companion.logs.reader import LogError, read_mission
+    from companion.mission.files import MissionFileError, for_autopilot
     from companion.sim import SimAutopilot
     from companion.sim.gcs import Gcs, GcsError
 
@@ -52,7 +53,7 @@ def main(args) -> int:
             with resources.as_file(resources.files("companion.data") / SAMPLE) as path:
                 mission = read_mission(path)
         upload = for_autopilot(mission, args.autopilot)
-    except (MissionFileError, OSError) as exc:
+    except (MissionFileError, LogError, OSError) as exc:
         print(f"error: {exc}")
         return 2
     if mission.home is None:

@@ -9,7 +9,7 @@ HELP = "plan a mission file (.plan, WPL 110, or the mission in a .tlog) offline 
 
 
 def add_arguments(parser) -> None:
-    from ..planning import ALLOCATORS
+    from companion.flight.planning import ALLOCATORS
     parser.add_argument("file", help="QGroundControl .plan, 'QGC WPL 110' file, .tlog or .ulg")
     parser.add_argument("--allocator", action="append", choices=list(ALLOCATORS), metavar="NAME",
                         help=f"allocator to plan with; repeat for several (default: all of {', '.join(ALLOCATORS)})")
@@ -24,8 +24,8 @@ def add_arguments(parser) -> None:
 
 def load_mission(path: str, segment: int | None):
     """(mission, log or None) from a mission file or a log."""
-    from ..logread import read_log
-    from ..missionfiles import read_mission, sniff_format
+    from companion.logs.reader import read_log, read_mission
+    from companion.mission.files import sniff_format
     if sniff_format(path) in ("tlog", "ulog"):
         log = read_log(path, segment=segment)
         return log.require_mission(), log
@@ -34,10 +34,10 @@ def load_mission(path: str, segment: int | None):
 
 def main(args) -> int:
     logging.getLogger("companion").setLevel(logging.ERROR)  # notes are printed below, once
-    from ..logread import LogError
-    from ..missionfiles import MissionFileError
-    from ..offline import OfflinePlanError, limits_from_params, plan_offline
-    from ..planning import ALLOCATORS
+    from companion.logs.reader import LogError
+    from companion.mission.files import MissionFileError
+    from companion.logs.offline import OfflinePlanError, limits_from_params, plan_offline
+    from companion.flight.planning import ALLOCATORS
     try:
         mission, log = load_mission(args.file, args.segment)
         autopilot = args.autopilot or (log.autopilot if log is not None else None)
@@ -59,7 +59,7 @@ def main(args) -> int:
             with open(args.json, "w") as f:
                 json.dump(result.to_json(), f, indent=2)
         if args.plot:
-            from ..replay import plot_map
+            from companion.logs.replay import plot_map
             plot_map(args.plot, result, None, title=f"planned trajectories: {mission.source}")
     except OSError as e:
         print(f"companion plan: cannot write {e.filename} ({e.strerror}); choose a writable path.", file=sys.stderr)

@@ -8,7 +8,7 @@ HELP = "replay a logged flight: extract mission and flown path, re-plan with eac
 
 
 def add_arguments(parser) -> None:
-    from ..planning import ALLOCATORS
+    from companion.flight.planning import ALLOCATORS
     parser.add_argument("log", help=".tlog (or PX4 .ulg) to replay")
     parser.add_argument("--report", metavar="DIR", default=None,
                         help="write report.md and PNGs into DIR (default: replay-<log name>)")
@@ -28,10 +28,10 @@ def main(args) -> int:
     logging.getLogger("companion").setLevel(logging.ERROR)
     from pathlib import Path
 
-    from ..logread import LogError, read_log
-    from ..offline import OfflinePlanError, limits_from_params, plan_offline
-    from ..planning import ALLOCATORS
-    from ..replay import write_report
+    from companion.logs.reader import LogError, read_log
+    from companion.logs.offline import OfflinePlanError, limits_from_params, plan_offline
+    from companion.flight.planning import ALLOCATORS
+    from companion.logs.replay import write_report
     try:
         log = read_log(args.log, segment=args.segment)
     except LogError as e:
@@ -56,7 +56,7 @@ def main(args) -> int:
     out = args.report or f"replay-{Path(args.log).stem}"
     sim = None
     if args.into_sim:
-        from ..replay_sim import fly_in_sim
+        from companion.logs.replay_sim import fly_in_sim
         allocator = (args.allocator or ["learned"])[0]
         try:
             sim = fly_in_sim(log, out_dir=out, allocator=allocator, timeout_s=args.sim_timeout,

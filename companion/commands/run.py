@@ -31,7 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args) -> int:
-    from companion.app import Companion, CompanionConfig
+    from companion.flight.app import Companion, CompanionConfig
 
     for name, v, lo, hi in (("--rate", args.rate, 2.0, 200.0), ("--stray", args.stray, 0.5, 1000.0)):
         if not lo <= v <= hi:

@@ -11,8 +11,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-from companion.dialect import connect
-from companion.mission import MissionItem
+from companion.mavlink.dialect import connect
+from companion.mission.model import MissionItem
 
 
 class GcsError(RuntimeError):

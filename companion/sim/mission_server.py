@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-from companion.mission import MissionItem
+from companion.mission.model import MissionItem
 from companion.sim.mission_crc import mission_crc
 
 # MAV_MISSION_RESULT

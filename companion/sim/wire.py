@@ -19,12 +19,12 @@ def load_dialect():
     """The project's generated dialect (carries MISSION_CURRENT.mission_id and the opaque ids);
     pymavlink's bundled common dialect when that is not importable (those fields are then dropped)."""
     try:
-        from companion.dialect import mavlink as dialect  # type: ignore[attr-defined]
+        from companion.mavlink.dialect import mavlink as dialect  # type: ignore[attr-defined]
         return dialect
     except Exception:
         pass
     try:
-        import companion.dialect as pkg
+        import companion.mavlink.dialect as pkg
         for name in ("dialect", "common", "module"):
             mod = getattr(pkg, name, None)
             if mod is not None and hasattr(mod, "MAVLink"):

@@ -30,8 +30,8 @@ import numpy as np
 
 import planner
 
-from .limits import Limits
-from .route import Leg, Route, Target
+from companion.flight.limits import Limits
+from companion.mission.route import Leg, Route, Target
 
 log = logging.getLogger(__name__)
 

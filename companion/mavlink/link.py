@@ -3,7 +3,7 @@
 - Connection strings as pymavlink/MAVProxy users write them: udpin:0.0.0.0:14540,
   udpout:HOST:PORT, udp:HOST:PORT (= udpin), tcp:HOST:PORT, tcpin:HOST:PORT, and serial
   devices /dev/ttyACM0,921600 (or COM3,57600). Anything else is refused in one sentence.
-- MAVLink 2 with our dialect (companion.dialect: plan ids), optional signing.
+- MAVLink 2 with our dialect (companion.mavlink.dialect: plan ids), optional signing.
 - Identity: HEARTBEAT at 1 Hz as MAV_TYPE_ONBOARD_CONTROLLER / MAV_AUTOPILOT_INVALID,
   component 191 (MAV_COMP_ID_ONBOARD_COMPUTER), the vehicle's system id - found from the
   autopilot's own heartbeat (or given).
@@ -20,9 +20,9 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from . import dialect, signing
-from .dialect import mavlink
-from .tlog import TlogWriter
+from companion.mavlink import dialect, signing
+from companion.mavlink.dialect import mavlink
+from companion.mavlink.tlog import TlogWriter
 
 log = logging.getLogger(__name__)
 

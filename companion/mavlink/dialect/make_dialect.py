@@ -15,7 +15,7 @@ MAVLink 2 reader with the old definition still accepts the frames (it ignores th
 
 Command (from the repository root):
 
-    .venv/bin/python -m companion.dialect.make_dialect
+    .venv/bin/python -m companion.mavlink.dialect.make_dialect
 
 It writes companion/dialect/xml/*.xml and companion/dialect/mavlink_v2.py, the latter with
     python -m pymavlink.tools.mavgen --lang=Python3 --wire-protocol=2.0 \

@@ -3,9 +3,9 @@
 The logged mission is uploaded to companion.sim.SimAutopilot through its GCS port the way a
 ground station does it (MISSION_COUNT, item requests, ACK), with the sim's EKF origin put
 where the logged vehicle's was (GPS_GLOBAL_ORIGIN, else home), so both flights share one
-local frame. The companion app (companion.app.Companion) then does what it does on a real
+local frame. The companion app (companion.flight.app.Companion) then does what it does on a real
 vehicle: downloads, plans, arms, flies, and records its own .tlog. That .tlog is read back
-with companion.logread, like the original, and the two tracks are compared point by point.
+with companion.logs.tlog_reader, like the original, and the two tracks are compared point by point.
 
 It runs in real time (the companion streams on the wall clock), so a long mission takes as
 long as it is planned to take; `timeout_s` bounds it.
@@ -18,9 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .logread import FlightLog, LogError, read_log
-from .missionfiles import for_autopilot
-from .offline import guess_autopilot
+from companion.logs.flightlog import FlightLog, LogError
+from companion.logs.reader import read_log
+from companion.mission.files import for_autopilot
+from companion.logs.offline import guess_autopilot
 
 DEFAULT_TIMEOUT_S = 600.0
 
@@ -29,7 +30,7 @@ DEFAULT_TIMEOUT_S = 600.0
 class SimReplay:
     tlog: Path
     log: FlightLog                      # the sim flight as the companion recorded it
-    report: object                      # companion.app.FlightReport
+    report: object                      # companion.flight.app.FlightReport
     autopilot: str
     origin: tuple[float, float, float]
     comparison: dict = field(default_factory=dict)
@@ -57,10 +58,10 @@ def compare_tracks(a: np.ndarray, b: np.ndarray) -> dict:
 def fly_in_sim(log: FlightLog, *, out_dir: str | Path = ".", allocator: str = "learned",
                timeout_s: float = DEFAULT_TIMEOUT_S, status=None) -> SimReplay:
     """Upload the log's mission to a fresh simulated autopilot, fly it with the companion, compare."""
-    from .app import Companion, CompanionConfig
-    from .geodesy import LocalProjection
-    from .sim import SimAutopilot
-    from .sim.gcs import Gcs, GcsError
+    from companion.flight.app import Companion, CompanionConfig
+    from companion.mission.geodesy import LocalProjection
+    from companion.sim import SimAutopilot
+    from companion.sim.gcs import Gcs, GcsError
 
     mission = log.require_mission()
     autopilot = log.autopilot or guess_autopilot(mission)

@@ -6,7 +6,7 @@
                  in local metres about home (north up, east right);
 - speed.png      speed over time, planned per allocator and flown (from the log), and altitude;
 - allocation.png seconds given to each segment by each allocator;
-and the cost table (companion.offline). Either side may be missing: a log without a mission
+and the cost table (companion.logs.offline). Either side may be missing: a log without a mission
 still gets its flown path and modes, a mission file without a log its plans.
 
 Plots are drawn on matplotlib Figure objects with the Agg canvas, not pyplot, so nothing
@@ -21,9 +21,9 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .geodesy import LocalProjection
-from .logread import FlightLog, LogError
-from .offline import OfflinePlan
+from companion.mission.geodesy import LocalProjection
+from companion.logs.flightlog import FlightLog, LogError
+from companion.logs.offline import OfflinePlan
 
 FIG_SIZE_IN = (8.0, 6.0)
 FIG_DPI = 100          # every PNG is 800 x 600 pixels

@@ -1,6 +1,6 @@
 """Our MAVLink 2 dialect: common.xml plus the plan-id extension fields PX4 sends.
 
-`companion.dialect.mavlink` is the generated module (mavgen, Python3, wire protocol 2.0;
+`companion.mavlink.dialect.mavlink` is the generated module (mavgen, Python3, wire protocol 2.0;
 see make_dialect.py for why and for the exact command). It differs from pymavlink's
 bundled common dialect only in MISSION_CURRENT.mission_id/fence_id/rally_points_id and
 MISSION_COUNT/MISSION_ACK.opaque_id; CRC extras are identical, so either side may use the
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from pymavlink import mavutil
 
-from . import mavlink_v2 as mavlink
+from companion.mavlink.dialect import mavlink_v2 as mavlink
 
 __all__ = ["mavlink", "connect", "attach"]
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import time
 
-from .mission import Mission
+from companion.mission.model import Mission
 
 NO_MISSION = 0xFFFF  # MISSION_CURRENT.total when the vehicle has no mission
 

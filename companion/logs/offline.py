@@ -3,7 +3,7 @@
 Without a vehicle there is no EKF origin, so the route is projected about home (the
 autopilot sets its origin at or near home; the choice only shifts the local frame). The
 route and the trajectories come from the same code the companion flies with
-(companion.route.build_route, companion.planning.plan_route), once per allocator.
+(companion.mission.route.build_route, companion.flight.planning.plan_route), once per allocator.
 
 Cost column: J (integral of |snap|^2), summed over legs, for each allocator at TVP's total
 time per leg, i.e. before feasibility scaling, which is the comparison the allocators are
@@ -17,11 +17,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .limits import DEFAULT_MARGIN, Limits
-from .mission import Mission
-from .missionfiles import is_home_item
-from .planning import ALLOCATORS, DEFAULT_LIMITS, FlightPlan, PlanningError, plan_route
-from .route import Route, RouteError, build_route
+from companion.flight.limits import DEFAULT_MARGIN, Limits
+from companion.mission.model import Mission
+from companion.mission.files import is_home_item
+from companion.flight.planning import ALLOCATORS, DEFAULT_LIMITS, FlightPlan, PlanningError, plan_route
+from companion.mission.route import Route, RouteError, build_route
 
 
 class OfflinePlanError(ValueError):

@@ -1,6 +1,6 @@
 """The companion app as a library: connect, download, plan, fly, watch, report.
 
-    from companion.app import Companion, CompanionConfig
+    from companion.flight.app import Companion, CompanionConfig
     cfg = CompanionConfig(connect="udpin:127.0.0.1:14540", allocator="learned", arm=True)
     app = Companion(cfg, status=print)        # status: one human line per call
     report = app.run()                        # blocks; or run it in a thread and call app.stop()
@@ -41,18 +41,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import mission_transfer
-from .change_detect import ChangeDetector, changed
-from .dialect import mavlink
-from .limits import DEFAULT_MARGIN, Limits, default_params, param_names
-from .link import ARDUPILOT_GUIDED, PX4_MAIN_OFFBOARD, Link, LinkError
-from .mission import Mission
-from .mission_transfer import DownloadConfig, DownloadError
-from .planning import FlightPlan, PlanningError, plan_route
-from .route import Route, RouteError, build_route
-from .signing import load_key
-from .streamer import Streamer
-from .watchdog import StallMonitor, Stop
+from companion.mavlink import mission_transfer
+from companion.mavlink.change_detect import ChangeDetector, changed
+from companion.mavlink.dialect import mavlink
+from companion.flight.limits import DEFAULT_MARGIN, Limits, default_params, param_names
+from companion.mavlink.link import ARDUPILOT_GUIDED, PX4_MAIN_OFFBOARD, Link, LinkError
+from companion.mission.model import Mission
+from companion.mavlink.mission_transfer import DownloadConfig, DownloadError
+from companion.flight.planning import FlightPlan, PlanningError, plan_route
+from companion.mission.route import Route, RouteError, build_route
+from companion.mavlink.signing import load_key
+from companion.flight.streamer import Streamer
+from companion.flight.watchdog import StallMonitor, Stop
 
 log = logging.getLogger(__name__)
 
@@ -214,7 +214,7 @@ class Companion:
 
     def _run(self) -> None:
         cfg = self.cfg
-        from .planning import ALLOCATORS
+        from companion.flight.planning import ALLOCATORS
         if cfg.allocator not in ALLOCATORS:
             raise CompanionError(f"unknown allocator {cfg.allocator!r}; choose one of {', '.join(ALLOCATORS)}.")
         key = cfg.signing_key

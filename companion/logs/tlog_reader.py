@@ -16,7 +16,7 @@ message shares. A damaged log is read as far as it goes: bad frames are skipped,
 last record is dropped, and `FlightLog.warnings` says what was lost.
 
 The log is read with pymavlink's own tlog reader (mavutil.mavlogfile) and our dialect
-(common.xml plus the plan-id fields, companion.dialect), which parses MAVLink 1 frames too.
+(common.xml plus the plan-id fields, companion.mavlink.dialect), which parses MAVLink 1 frames too.
 We construct mavlogfile directly rather than through mavlink_connection(path): that helper
 guesses from the name (a path containing ':' becomes a UDP socket, one containing '/bin/'
 is executed).
@@ -31,191 +31,20 @@ from pathlib import Path
 
 import numpy as np
 
-from .fileio import read_head
-from .mission import Mission, MissionItem
+from companion.logs.flightlog import (MAV_MISSION_ACCEPTED, MAV_MISSION_TYPE_MISSION, FlightLog, LogError,
+                                      MissionTransfer, ModeChange, Track)
+from companion.mission.files import is_home_item
+from companion.mission.model import Mission, MissionItem
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_INVALID = 8
 MAV_AUTOPILOT_PX4 = 12
 # HEARTBEAT types that are not a vehicle: GCS, onboard controller, gimbal, ADSB, camera, ...
 _NOT_VEHICLE_TYPES = {6, 18, 26, 27, 30, 31}
-MAV_MISSION_ACCEPTED = 0
-MAV_MISSION_TYPE_MISSION = 0
 # a record stamped this much earlier (later) than the one before starts a new recording
 SEGMENT_GAP_BACK_S = 2.0
 SEGMENT_GAP_FORWARD_S = 6 * 3600.0
 MAX_RECORD_BYTES = 8 + 280  # stamp + the longest MAVLink 2 frame (signed)
-
-
-class LogError(ValueError):
-    """A log that cannot give what was asked; the message says what was wrong and what to do."""
-
-
-# ------------------------------------------------------------------ result types
-
-@dataclass
-class Track:
-    """A time series of positions: t (K,) epoch seconds, and named (K, ...) arrays."""
-
-    t: np.ndarray
-    data: dict[str, np.ndarray]
-
-    def __len__(self) -> int:
-        return len(self.t)
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        return self.data[name]
-
-    @property
-    def duration(self) -> float:
-        return float(self.t[-1] - self.t[0]) if len(self.t) else 0.0
-
-
-@dataclass
-class ModeChange:
-    t: float
-    mode: str
-    armed: bool
-
-
-@dataclass
-class MissionTransfer:
-    """One mission transfer seen in the log: who sent the items, how many, how it ended."""
-
-    t_start: float
-    sender: tuple[int, int]
-    receiver: tuple[int, int]
-    count: int
-    mission_type: int = MAV_MISSION_TYPE_MISSION
-    opaque_id: int = 0
-    items: dict[int, MissionItem] = field(default_factory=dict)
-    resent: int = 0           # items that arrived more than once (retries)
-    count_retries: int = 0    # MISSION_COUNT repeated before the first item
-    ack: int | None = None    # MAV_MISSION_RESULT of the closing MISSION_ACK, None if none logged
-    t_end: float | None = None
-    direction: str = "?"      # "download" (vehicle sent the items) or "upload" (a GCS/companion did)
-
-    @property
-    def complete(self) -> bool:
-        return len(self.items) == self.count and all(s in self.items for s in range(self.count))
-
-    @property
-    def succeeded(self) -> bool:
-        # a transfer whose ACK was lost but whose items all arrived still describes the mission
-        return self.complete and self.ack in (None, MAV_MISSION_ACCEPTED)
-
-    def describe(self) -> str:
-        state = ("accepted" if self.ack == MAV_MISSION_ACCEPTED else "no ACK logged" if self.ack is None
-                 else f"refused (MAV_MISSION_RESULT {self.ack})")
-        return (f"{self.direction} of {len(self.items)}/{self.count} items from {self.sender[0]}:{self.sender[1]} "
-                f"to {self.receiver[0]}:{self.receiver[1]}, {state}")
-
-
-@dataclass
-class FlightLog:
-    path: str
-    kind: str = "tlog"                       # "tlog" or "ulog"
-    start_time: float = math.nan             # epoch seconds of the first and last record
-    end_time: float = math.nan
-    vehicle: tuple[int, int] | None = None   # (sysid, compid) of the autopilot
-    autopilot: str | None = None             # "ardupilot" or "px4" from its HEARTBEAT
-    mavlink_versions: Counter = field(default_factory=Counter)  # frames per wire version (1, 2)
-    message_counts: Counter = field(default_factory=Counter)
-    modes: list[ModeChange] = field(default_factory=list)
-    local: Track | None = None               # LOCAL_POSITION_NED: x, y, z, vx, vy, vz (EKF origin frame)
-    global_: Track | None = None             # GLOBAL_POSITION_INT: lat, lon (deg), alt (AMSL m), relative_alt, vx, vy, vz
-    home: tuple[float, float, float] | None = None    # HOME_POSITION, else ArduPilot's item 0
-    origin: tuple[float, float, float] | None = None  # GPS_GLOBAL_ORIGIN (EKF origin of LOCAL_NED)
-    transfers: list[MissionTransfer] = field(default_factory=list)
-    mission: Mission | None = None           # the last mission transfer that succeeded
-    setpoints: Track | None = None           # SET_POSITION_TARGET_LOCAL_NED sent to the vehicle
-    targets: Track | None = None             # POSITION_TARGET_LOCAL_NED the vehicle reported
-    statustext: list[tuple[float, int, str]] = field(default_factory=list)
-    params: dict[str, float] = field(default_factory=dict)  # the vehicle's PARAM_VALUEs (last value wins)
-    warnings: list[str] = field(default_factory=list)
-    segments: list[tuple[float, float, int]] = field(default_factory=list)  # (start, end, messages) per recording
-    segment: int = 0
-    unknown_messages: int = 0                # frames with ids outside our dialect (not decoded)
-
-    @property
-    def duration(self) -> float:
-        return float(self.end_time - self.start_time) if math.isfinite(self.start_time) else 0.0
-
-    def require_mission(self) -> Mission:
-        """The logged mission, or a LogError that says why there is none."""
-        if self.mission is not None:
-            return self.mission
-        missions = [t for t in self.transfers if t.mission_type == MAV_MISSION_TYPE_MISSION]
-        if not missions:
-            raise LogError(f"{self.path} contains no mission transfer (no MISSION_COUNT/MISSION_ITEM traffic); "
-                           "record a log while the ground station uploads or downloads the mission.")
-        last = missions[-1]
-        raise LogError(f"{self.path} holds no complete mission: the last transfer was a {last.describe()}; "
-                       "use a log in which the whole mission was transferred, or a mission file.")
-
-    def flown_path(self, projection=None):
-        """(t, NED positions (K, 3), source) of the flown path.
-
-        With a projection (companion.geodesy.LocalProjection or anything with to_ned(lat, lon,
-        alt)), positions are in its local frame: GLOBAL_POSITION_INT is projected; LOCAL_POSITION_NED
-        (preferred: it is what the controller flew) is moved from the EKF origin to it, via
-        GPS_GLOBAL_ORIGIN when logged, else via the median offset to the projected global fixes.
-        Without a projection, LOCAL_POSITION_NED is returned as logged (EKF-origin frame).
-        """
-        if self.local is not None and len(self.local):
-            ned = np.column_stack([self.local["x"], self.local["y"], self.local["z"]])
-            if projection is None:
-                return self.local.t, ned, "LOCAL_POSITION_NED"
-            offset = self._local_offset(projection, ned)
-            if offset is not None:
-                return self.local.t, ned + offset, "LOCAL_POSITION_NED"
-        if self.global_ is not None and len(self.global_):
-            if projection is None:
-                raise LogError(f"{self.path} has only GLOBAL_POSITION_INT; give a projection (an origin) to get "
-                               "local positions.")
-            g = self.global_
-            return g.t, projection.to_ned(g["lat"], g["lon"], g["alt"]), "GLOBAL_POSITION_INT"
-        raise LogError(f"{self.path} has no LOCAL_POSITION_NED or GLOBAL_POSITION_INT from the vehicle; "
-                       "record the log with position telemetry streaming.")
-
-    def _local_offset(self, projection, ned):
-        if self.origin is not None:
-            return projection.to_ned(*self.origin)
-        if self.global_ is None or len(self.global_) < 1:
-            return None
-        g = self.global_
-        gned = projection.to_ned(g["lat"], g["lon"], g["alt"])
-        # local positions interpolated at the times of the global fixes they overlap
-        lt = self.local.t
-        inside = (g.t >= lt[0]) & (g.t <= lt[-1])
-        if not inside.any():
-            return None
-        at_fix = np.column_stack([np.interp(g.t[inside], lt, ned[:, k]) for k in range(3)])
-        return np.median(gned[inside] - at_fix, axis=0)
-
-    def mode_at(self, t: float) -> str | None:
-        mode = None
-        for m in self.modes:
-            if m.t > t:
-                break
-            mode = m.mode
-        return mode
-
-
-# ------------------------------------------------------------------ entry point
-
-def read_log(path: str | os.PathLike, *, segment: int | None = None) -> FlightLog:
-    """Read a .tlog or PX4 .ulg (decided by content). Raises LogError when nothing usable is in it."""
-    p = Path(path)
-    head = read_head(p, 16, LogError, "give a .tlog or .ulg file")
-    if not head:
-        raise LogError(f"{p} is empty; the recording stopped before anything was written, use another log.")
-    if head.lstrip(b"\xef\xbb\xbf \t\r\n")[:1] in (b"{", b"[") or head.upper().startswith(b"QGC WPL"):
-        raise LogError(f"{p} is a mission file, not a flight log; plan it with 'companion plan {p.name}'.")
-    if head.startswith(b"ULog"):
-        from .ulogread import read_ulog
-        return read_ulog(p)
-    return read_tlog(p, segment=segment)
 
 
 def read_tlog(path: str | os.PathLike, *, segment: int | None = None) -> FlightLog:
@@ -224,7 +53,7 @@ def read_tlog(path: str | os.PathLike, *, segment: int | None = None) -> FlightL
     last complete mission transfer, else the longest. `FlightLog.segments` lists them all."""
     from pymavlink import mavutil
 
-    from .dialect import mavlink as dialect
+    from companion.mavlink.dialect import mavlink as dialect
 
     path = str(path)
     size = os.path.getsize(path)
@@ -429,7 +258,6 @@ class _TlogBuilder:
         log.params = {name: v for src, name, v in self.params if vsys is None or src[0] == vsys}
         self._mission(log)
         if log.home is None and log.autopilot == "ardupilot":
-            from .missionfiles import is_home_item  # ArduPilot's item 0 is home, also when read alone
             homes = [it for _, src, it in self.lone_items if src[0] == vsys and is_home_item(it)]
             if homes:
                 log.home = (homes[-1].x, homes[-1].y, homes[-1].z)
@@ -493,7 +321,6 @@ class _TlogBuilder:
         items = [tr.items[s] for s in range(tr.count)]
         home = log.home
         if home is None and log.autopilot == "ardupilot" and items:
-            from .missionfiles import is_home_item  # ArduPilot's item 0 is home
             if is_home_item(items[0]):
                 home = (items[0].x, items[0].y, items[0].z)
         if log.home is None:

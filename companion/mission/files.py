@@ -1,15 +1,15 @@
 """Mission files in and out: QGroundControl .plan and "QGC WPL 110" text files.
 
 `read_mission(path)` decides the format from the content (not only the extension) and
-returns a `companion.mission.Mission` whose items are those the file holds, in its own
+returns a `companion.mission.model.Mission` whose items are those the file holds, in its own
 convention: a WPL file written for ArduPilot keeps its item 0 (home); a .plan never holds
 home among its items (QGC keeps it in plannedHomePosition). `Mission.home` is set in both
 cases. `for_autopilot(mission, autopilot)` turns either into what a ground station uploads
 to PX4 (no home item) or ArduPilot (home as item 0), as QGC and MAVSDK do.
 
 Every file a user can get wrong is refused with `MissionFileError`, one sentence that says
-what was wrong and what to do. A .tlog or PX4 .ulg given to `read_mission` is handed to
-`companion.logread`, so every command can take "a mission file or a log" alike.
+what was wrong and what to do. Logs (.tlog, .ulg) are recognised by `sniff_format` but read
+above this module, by companion.logs.reader, which takes "a mission file or a log" alike.
 """
 from __future__ import annotations
 
@@ -19,8 +19,8 @@ import os
 from dataclasses import replace
 from pathlib import Path
 
-from .fileio import read_head
-from .mission import (FRAME_GLOBAL, FRAME_GLOBAL_INT, GLOBAL_FRAMES, Mission,
+from companion.mission.fileio import read_head
+from companion.mission.model import (FRAME_GLOBAL, FRAME_GLOBAL_INT, GLOBAL_FRAMES, Mission,
                       MissionItem)
 
 MAV_CMD_NAV_WAYPOINT = 16
@@ -75,11 +75,11 @@ def _looks_like_tlog(head: bytes) -> bool:
 
 
 def read_mission(path: str | os.PathLike) -> Mission:
-    """The mission in a .plan, WPL 110 file, .tlog or .ulg (format taken from the content)."""
+    """The mission in a .plan or WPL 110 file (format taken from the content)."""
     kind = sniff_format(path)
     if kind in ("tlog", "ulog"):
-        from . import logread  # only the log path needs pymavlink / pyulog
-        return logread.read_log(path).require_mission()
+        raise MissionFileError(f"{path} is a flight log ({kind}), not a mission file; its mission is read by "
+                               "companion.logs.reader.read_mission ('companion plan' takes either).")
     size = os.path.getsize(path)
     if size > MAX_FILE_BYTES:
         raise MissionFileError(f"{path} is {size / 2**20:.0f} MiB, far too big for a mission file; "

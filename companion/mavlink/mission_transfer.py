@@ -22,8 +22,8 @@ import logging
 import time
 from dataclasses import dataclass
 
-from .dialect import mavlink
-from .mission import Mission, MissionItem
+from companion.mavlink.dialect import mavlink
+from companion.mission.model import Mission, MissionItem
 
 log = logging.getLogger(__name__)
 

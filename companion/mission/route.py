@@ -9,7 +9,7 @@ used by `companion plan`). Its rules, applied in item order:
   frames (10, 11) and local frames are refused: we have no terrain model, and a local item
   has no agreed origin.
 - Positions are projected about `origin` (GPS_GLOBAL_ORIGIN, the EKF origin that LOCAL_NED is
-  relative to - not home) with PX4's azimuthal equidistant projection (companion.geodesy).
+  relative to - not home) with PX4's azimuthal equidistant projection (companion.mission.geodesy).
 - ArduPilot: item 0 is home; it is skipped (noted) and used as home when none is given.
 - NAV_WAYPOINT (16): param1 hold s, param2 acceptance radius m (0 -> default), param4 yaw deg
   (NaN -> along the track). NAV_SPLINE_WAYPOINT (82) is flown like a waypoint (min-snap is
@@ -43,8 +43,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .geodesy import LocalProjection
-from .mission import (FRAME_GLOBAL, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT,
+from companion.mission.geodesy import LocalProjection
+from companion.mission.model import (FRAME_GLOBAL, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT,
                       FRAME_GLOBAL_TERRAIN_ALT, FRAME_GLOBAL_TERRAIN_ALT_INT, Mission, MissionItem)
 
 log = logging.getLogger(__name__)
@@ -79,7 +79,7 @@ def command_name(cmd: int) -> str:
     if cmd in COMMAND_NAMES:
         return COMMAND_NAMES[cmd]
     try:
-        from .dialect import mavlink
+        from companion.mavlink.dialect import mavlink
         return mavlink.enums["MAV_CMD"][cmd].name.removeprefix("MAV_CMD_")
     except Exception:  # unknown to the dialect too
         return f"command {cmd}"
@@ -96,7 +96,7 @@ def _moves_nothing(cmd: int) -> bool:
     if cmd in MOVING_NON_NAV:
         return False
     try:
-        from .dialect import mavlink
+        from companion.mavlink.dialect import mavlink
         entry = mavlink.enums["MAV_CMD"].get(cmd)
     except Exception:
         return False
