@@ -54,6 +54,7 @@ def lbfgs_reference(w, T, info):
     """The previous optimal allocator, kept here as the reference: L-BFGS on the same objective
     (log J over T softmax(z), exact gradient) from the same starts, no Hessian."""
     from scipy.optimize import minimize
+
     from planner.allocation import _SimplexObjective, _tvp
     obj = _SimplexObjective(w, T, None, None)
     best, its = None, 0
@@ -76,7 +77,9 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="fewer sizes and problems (smoke run)")
     args = ap.parse_args(argv)
     rng = np.random.default_rng(0)
-    from test_planner_minsnap import dense_kkt  # the independent route used by the tests
+    from test_planner_minsnap import (
+        dense_kkt,  # the independent route used by the tests
+    )
 
     print("## min-snap solve, 3D, rest to rest (median over repeated calls)\n")
     print("| N waypoints | ours µs | ours µs/segment | dense KKT µs | spline-trajectory (C++) µs | cost rel. diff vs refs |")

@@ -3,16 +3,23 @@ from __future__ import annotations
 
 import math
 import random
-import threading
 import time
 
 import numpy as np
 import pytest
+from conftest import (
+    LAT,
+    LON,
+    assert_not_moved,
+    shared_file,
+    short_mission,
+    sim_for,
+    start_companion,
+)
 
 from companion.mission.model import MissionItem
 from companion.sim.fuzz import absurd_message, random_bytes
 from companion.sim.gcs import Gcs
-from conftest import LAT, LON, assert_not_moved, shared_file, short_mission, sim_for, start_companion
 
 
 def _bad(kind: str, autopilot: str) -> list[MissionItem]:

@@ -6,11 +6,16 @@ failsafe, and the vehicle ends in the mode the mission's last item asks for.
 """
 from __future__ import annotations
 
-import numpy as np
-import pytest
-
-from conftest import (assert_flew, mavproxy_wp_load, shared_file, short_mission, sim_for, start_companion,
-                      waypoints_ned, write_wpl)
+from conftest import (
+    assert_flew,
+    mavproxy_wp_load,
+    shared_file,
+    short_mission,
+    sim_for,
+    start_companion,
+    waypoints_ned,
+    write_wpl,
+)
 
 
 def test_mavsdk_upload_while_companion_waits_then_flies(autopilot, mavsdk_gcs):

@@ -6,11 +6,17 @@ import time
 
 import numpy as np
 import pytest
+from conftest import (
+    assert_flew,
+    closest_approach,
+    short_mission,
+    sim_for,
+    start_companion,
+    waypoints_ned,
+)
 
 from companion.sim import LinkFaults
 from companion.sim.gcs import Gcs
-from conftest import (assert_flew, closest_approach, offset, short_mission, sim_for, start_companion,
-                      waypoints_ned)
 
 
 def engaged_at(sim) -> float | None:

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from companion.flight.app import Companion, CompanionConfig
+from companion.flight.streamer import TYPE_MASK_POS_VEL_ACC_YAW
 from companion.mission.model import MissionItem
 from companion.sim import SimAutopilot
 from companion.sim.gcs import Gcs
-from companion.flight.streamer import TYPE_MASK_POS_VEL_ACC_YAW
 
 pytestmark = pytest.mark.timeout(120)
 

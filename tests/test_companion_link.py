@@ -14,9 +14,13 @@ import pytest
 from companion.mavlink import dialect
 from companion.mavlink.dialect import mavlink
 from companion.mavlink.link import Link, LinkError, parse_url
-from companion.mission.model import MissionItem
-from companion.mavlink.mission_transfer import DownloadConfig, DownloadError, download_mission
+from companion.mavlink.mission_transfer import (
+    DownloadConfig,
+    DownloadError,
+    download_mission,
+)
 from companion.mavlink.signing import SigningKeyError, load_key
+from companion.mission.model import MissionItem
 
 
 def make_items(n, lat0=47.3977, lon0=8.5456):

@@ -3,14 +3,15 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import planner
+from companion.flight.limits import Limits
+from companion.flight.planning import PlanningError, plan_route
 from companion.mavlink.dialect import mavlink
 from companion.mission.geodesy import EARTH_RADIUS_M, LocalProjection
-from companion.flight.limits import Limits
 from companion.mission.model import Mission, MissionItem
-from companion.flight.planning import PlanningError, plan_route
 from companion.mission.route import RouteError, build_route
 
 ORIGIN = (47.397742, 8.545594, 488.0)

@@ -6,15 +6,20 @@ import time
 import numpy as np
 import pytest
 
+from companion.flight.limits import Limits
+from companion.flight.planning import plan_route
+from companion.flight.streamer import (
+    INTERVALS_KEPT,
+    TYPE_MASK_POS_VEL_ACC_YAW,
+    Streamer,
+    StreamStats,
+)
+from companion.flight.watchdog import StallMonitor, check_vehicle
 from companion.mavlink.change_detect import ChangeDetector, changed
 from companion.mavlink.dialect import mavlink
 from companion.mavlink.link import VehicleState
 from companion.mission.model import Mission, MissionItem
-from companion.flight.planning import plan_route
-from companion.flight.limits import Limits
 from companion.mission.route import build_route
-from companion.flight.streamer import INTERVALS_KEPT, TYPE_MASK_POS_VEL_ACC_YAW, StreamStats, Streamer
-from companion.flight.watchdog import StallMonitor, check_vehicle
 
 PX4_OFFBOARD = 6 << 16
 CUSTOM = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED

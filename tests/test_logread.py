@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from shared_data import shared_file
 from pymavlink.dialects.v10 import common as mav1
+from shared_data import shared_file
 
-from companion.mavlink.dialect import mavlink as mav2
 from companion.logs.reader import LogError, read_log, read_mission
+from companion.mavlink.dialect import mavlink as mav2
 from companion.mission.files import MissionFileError
 
 T0 = 1_700_000_000.0

@@ -8,10 +8,18 @@ from pathlib import Path
 import pytest
 from shared_data import shared_file
 
+from companion.mission.files import (
+    MissionFileError,
+    for_autopilot,
+    is_home_item,
+    parse_plan,
+    parse_wpl,
+    read_mission,
+    sniff_format,
+    write_plan,
+    write_wpl,
+)
 from companion.mission.model import Mission, MissionItem
-from companion.mission.files import (MissionFileError, for_autopilot, is_home_item, parse_plan, parse_wpl,
-                                    read_mission, sniff_format, write_plan, write_wpl)
-
 
 
 def sample(name: str) -> Path:

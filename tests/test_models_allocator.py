@@ -4,13 +4,12 @@ import json
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from test_models_dataset import tiny_params
 
 import planner
 from models.allocator import WEIGHTS_DIR, LearnedAllocator, WeightsError, learned, load
 from models.dataset import build
 from models.train import main as train_main
-
-from test_models_dataset import tiny_params
 
 
 @pytest.fixture(scope="module")

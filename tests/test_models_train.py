@@ -4,13 +4,19 @@ import json
 import numpy as np
 import pytest
 import torch
-
-from models.nets import ConvEncoder, PerSizeMLP, SeedTransformer, build_model, n_parameters
-from models.train import LOSSES, main as train_main, parser
-from models.training_data import load_split
-from models.dataset import Dataset
-
 from test_models_dataset import tiny  # noqa: F401  (the tiny dataset fixture)
+
+from models.dataset import Dataset
+from models.nets import (
+    ConvEncoder,
+    PerSizeMLP,
+    SeedTransformer,
+    build_model,
+    n_parameters,
+)
+from models.train import LOSSES
+from models.train import main as train_main
+from models.training_data import load_split
 
 
 def test_seed_transformer_has_the_published_size():

@@ -1,11 +1,20 @@
 """Allocators, feasibility scaling and the OSQP-constrained variant."""
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import planner
-from planner import (AxisLimit, InfeasibleProblem, allocate, corridor_distance, cost_and_gradient, min_snap,
-                     scale_to_limits, tvp_durations)
+from planner import (
+    AxisLimit,
+    InfeasibleProblem,
+    allocate,
+    corridor_distance,
+    cost_and_gradient,
+    min_snap,
+    scale_to_limits,
+    tvp_durations,
+)
 
 
 def _cost(w, t):

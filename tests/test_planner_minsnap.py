@@ -1,8 +1,10 @@
 """min_snap against an independent dense KKT route, optimality conditions, invariances, gradient."""
+from math import factorial
+
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
-from math import factorial
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import planner
 from planner import cost_and_gradient, min_snap

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from companion.cli import main as cli
-from companion.logs.reader import read_log, read_mission
 from companion.logs.offline import plan_offline
+from companion.logs.reader import read_log, read_mission
 from companion.logs.replay import FIG_DPI, FIG_SIZE_IN, write_report
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"

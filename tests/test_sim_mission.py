@@ -1,7 +1,6 @@
 """Mission protocol of the simulated autopilot, driven by plain pymavlink clients."""
 from __future__ import annotations
 
-import math
 import struct
 import zlib
 

@@ -34,10 +34,14 @@ def load_mission(path: str, segment: int | None):
 
 def main(args) -> int:
     logging.getLogger("companion").setLevel(logging.ERROR)  # notes are printed below, once
+    from companion.flight.planning import ALLOCATORS
+    from companion.logs.offline import (
+        OfflinePlanError,
+        limits_from_params,
+        plan_offline,
+    )
     from companion.logs.reader import LogError
     from companion.mission.files import MissionFileError
-    from companion.logs.offline import OfflinePlanError, limits_from_params, plan_offline
-    from companion.flight.planning import ALLOCATORS
     try:
         mission, log = load_mission(args.file, args.segment)
         autopilot = args.autopilot or (log.autopilot if log is not None else None)

@@ -28,9 +28,13 @@ def main(args) -> int:
     logging.getLogger("companion").setLevel(logging.ERROR)
     from pathlib import Path
 
-    from companion.logs.reader import LogError, read_log
-    from companion.logs.offline import OfflinePlanError, limits_from_params, plan_offline
     from companion.flight.planning import ALLOCATORS
+    from companion.logs.offline import (
+        OfflinePlanError,
+        limits_from_params,
+        plan_offline,
+    )
+    from companion.logs.reader import LogError, read_log
     from companion.logs.replay import write_report
     try:
         log = read_log(args.log, segment=args.segment)

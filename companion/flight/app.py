@@ -41,34 +41,25 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion.flight.autopilots import adapter_for
+from companion.flight.commander import Commander, CompanionError, result_name
+from companion.flight.limits import DEFAULT_MARGIN, Limits, default_params, param_names
+from companion.flight.planning import ALLOCATORS, FlightPlan, PlanningError, plan_route
+from companion.flight.report import FlightReport, WaypointResult
+from companion.flight.streamer import Streamer
+from companion.flight.watchdog import StallMonitor, Stop
 from companion.mavlink import mission_transfer
 from companion.mavlink.change_detect import ChangeDetector, changed
 from companion.mavlink.dialect import mavlink
-from companion.flight.limits import DEFAULT_MARGIN, Limits, default_params, param_names
-from companion.mavlink.link import ARDUPILOT_GUIDED, PX4_MAIN_OFFBOARD, Link, LinkError
-from companion.mission.model import Mission
+from companion.mavlink.link import Link, LinkError
 from companion.mavlink.mission_transfer import DownloadConfig, DownloadError
-from companion.flight.planning import FlightPlan, PlanningError, plan_route
-from companion.mission.route import Route, RouteError, build_route
 from companion.mavlink.signing import load_key
-from companion.flight.streamer import Streamer
-from companion.flight.watchdog import StallMonitor, Stop
+from companion.mission.model import Mission
+from companion.mission.route import Route, RouteError, build_route
 
 log = logging.getLogger(__name__)
 
-PX4_AUTO = 4
-PX4_AUTO_LOITER, PX4_AUTO_RTL, PX4_AUTO_LAND = 3, 5, 6
-COPTER_LOITER, COPTER_RTL, COPTER_LAND = 5, 6, 9
-ARDUPILOT_STREAMS = {  # message id -> Hz; ArduPilot sends little on a port until asked
-    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE: 10.0, mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: 2.0,
-    mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
-    mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 5.0, mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
-}
-
-
-class CompanionError(RuntimeError):
-    """A user-visible failure that ends the run (bad connection, autopilot never answers, refused mode)."""
+__all__ = ["Companion", "CompanionConfig", "CompanionError", "FlightReport", "WaypointResult"]
 
 
 @dataclass
@@ -105,55 +96,14 @@ class CompanionConfig:
     once: bool = True                   # end after the first mission is flown
 
 
-@dataclass
-class WaypointResult:
-    seq: int
-    position: tuple[float, float, float]
-    acceptance_radius: float
-    closest_m: float
-    reached: bool
-
-
-@dataclass
-class FlightReport:
-    autopilot: str | None = None
-    sysid: int | None = None
-    mission_items: int = 0
-    waypoints: list[WaypointResult] = field(default_factory=list)
-    tracking_rms_m: float | None = None
-    tracking_max_m: float | None = None
-    planning_time_s: float | None = None
-    planned_duration_s: float | None = None
-    allocator_requested: str = ""
-    allocator_flown: str = ""
-    stop_reason: str = ""
-    completed: bool = False
-    failsafe_seen: bool = False
-    end_action: str | None = None
-    replans: int = 0
-    setpoints_sent: int = 0
-    notes: list[str] = field(default_factory=list)
-    errors: list[str] = field(default_factory=list)
-
-    @property
-    def all_reached(self) -> bool:
-        return bool(self.waypoints) and all(w.reached for w in self.waypoints)
-
-    def summary(self) -> str:
-        n_ok = sum(w.reached for w in self.waypoints)
-        rms = "-" if self.tracking_rms_m is None else f"{self.tracking_rms_m:.2f} m"
-        pt = "-" if self.planning_time_s is None else f"{self.planning_time_s * 1e3:.1f} ms"
-        return (f"{'completed' if self.completed else 'stopped'}: {self.stop_reason} | waypoints reached "
-                f"{n_ok}/{len(self.waypoints)} | tracking RMS {rms} | planning {pt} with {self.allocator_flown or '-'}"
-                f"{' | failsafe seen' if self.failsafe_seen else ''}")
-
-
 class Companion:
     def __init__(self, config: CompanionConfig, *, status=None):
         self.cfg = config
         self._status_cb = status or (lambda line: print(line, flush=True))
         self.report = FlightReport(allocator_requested=config.allocator)
         self.link: Link | None = None
+        self.adapter = None                 # companion.flight.autopilots: PX4 or ArduPilot
+        self.commander: Commander | None = None
         self.streamer: Streamer | None = None
         self.monitor: StallMonitor | None = None
         self._stop_event = threading.Event()
@@ -182,13 +132,20 @@ class Companion:
         self._halt(Stop(reason, hold=True))
 
     def run(self) -> FlightReport:
+        """The seven steps of the module docstring; a user-visible failure ends it in one sentence."""
         try:
-            self._run()
-        except CompanionError as exc:
-            self._finish_reason(str(exc))
-            self.report.errors.append(str(exc))
-            self.status(f"error: {exc}")
-        except LinkError as exc:
+            self._connect()                                   # 1
+            self.limits = self._read_limits()                 # 2
+            self.status(f"limits: {self.limits.describe()}")
+            detector = ChangeDetector(self.link, self.adapter.key, poll_s=self.cfg.poll_s)
+            try:
+                if self._first_plan(detector) and not self._stopped():       # 3
+                    took_off = self._prepare_vehicle()                           # 4
+                    if not self._stopped() and self._engage(took_off):          # 5
+                        self._fly(detector)                                      # 6, 7
+            finally:
+                detector.close()
+        except (CompanionError, LinkError) as exc:
             self._finish_reason(str(exc))
             self.report.errors.append(str(exc))
             self.status(f"error: {exc}")
@@ -196,25 +153,10 @@ class Companion:
             self._shutdown()
         return self.report
 
-    # --- steps -----------------------------------------------------------------------------
-    def _warm_up(self) -> None:
-        """Load the allocator before a mission arrives (the learned one imports torch: seconds)."""
-        import planner
-        w = np.array([[0.0, 0.0, 0.0], [4.0, 0.0, 0.0], [4.0, 3.0, -1.0], [0.0, 5.0, -2.0]])
-        try:
-            planner.allocate(w, None, self.cfg.allocator)
-        except Exception as exc:
-            if self.cfg.allocator in ("learned", "learned+refine"):
-                self._allocator = "tvp"  # don't pay for a failing load on every plan
-                self._unavailable = f"the {self.cfg.allocator} allocator is not available ({exc}); planned with tvp"
-                self.report.notes.append(self._unavailable)
-                self.status(f"note: {self._unavailable}")
-            else:
-                self.status(f"note: the {self.cfg.allocator} allocator failed a warm-up run ({exc})")
-
-    def _run(self) -> None:
+    # --- 1: connect ----------------------------------------------------------------------------
+    def _connect(self) -> None:
+        """Open the link, wait for the autopilot, pick its adapter, ask for what we need."""
         cfg = self.cfg
-        from companion.flight.planning import ALLOCATORS
         if cfg.allocator not in ALLOCATORS:
             raise CompanionError(f"unknown allocator {cfg.allocator!r}; choose one of {', '.join(ALLOCATORS)}.")
         key = cfg.signing_key
@@ -231,29 +173,34 @@ class Companion:
         self._pool.submit(self._warm_up)  # overlaps with waiting for the vehicle
         st = self.link.wait_vehicle(cfg.connect_timeout_s)
         self.report.autopilot, self.report.sysid = st.autopilot, st.sysid
-        if st.autopilot not in ("px4", "ardupilot"):
+        self.adapter = adapter_for(st.autopilot)
+        if self.adapter is None:
             raise CompanionError(f"system {st.sysid} is an autopilot this app does not know (MAV_AUTOPILOT "
                                  "other than PX4 or ArduPilot); connect to a PX4 or ArduPilot vehicle.")
-        self.status(f"connected to {'PX4' if st.autopilot == 'px4' else 'ArduPilot'} sysid {st.sysid}")
-        self._setup_streams()
+        self.commander = Commander(self.link, self.adapter, cfg, status=self.status, stop_event=self._stop_event)
+        self.status(f"connected to {self.adapter.name} sysid {st.sysid}")
+        self._request_streams()
         self._wait_setup()
-        self.limits = self._read_limits()
-        self.status(f"limits: {self.limits.describe()}")
-        detector = ChangeDetector(self.link, st.autopilot, poll_s=cfg.poll_s)
-        try:
-            if not self._get_first_plan(detector):
-                return
-            if self._stopped():
-                return
-            self._engage_and_fly(detector)
-        finally:
-            detector.close()
 
-    def _setup_streams(self) -> None:
-        link = self.link
-        if link.state.autopilot == "ardupilot":
-            for msgid, hz in ARDUPILOT_STREAMS.items():
-                link.set_message_interval(msgid, hz)
+    def _request_streams(self) -> None:
+        for msgid, hz in self.adapter.streams.items():
+            self.link.set_message_interval(msgid, hz)
+
+    # --- helpers of step 1 ---------------------------------------------------------------------
+    def _warm_up(self) -> None:
+        """Load the allocator before a mission arrives (the learned one imports torch: seconds)."""
+        import planner
+        w = np.array([[0.0, 0.0, 0.0], [4.0, 0.0, 0.0], [4.0, 3.0, -1.0], [0.0, 5.0, -2.0]])
+        try:
+            planner.allocate(w, None, self.cfg.allocator)
+        except Exception as exc:
+            if self.cfg.allocator in ("learned", "learned+refine"):
+                self._allocator = "tvp"  # don't pay for a failing load on every plan
+                self._unavailable = f"the {self.cfg.allocator} allocator is not available ({exc}); planned with tvp"
+                self.report.notes.append(self._unavailable)
+                self.status(f"note: {self._unavailable}")
+            else:
+                self.status(f"note: the {self.cfg.allocator} allocator failed a warm-up run ({exc})")
 
     def _wait_setup(self) -> None:
         st = self.link.state
@@ -267,11 +214,11 @@ class Companion:
                 return
             if time.monotonic() >= next_request:
                 if st.origin is None:
-                    self._fire_request(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+                    self.commander.request_message(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
                 if st.home is None:
-                    self._fire_request(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
-                if st.position is None and st.autopilot == "ardupilot":
-                    self._setup_streams()
+                    self.commander.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+                if st.position is None:
+                    self._request_streams()
                 next_request = time.monotonic() + 1.0
             line = f"waiting for the {', '.join(missing)} (GPS fix / EKF)"
             if line != said:
@@ -282,11 +229,7 @@ class Companion:
             raise CompanionError(f"the autopilot gave no {', '.join(missing)} within {self.cfg.setup_timeout_s:g} s; "
                                  "it needs a GPS fix and a healthy EKF before a mission can be flown.")
 
-    def _fire_request(self, msgid: int) -> None:
-        st = self.link.state
-        self.link.send(self.link.mav.command_long_encode(st.sysid, st.compid, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
-                                                         msgid, 0, 0, 0, 0, 0, 0))
-
+    # --- 2: limits -----------------------------------------------------------------------------
     def _read_limits(self) -> Limits:
         st, link = self.link.state, self.link
         names = param_names(st.autopilot)
@@ -308,7 +251,7 @@ class Companion:
                     if pid in names and math.isfinite(m.param_value):
                         values[pid] = float(m.param_value)
         defaults = default_params(st.autopilot)
-        unanswered = [n for n in names if n not in values and not (st.autopilot == "ardupilot" and n == "WPNAV_ACCEL_Z")]
+        unanswered = [n for n in names if n not in values and not self.adapter.may_go_unanswered(n)]
         if unanswered:
             self.report.notes.append(f"the autopilot did not report {', '.join(unanswered)}: planning with their "
                                      "documented defaults")
@@ -320,7 +263,7 @@ class Companion:
         user = Limits(v_horizontal=c.vmax, v_up=c.v_up, v_down=c.v_down, a_horizontal=c.amax, jerk=c.jmax)
         return ap.combine(user)
 
-    # --- missions and plans ------------------------------------------------------------------
+    # --- 3: the mission and its plan --------------------------------------------------------
     def _download(self, detector: ChangeDetector) -> Mission | None:
         try:
             m = mission_transfer.download_mission(self.link, self.cfg.download, timing=self.timing)
@@ -353,7 +296,7 @@ class Companion:
                 self.monitor.planning(False)
         return route, plan
 
-    def _get_first_plan(self, detector: ChangeDetector) -> bool:
+    def _first_plan(self, detector: ChangeDetector) -> bool:
         """Download and plan until a mission can be flown; False if we gave up (stop reason set)."""
         deadline = None if self.cfg.mission_wait_s is None else time.monotonic() + self.cfg.mission_wait_s
         said_waiting = False
@@ -413,55 +356,50 @@ class Companion:
             if n not in self.report.notes:
                 self.report.notes.append(n)
 
-    # --- engaging ------------------------------------------------------------------------------
-    def _engage_and_fly(self, detector: ChangeDetector) -> None:
-        cfg, link, st = self.cfg, self.link, self.link.state
-        ardupilot = st.autopilot == "ardupilot"
-        took_off = False
-        if not st.armed:
-            if not cfg.arm:
-                self.status("planned; the vehicle is disarmed - waiting for the pilot to arm (or pass --arm)")
-                while not st.armed and not self._stopped():
-                    time.sleep(0.1)
-                    self._check_link()
-                if self._stopped():
-                    return
-            elif ardupilot:
-                self._guided_when_ready()
-                self._arm()
-                took_off = self._takeoff_ardupilot()
-            # PX4 arms after the offboard switch below (setpoints already flowing)
-        if self._stopped():
-            return
+    # --- 4: arm and take off (where the firmware wants it before the stream) ------------------
+    def _prepare_vehicle(self) -> bool:
+        """With `arm`, whatever the adapter needs before streaming (ArduPilot: GUIDED, arm, take
+        off); without it, wait for the pilot to arm. True if the vehicle took off here."""
+        st = self.link.state
+        if st.armed:
+            return False
+        if not self.cfg.arm:
+            self.status("planned; the vehicle is disarmed - waiting for the pilot to arm (or pass --arm)")
+            while not st.armed and not self._stopped():
+                time.sleep(0.1)
+                self.commander.check_link()
+            return False
+        return self.adapter.before_streaming(self)  # PX4 arms after the offboard switch (step 5)
+
+    # --- 5: stream, engage, plan from where the vehicle is ---------------------------------------
+    def _engage(self, took_off: bool) -> bool:
+        """Prime the stream, switch to offboard/guided, re-plan from the present state and start
+        flying it; False if a stop came on the way."""
+        cfg, st = self.cfg, self.link.state
         self.monitor = StallMonitor(self._halt, stall_s=cfg.stall_s,
                                     planning_timeout_s=cfg.planning_timeout_s).start()
-        self.streamer = Streamer(link, rate_hz=cfg.rate_hz, stray_m=cfg.stray_m, on_stop=self._halt,
+        self.streamer = Streamer(self.link, rate_hz=cfg.rate_hz, stray_m=cfg.stray_m, on_stop=self._halt,
                                  monitor=self.monitor)
         self.streamer.start(st.position, st.yaw)
         self.status(f"streaming setpoints at {cfg.rate_hz:g} Hz")
         if self._sleep(cfg.prime_s):
-            return
-        if ardupilot:
-            if not st.in_offboard:
-                self._set_mode(ARDUPILOT_GUIDED, 0, "GUIDED")
-        else:
-            self._set_mode(PX4_MAIN_OFFBOARD, 0, "OFFBOARD")
-            if not st.armed and cfg.arm:
-                self._arm()
-        self.status("offboard engaged" if not ardupilot else "guided engaged")
+            return False
+        self.adapter.engage(self)
+        self.status(self.adapter.engaged_line)
         # plan again from where the vehicle is now (it may have taken off or drifted)
         try:
             route, plan = self._make_plan(self.mission, start=np.asarray(st.position, float),
                                           skip_takeoff=took_off)
         except Exception as exc:
             self._halt(Stop(f"planning failed at engagement ({exc}): hold requested.", hold=True))
-            return
+            return False
         self.route, self.plan = route, plan
         self._note_plan(plan)
         self.streamer.set_plan(plan)
         self.streamer.guard(True)
-        self._fly(detector)
+        return True
 
+    # --- 6: fly, watching for a new upload; 7: the end action --------------------------------
     def _fly(self, detector: ChangeDetector) -> None:
         while not self._stopped():
             if self.streamer.wait_done(0.1):
@@ -535,142 +473,15 @@ class Companion:
         self._finish_reason(f"mission done, {action} requested")
         self.status(f"done ({action})")
 
-    # --- commands ------------------------------------------------------------------------------
-    def _set_mode(self, main: int, sub: int, name: str) -> None:
-        """DO_SET_MODE until the heartbeat shows the mode (an ack lost on a lossy link is not a refusal)."""
-        st = self.link.state
-        want_px4 = st.autopilot == "px4"
-
-        def there() -> bool:
-            cm = st.custom_mode
-            if want_px4:
-                return ((cm >> 16) & 0xFF) == main and (main != PX4_AUTO or ((cm >> 24) & 0xFF) == sub)
-            return cm == main
-
-        deadline = time.monotonic() + self.cfg.mode_timeout_s
-        accepted = False
-        while time.monotonic() < deadline and not self._stopped():
-            if there():
-                return
-            ack = self.link.command_long(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                         main, sub, timeout=0.5, retries=0)
-            if ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED:
-                accepted = True
-                t = time.monotonic()
-                while time.monotonic() - t < 1.0 and not there():
-                    time.sleep(0.02)
-            elif ack is not None:
-                raise CompanionError(f"the autopilot refused {name} mode ({_result(ack.result)}{self._why()}); "
-                                     "check its pre-flight status and parameters.")
-        if there() or self._stopped():
-            return
-        if accepted:
-            raise CompanionError(f"the autopilot accepted {name} mode but its heartbeat still shows {st.mode_name}; "
-                                 "check the mode switch on the transmitter.")
-        raise CompanionError(f"the autopilot did not answer the {name} mode request within "
-                             f"{self.cfg.mode_timeout_s:g} s; check the link.")
-
-    def _guided_when_ready(self) -> None:
-        """ArduPilot refuses GUIDED until its EKF has a position: retry, saying why, until arm_timeout_s."""
-        deadline = time.monotonic() + self.cfg.arm_timeout_s
-        last = None
-        while not self._stopped():
-            try:
-                self._set_mode(ARDUPILOT_GUIDED, 0, "GUIDED")
-                return
-            except CompanionError as exc:
-                if time.monotonic() > deadline:
-                    raise
-                line = f"waiting for GUIDED to be accepted: {exc}"
-                if line != last:
-                    self.status(line)
-                    last = line
-                self._sleep(2.0)
-
-    def _arm(self) -> None:
-        st = self.link.state
-        deadline = time.monotonic() + self.cfg.arm_timeout_s
-        last_line = None
-        while not self._stopped():
-            if st.armed:  # an ack lost on the way back
-                self.status("armed")
-                return
-            ack = self.link.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=0.5, retries=3)
-            if ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED:
-                t = time.monotonic()
-                while not st.armed and time.monotonic() - t < 2.0:
-                    time.sleep(0.02)
-                if st.armed:
-                    self.status("armed")
-                    return
-            why = "no answer" if ack is None else _result(ack.result)
-            line = f"waiting to arm: the autopilot says {why}{self._why()}"
-            if line != last_line:
-                self.status(line)
-                last_line = line
-            if time.monotonic() > deadline:
-                raise CompanionError(f"the vehicle refused to arm for {self.cfg.arm_timeout_s:g} s ({why}{self._why()}); "
-                                     "fix what its pre-arm checks report and try again.")
-            self._sleep(2.0)
-
-    def _takeoff_ardupilot(self) -> bool:
-        st = self.link.state
-        alt = self.route.takeoff_altitude if self.route is not None else None
-        if alt is None and self.route is not None and self.route.legs and st.position is not None:
-            # no takeoff item: ArduPilot still leaves the ground only on NAV_TAKEOFF, so climb to
-            # the first point's height first (at least 2 m)
-            alt = max(2.0, float(st.position[2] - self.route.legs[0].targets[0].position[2]))
-            self.report.notes.append(f"the mission has no takeoff item: taking off to {alt:.1f} m first")
-        if alt is None:
-            return False
-        ack = self.link.command_long(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, alt, timeout=0.5, retries=5)
-        if ack is None or ack.result != mavlink.MAV_RESULT_ACCEPTED:
-            raise CompanionError(f"the autopilot refused the takeoff to {alt:.1f} m "
-                                 f"({'no answer' if ack is None else _result(ack.result)}{self._why()}).")
-        self.status(f"taking off to {alt:.1f} m")
-        start_z = st.position[2] if st.position else 0.0
-        deadline = time.monotonic() + self.cfg.takeoff_timeout_s
-        while time.monotonic() < deadline and not self._stopped():
-            if st.position is not None and start_z - st.position[2] >= 0.95 * alt:
-                return True
-            self._check_link()
-            time.sleep(0.05)
-        if not self._stopped():
-            raise CompanionError(f"the vehicle did not reach the takeoff altitude {alt:.1f} m within "
-                                 f"{self.cfg.takeoff_timeout_s:g} s.")
-        return False
-
     def _request_end_action(self, action: str, persist_s: float = 0.0) -> None:
-        """Ask for hold/land/RTL. With persist_s, keep asking (the stream still running) until the
-        heartbeat shows the vehicle out of offboard/guided, at most persist_s seconds."""
-        st = self.link.state
-        if st.autopilot == "px4":
-            sub = {"hold": PX4_AUTO_LOITER, "land": PX4_AUTO_LAND, "rtl": PX4_AUTO_RTL}[action]
-            main = PX4_AUTO
-        else:
-            main = {"hold": COPTER_LOITER, "land": COPTER_LAND, "rtl": COPTER_RTL}[action]
-            sub = 0
-        ack = self.link.command_long(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                     main, sub, timeout=0.4, retries=5)
-        deadline = time.monotonic() + persist_s
-        while persist_s and st.in_offboard and time.monotonic() < deadline:
-            # accepted but not yet seen, or lost on the way: ask again until the heartbeat agrees
-            again = self.link.command_long(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                           main, sub, timeout=0.4, retries=0)
-            ack = again or ack
-        if persist_s and not st.in_offboard:
+        """Ask for hold/land/RTL (commander); an unanswered or refused request is reported."""
+        ack = self.commander.request_end_action(action, persist_s)
+        if persist_s and not self.link.state.in_offboard:
             return
         if ack is None or ack.result != mavlink.MAV_RESULT_ACCEPTED:
             self.report.errors.append(f"the {action} request was not accepted "
-                                      f"({'no answer' if ack is None else _result(ack.result)})")
+                                      f"({'no answer' if ack is None else result_name(ack.result)})")
             self.status(f"warning: {self.report.errors[-1]}; take control with the transmitter.")
-
-    def _why(self) -> str:
-        """The autopilot's latest warning text (STATUSTEXT), if a recent one exists."""
-        texts = self.link.state.statustext
-        if texts and time.monotonic() - texts[-1][0] < 5.0:
-            return f": \"{texts[-1][2]}\""
-        return ""
 
     # --- stopping ------------------------------------------------------------------------------
     def _halt(self, why: Stop) -> None:
@@ -700,10 +511,6 @@ class Companion:
         """Sleep unless stopped; True if a stop came."""
         return self._stop_event.wait(seconds)
 
-    def _check_link(self) -> None:
-        if self.link.state.heartbeat_age() > 1.5 * 2:
-            raise CompanionError("the autopilot stopped sending heartbeats; check the link.")
-
     def _finish_reason(self, reason: str) -> None:
         if not self.report.stop_reason:
             self.report.stop_reason = reason
@@ -731,8 +538,3 @@ class Companion:
             self.link.close()
         if not self.report.stop_reason:
             self.report.stop_reason = "ended"
-
-
-def _result(code: int) -> str:
-    entry = mavlink.enums["MAV_RESULT"].get(code)
-    return entry.name.removeprefix("MAV_RESULT_") if entry is not None else f"result {code}"

@@ -29,7 +29,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import planner
-
 from companion.flight.limits import Limits
 from companion.mission.route import Leg, Route, Target
 

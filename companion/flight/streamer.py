@@ -27,8 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.mavlink.dialect import mavlink
 from companion.flight.watchdog import Stop, check_vehicle
+from companion.mavlink.dialect import mavlink
 
 TYPE_MASK_POS_VEL_ACC_YAW = 0x0800
 YAW_ALONG_TRACK_MIN_SPEED = 0.5

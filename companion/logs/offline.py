@@ -18,9 +18,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.flight.limits import DEFAULT_MARGIN, Limits
-from companion.mission.model import Mission
+from companion.flight.planning import (
+    ALLOCATORS,
+    DEFAULT_LIMITS,
+    FlightPlan,
+    PlanningError,
+    plan_route,
+)
 from companion.mission.files import is_home_item
-from companion.flight.planning import ALLOCATORS, DEFAULT_LIMITS, FlightPlan, PlanningError, plan_route
+from companion.mission.model import Mission
 from companion.mission.route import Route, RouteError, build_route
 
 

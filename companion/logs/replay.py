@@ -21,9 +21,9 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from companion.mission.geodesy import LocalProjection
 from companion.logs.flightlog import FlightLog, LogError
 from companion.logs.offline import OfflinePlan
+from companion.mission.geodesy import LocalProjection
 
 FIG_SIZE_IN = (8.0, 6.0)
 FIG_DPI = 100          # every PNG is 800 x 600 pixels

@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from companion.logs.flightlog import FlightLog, LogError
+from companion.logs.offline import guess_autopilot
 from companion.logs.reader import read_log
 from companion.mission.files import for_autopilot
-from companion.logs.offline import guess_autopilot
 
 DEFAULT_TIMEOUT_S = 600.0
 

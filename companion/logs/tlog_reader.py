@@ -26,13 +26,17 @@ from __future__ import annotations
 import math
 import os
 from collections import Counter
-from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from companion.logs.flightlog import (MAV_MISSION_ACCEPTED, MAV_MISSION_TYPE_MISSION, FlightLog, LogError,
-                                      MissionTransfer, ModeChange, Track)
+from companion.logs.flightlog import (
+    MAV_MISSION_TYPE_MISSION,
+    FlightLog,
+    LogError,
+    MissionTransfer,
+    ModeChange,
+    Track,
+)
 from companion.mission.files import is_home_item
 from companion.mission.model import Mission, MissionItem
 

@@ -20,7 +20,12 @@ from collections import Counter
 import numpy as np
 
 from companion.logs.flightlog import FlightLog, LogError, ModeChange, Track
-from companion.mission.model import FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT_INT, Mission, MissionItem
+from companion.mission.model import (
+    FRAME_GLOBAL_INT,
+    FRAME_GLOBAL_RELATIVE_ALT_INT,
+    Mission,
+    MissionItem,
+)
 
 TOPICS = ["vehicle_local_position", "vehicle_global_position", "vehicle_status", "navigator_mission_item",
           "vehicle_gps_position", "sensor_gps", "trajectory_setpoint", "home_position"]

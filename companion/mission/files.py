@@ -20,8 +20,13 @@ from dataclasses import replace
 from pathlib import Path
 
 from companion.mission.fileio import read_head
-from companion.mission.model import (FRAME_GLOBAL, FRAME_GLOBAL_INT, GLOBAL_FRAMES, Mission,
-                      MissionItem)
+from companion.mission.model import (
+    FRAME_GLOBAL,
+    FRAME_GLOBAL_INT,
+    GLOBAL_FRAMES,
+    Mission,
+    MissionItem,
+)
 
 MAV_CMD_NAV_WAYPOINT = 16
 WPL_HEADER = "QGC WPL 110"

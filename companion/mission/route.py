@@ -44,8 +44,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.mission.geodesy import LocalProjection
-from companion.mission.model import (FRAME_GLOBAL, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT,
-                      FRAME_GLOBAL_TERRAIN_ALT, FRAME_GLOBAL_TERRAIN_ALT_INT, Mission, MissionItem)
+from companion.mission.model import (
+    FRAME_GLOBAL,
+    FRAME_GLOBAL_INT,
+    FRAME_GLOBAL_RELATIVE_ALT,
+    FRAME_GLOBAL_RELATIVE_ALT_INT,
+    FRAME_GLOBAL_TERRAIN_ALT,
+    FRAME_GLOBAL_TERRAIN_ALT_INT,
+    Mission,
+    MissionItem,
+)
 
 log = logging.getLogger(__name__)
 
