@@ -264,3 +264,36 @@ def test_too_many_waypoints_are_refused():
     items = [wp(i, (i % 40) * 3.0, (i // 40) * 3.0, 10) for i in range(1001)]
     with pytest.raises(RouteError, match="1001 waypoints"):
         route(items)
+
+
+def test_missions_are_planned_at_the_mission_settings_within_the_hard_maxima():
+    from companion.flight.limits import PX4_DEFAULTS, flight_limits
+    params = dict(PX4_DEFAULTS)
+    lim, ceiling = flight_limits("px4", params)
+    # what AUTO flies the mission at, not 0.9 x MPC_XY_VEL_MAX (10.8 m/s) as before
+    assert (lim.v_horizontal, lim.a_horizontal, lim.jerk) == (5.0, 3.0, 4.0)
+    assert (lim.v_up, lim.v_down) == (3.0, 1.5)
+    assert lim.sources["v_horizontal"] == "MPC_XY_CRUISE" and "MPC_XY_CRUISE" in lim.describe()
+    assert ceiling.v_horizontal == pytest.approx(10.8) and "MPC_XY_VEL_MAX" in ceiling.sources["v_horizontal"]
+    # a user's flag replaces the setting, but never passes margin x the hard maximum
+    fast, _ = flight_limits("px4", params, Limits(v_horizontal=20.0, a_horizontal=1.0, sources={"v_horizontal": "--vmax"}))
+    assert fast.v_horizontal == pytest.approx(10.8) and fast.a_horizontal == 1.0
+    slow, _ = flight_limits("px4", params, Limits(v_horizontal=2.0, sources={"v_horizontal": "--vmax"}))
+    assert slow.v_horizontal == 2.0 and slow.sources["v_horizontal"] == "--vmax"
+    # a cruise setting above the hard maximum is clamped to it
+    odd, _ = flight_limits("px4", {**params, "MPC_XY_CRUISE": 15.0})
+    assert odd.v_horizontal == 12.0
+    ap, _ = flight_limits("ardupilot", {"WPNAV_SPEED": 800, "WPNAV_SPEED_UP": 250, "WPNAV_SPEED_DN": 150,
+                                        "WPNAV_ACCEL": 250, "WPNAV_ACCEL_Z": 100, "WPNAV_JERK": 1})
+    assert ap.v_horizontal == pytest.approx(8.0) and ap.jerk == 1.0 and ap.a_down == pytest.approx(1.0)
+
+
+def test_do_change_speed_raises_the_leg_speed_up_to_the_ceiling_only():
+    from companion.flight.planning import _leg_limits
+    from companion.mission.route import Leg
+    lim = Limits(v_horizontal=5.0, a_horizontal=3.0, sources={"v_horizontal": "MPC_XY_CRUISE"})
+    ceiling = Limits(v_horizontal=10.8, a_horizontal=4.5)
+    faster = _leg_limits(Leg([], "cruise", v_horizontal=8.0), lim, ceiling)
+    assert faster.v_horizontal == 8.0 and faster.sources["v_horizontal"] == "DO_CHANGE_SPEED"
+    assert _leg_limits(Leg([], "cruise", v_horizontal=30.0), lim, ceiling).v_horizontal == 10.8
+    assert _leg_limits(Leg([], "cruise", v_horizontal=2.0), lim, ceiling).v_horizontal == 2.0

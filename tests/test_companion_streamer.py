@@ -10,6 +10,7 @@ from companion.flight.limits import Limits
 from companion.flight.planning import plan_route
 from companion.flight.streamer import (
     INTERVALS_KEPT,
+    MIN_RATE,
     TYPE_MASK_POS_VEL_ACC_YAW,
     Streamer,
     StreamStats,
@@ -232,3 +233,79 @@ def test_ardupilot_change_is_seen_from_the_total_and_by_polling():
     time.sleep(0.25)
     assert "periodic" in d.reason_to_download()
     assert changed(_mission(6), _mission(6, shift=1e-3)) and not changed(_mission(6), _mission(6))
+
+
+def long_plan(length=60.0, v=5.0):
+    dlat = 1 / 111195.0
+    items = [MissionItem(0, 3, 16, x=ORIGIN[0], y=ORIGIN[1], z=5.0),
+             MissionItem(1, 3, 16, x=ORIGIN[0] + length * dlat, y=ORIGIN[1], z=5.0)]
+    r = build_route(Mission(items), origin=ORIGIN, home=ORIGIN)
+    return plan_route(r, "tvp", Limits(v_horizontal=v, a_horizontal=3, v_up=2, v_down=1, a_up=2, a_down=2))
+
+
+class SlowVehicle:
+    """Chases the latest setpoint position at no more than `vmax` (a vehicle saturated below the plan's speed)."""
+
+    def __init__(self, link, vmax):
+        self.link, self.vmax, self.quit = link, vmax, threading.Event()
+        self.pos = np.array(link.state.position, float)
+        self.worst_lag = 0.0
+        threading.Thread(target=self._run, daemon=True).start()
+
+    def _run(self):
+        last = time.monotonic()
+        while not self.quit.is_set():
+            time.sleep(0.01)
+            now = time.monotonic()
+            sps = setpoints(self.link)
+            if sps:
+                m = sps[-1][1]
+                d = np.array([m.x, m.y, m.z]) - self.pos
+                n = float(np.linalg.norm(d))
+                self.worst_lag = max(self.worst_lag, n)
+                step = min(n, self.vmax * (now - last))
+                if n > 0:
+                    self.pos = self.pos + d / n * step
+                self.link.state.position = tuple(self.pos)
+                self.link.state.position_time = now
+            last = now
+
+
+@pytest.mark.parametrize("dilate", [2.0, None])
+def test_a_lagging_vehicle_slows_the_plan_clock_instead_of_straying(dilate):
+    link = FakeLink()
+    link.engaged(position=(0.0, 0.0, -5.0))
+    plan = long_plan()
+    stops = []
+    s = Streamer(link, rate_hz=50, stray_m=8.0, on_stop=stops.append, dilate_from_m=dilate).start((0.0, 0.0, -5.0))
+    car = SlowVehicle(link, vmax=2.5)   # half the plan's 5 m/s
+    t_start = time.monotonic()
+    s.set_plan(plan, t_start)
+    s.guard(True)
+    try:
+        done = s.wait_done(plan.total_time * 3 + 5)
+        wall = time.monotonic() - t_start
+    finally:
+        car.quit.set()
+        s.stop()
+        s.join()
+    if dilate is None:  # the reference: a plan clock at real time runs away to the stray stop
+        assert stops and "from its setpoint" in stops[0].reason
+        return
+    assert done and not stops, stops
+    assert car.worst_lag < s.dilate_full_m + 0.5           # held near where the clock slows, far from 8 m
+    # it waited for the vehicle, and says by how much: the flight's own overrun of the plan
+    assert s.stats.dilation_s > 1.0
+    assert s.stats.dilation_s == pytest.approx(wall - plan.total_time, abs=0.3)
+    assert MIN_RATE <= s.stats.min_rate < 0.8
+    sps = [m for _, m in setpoints(link) if math.hypot(m.vx, m.vy) > 0.05]
+    # the same path: every commanded point on the straight north line, never past its end
+    assert all(abs(m.y) < 1e-6 and m.x <= 60.0 + 1e-6 for m in sps)
+    # the commanded velocity is the derivative of the commanded position (r p'(tau)), within 5 %
+    t = np.array([m.time_boot_ms / 1000.0 for m in sps])
+    x = np.array([m.x for m in sps])
+    vx = np.array([m.vx for m in sps])
+    k = np.nonzero(np.diff(t) > 0.015)[0][5:-5]
+    fd = (x[k + 1] - x[k]) / (t[k + 1] - t[k])
+    mid = 0.5 * (vx[k] + vx[k + 1])
+    assert np.median(np.abs(fd - mid)) < 0.05 * np.max(vx)

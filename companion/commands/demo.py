@@ -123,6 +123,8 @@ def main(args) -> int:
     if report.planning_time_s is not None:
         print(f"  planning time     {report.planning_time_s * 1e3:.1f} ms for {report.planned_duration_s:.1f} s of flight")
     print(f"  allocator         asked {report.allocator_requested}, flown {report.allocator_flown or '-'}")
+    print(f"  time dilation     {report.time_dilation_s:.1f} s (the plan clock slowed for a lagging vehicle; "
+          f"slowest {report.clock_rate_min:.2f}x real time)")
     print(f"  vehicle           ends in {end_mode}{', failsafe seen' if report.failsafe_seen else ''}")
     for n in report.notes:
         print(f"  note              {n}")

@@ -43,7 +43,7 @@ import numpy as np
 
 from companion.flight.autopilots import adapter_for
 from companion.flight.commander import Commander, CompanionError, result_name
-from companion.flight.limits import DEFAULT_MARGIN, Limits, default_params, param_names
+from companion.flight.limits import DEFAULT_MARGIN, Limits, default_params, flight_limits, param_names
 from companion.flight.planning import ALLOCATORS, FlightPlan, PlanningError, plan_route
 from companion.flight.report import FlightReport, WaypointResult
 from companion.flight.streamer import Streamer
@@ -113,7 +113,8 @@ class Companion:
         self.mission: Mission | None = None
         self.route: Route | None = None
         self.plan: FlightPlan | None = None
-        self.limits: Limits | None = None
+        self.limits: Limits | None = None   # what the mission is planned at
+        self.ceiling: Limits | None = None  # margin x the hard maxima: what DO_CHANGE_SPEED may reach
         self._last_progress = -1
         self._allocator = config.allocator   # what we plan with (tvp if the learned one cannot load)
         self._unavailable: str | None = None
@@ -258,10 +259,13 @@ class Companion:
             self.status(self.report.notes[-1])
         for n in names:
             values.setdefault(n, defaults[n])
-        ap = Limits.from_params(st.autopilot, values).scaled(self.cfg.limit_margin)
         c = self.cfg
-        user = Limits(v_horizontal=c.vmax, v_up=c.v_up, v_down=c.v_down, a_horizontal=c.amax, jerk=c.jmax)
-        return ap.combine(user)
+        flags = {"v_horizontal": ("--vmax", c.vmax), "v_up": ("--v-up", c.v_up), "v_down": ("--v-down", c.v_down),
+                 "a_horizontal": ("--amax", c.amax), "jerk": ("--jmax", c.jmax)}
+        user = Limits(**{k: v for k, (_, v) in flags.items()},
+                      sources={k: flag for k, (flag, v) in flags.items() if v is not None})
+        limits, self.ceiling = flight_limits(st.autopilot, values, user, self.cfg.limit_margin)
+        return limits
 
     # --- 3: the mission and its plan --------------------------------------------------------
     def _download(self, detector: ChangeDetector) -> Mission | None:
@@ -284,7 +288,8 @@ class Companion:
         # the learned one unavailable and switched to tvp
         fut = self._pool.submit(lambda: plan_route(route, self._allocator, self.limits, start=start,
                                                    start_velocity=start_velocity,
-                                                   start_acceleration=start_acceleration))
+                                                   start_acceleration=start_acceleration,
+                                                   ceiling=self.ceiling))
         if self.monitor is not None:
             self.monitor.planning(True)
         try:
@@ -522,6 +527,8 @@ class Companion:
         self.report.tracking_rms_m = s.stats.tracking_rms
         self.report.tracking_max_m = s.stats.track_max if s.stats.track_n else None
         self.report.setpoints_sent = s.stats.sent
+        self.report.time_dilation_s = s.stats.dilation_s
+        self.report.clock_rate_min = s.stats.min_rate
         self.report.waypoints = [WaypointResult(t.seq, tuple(float(v) for v in t.position), t.acceptance_radius,
                                                 float(d), bool(d <= t.acceptance_radius))
                                  for t, d in s.targets if t.seq >= 0]

@@ -1,43 +1,65 @@
-"""What the autopilot itself will fly: its speed/acceleration parameters, per axis.
+"""The speeds and accelerations a mission is flown at, and the ones never to exceed.
 
-In offboard, PX4's position controller clamps the velocity it follows to MPC_XY_VEL_MAX,
-MPC_Z_VEL_MAX_UP and MPC_Z_VEL_MAX_DN (and accelerations to MPC_ACC_*); ArduPilot guided
-uses WPNAV_SPEED, WPNAV_SPEED_UP/DN and WPNAV_ACCEL (centimetres!). A plan faster than
-these is not flown as planned, so we plan within them, vertical apart from horizontal.
+Two kinds of autopilot parameters, per axis (horizontal norm; climb and descent apart):
 
-`Limits` holds one set of bounds in SI units; `Limits.combine` takes the smallest of the
-autopilot's (times a margin that leaves the controller room to correct errors), the user's
-flags and a mission's DO_CHANGE_SPEED.
+- mission settings, which the autopilot's own AUTO mode flies a mission at and which a pilot
+  expects the mission to be flown at: PX4 MPC_XY_CRUISE, MPC_Z_V_AUTO_UP/DN, MPC_ACC_HOR,
+  MPC_ACC_UP_MAX/DOWN_MAX, MPC_JERK_AUTO; ArduPilot WPNAV_SPEED, WPNAV_SPEED_UP/DN, WPNAV_ACCEL,
+  WPNAV_ACCEL_Z (centimetres!), WPNAV_JERK (m/s^3);
+- hard maxima, which PX4's controller clamps an offboard setpoint to: MPC_XY_VEL_MAX,
+  MPC_Z_VEL_MAX_UP/DN, MPC_ACC_HOR_MAX, MPC_ACC_UP_MAX/DOWN_MAX, MPC_JERK_MAX. ArduPilot's guided
+  mode has no separate set we can read: its WPNAV_* values are the ceiling too.
+
+A plan is made at the mission settings; the user's flags and a mission's DO_CHANGE_SPEED
+replace them (`Limits.override`), and the hard maxima times a margin (room for the controller
+to correct errors) cap the result (`Limits.combine`). Every value remembers where it came from
+(`Limits.sources`), so the status line can say which parameter set it.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, replace
 
 # parameter name -> (Limits field, factor to SI)
-PX4_PARAMS = {
+PX4_MISSION = {
+    "MPC_XY_CRUISE": ("v_horizontal", 1.0),
+    "MPC_Z_V_AUTO_UP": ("v_up", 1.0),
+    "MPC_Z_V_AUTO_DN": ("v_down", 1.0),
+    "MPC_ACC_HOR": ("a_horizontal", 1.0),
+    "MPC_ACC_UP_MAX": ("a_up", 1.0),
+    "MPC_ACC_DOWN_MAX": ("a_down", 1.0),
+    "MPC_JERK_AUTO": ("jerk", 1.0),
+}
+PX4_HARD = {
     "MPC_XY_VEL_MAX": ("v_horizontal", 1.0),
     "MPC_Z_VEL_MAX_UP": ("v_up", 1.0),
     "MPC_Z_VEL_MAX_DN": ("v_down", 1.0),
     "MPC_ACC_HOR_MAX": ("a_horizontal", 1.0),
     "MPC_ACC_UP_MAX": ("a_up", 1.0),
     "MPC_ACC_DOWN_MAX": ("a_down", 1.0),
+    "MPC_JERK_MAX": ("jerk", 1.0),
 }
-ARDUPILOT_PARAMS = {
+ARDUPILOT_MISSION = {
     "WPNAV_SPEED": ("v_horizontal", 0.01),
     "WPNAV_SPEED_UP": ("v_up", 0.01),
     "WPNAV_SPEED_DN": ("v_down", 0.01),
     "WPNAV_ACCEL": ("a_horizontal", 0.01),
     "WPNAV_ACCEL_Z": ("a_up", 0.01),  # not in every version; vertical accel both ways
+    "WPNAV_JERK": ("jerk", 1.0),      # m/s^3, not centimetres
 }
+ARDUPILOT_HARD = ARDUPILOT_MISSION
+# kept for callers that read "the autopilot's limits" (PX4: its hard maxima)
+PX4_PARAMS, ARDUPILOT_PARAMS = PX4_HARD, ARDUPILOT_HARD
 
 # The parameters' documented defaults, used when a read gets no answer (and said so).
-PX4_DEFAULTS = {"MPC_XY_VEL_MAX": 12.0, "MPC_Z_VEL_MAX_UP": 3.0, "MPC_Z_VEL_MAX_DN": 1.5,
-                "MPC_ACC_HOR_MAX": 5.0, "MPC_ACC_UP_MAX": 4.0, "MPC_ACC_DOWN_MAX": 3.0}
+PX4_DEFAULTS = {"MPC_XY_CRUISE": 5.0, "MPC_Z_V_AUTO_UP": 3.0, "MPC_Z_V_AUTO_DN": 1.5, "MPC_ACC_HOR": 3.0,
+                "MPC_JERK_AUTO": 4.0, "MPC_XY_VEL_MAX": 12.0, "MPC_Z_VEL_MAX_UP": 3.0, "MPC_Z_VEL_MAX_DN": 1.5,
+                "MPC_ACC_HOR_MAX": 5.0, "MPC_ACC_UP_MAX": 4.0, "MPC_ACC_DOWN_MAX": 3.0, "MPC_JERK_MAX": 8.0}
 ARDUPILOT_DEFAULTS = {"WPNAV_SPEED": 1000.0, "WPNAV_SPEED_UP": 250.0, "WPNAV_SPEED_DN": 150.0,
-                      "WPNAV_ACCEL": 250.0, "WPNAV_ACCEL_Z": 100.0}
+                      "WPNAV_ACCEL": 250.0, "WPNAV_ACCEL_Z": 100.0, "WPNAV_JERK": 1.0}
 
-DEFAULT_MARGIN = 0.9  # plan at 90% of what the autopilot allows, so it can still correct errors
+DEFAULT_MARGIN = 0.9  # never plan above 90% of a hard maximum, so the controller can still correct errors
+LIMIT_FIELDS = ("v_horizontal", "v_up", "v_down", "a_horizontal", "a_up", "a_down", "jerk")
 
 
 @dataclass(frozen=True)
@@ -51,48 +73,108 @@ class Limits:
     a_up: float | None = None
     a_down: float | None = None
     jerk: float | None = None
+    # field -> what set it ("MPC_XY_CRUISE", "0.9 x MPC_XY_VEL_MAX", "--vmax", "DO_CHANGE_SPEED")
+    sources: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
+        for name in LIMIT_FIELDS:
+            v = getattr(self, name)
             if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"limit {f.name}={v!r} must be a positive number (m/s, m/s^2) or None.")
+                raise ValueError(f"limit {name}={v!r} must be a positive number (m/s, m/s^2) or None.")
 
     @classmethod
-    def from_params(cls, autopilot: str, params: dict[str, float]) -> "Limits":
-        """The autopilot's limits from its parameter values (names as PX4/ArduPilot spell them)."""
-        table = PX4_PARAMS if autopilot == "px4" else ARDUPILOT_PARAMS
+    def from_params(cls, autopilot: str, params: dict[str, float], kind: str = "hard") -> "Limits":
+        """Limits from parameter values (names as PX4/ArduPilot spell them); kind "mission" for the
+        mission settings, "hard" for the maxima."""
+        table = param_table(autopilot, kind)
         values: dict[str, float] = {}
+        sources: dict[str, str] = {}
         for name, (field_name, scale) in table.items():
             v = params.get(name)
             if v is not None and math.isfinite(v) and v > 0:
                 values[field_name] = float(v) * scale
+                sources[field_name] = name
         if autopilot != "px4" and "a_up" in values:
             values["a_down"] = values["a_up"]
-        return cls(**values)
+            sources["a_down"] = sources["a_up"]
+        return cls(**values, sources=sources)
 
     def scaled(self, factor: float) -> "Limits":
-        return replace(self, **{f.name: (None if getattr(self, f.name) is None else getattr(self, f.name) * factor)
-                               for f in fields(self)})
+        return replace(self, **{n: (None if getattr(self, n) is None else getattr(self, n) * factor)
+                                for n in LIMIT_FIELDS},
+                       sources={n: (f"{factor:g} x {s}" if factor != 1 else s) for n, s in self.sources.items()})
 
     def combine(self, *others: "Limits | None") -> "Limits":
-        """Field-wise minimum, ignoring None."""
-        out = {}
-        for f in fields(self):
-            vals = [getattr(x, f.name) for x in (self, *others) if x is not None and getattr(x, f.name) is not None]
-            out[f.name] = min(vals) if vals else None
-        return Limits(**out)
+        """Field-wise minimum, ignoring None; each value keeps its source."""
+        out, sources = {}, {}
+        for n in LIMIT_FIELDS:
+            cands = [x for x in (self, *others) if x is not None and getattr(x, n) is not None]
+            if cands:
+                best = min(cands, key=lambda x: getattr(x, n))
+                out[n] = getattr(best, n)
+                if n in best.sources:
+                    sources[n] = best.sources[n]
+            else:
+                out[n] = None
+        return Limits(**out, sources=sources)
+
+    def override(self, other: "Limits | None", source: str | None = None) -> "Limits":
+        """These limits with every value `other` sets replaced by it (user flags, DO_CHANGE_SPEED)."""
+        if other is None:
+            return self
+        out = {n: (getattr(other, n) if getattr(other, n) is not None else getattr(self, n)) for n in LIMIT_FIELDS}
+        sources = dict(self.sources)
+        for n in LIMIT_FIELDS:
+            if getattr(other, n) is not None:
+                sources[n] = source or other.sources.get(n, "given")
+        return Limits(**out, sources=sources)
+
+    def capped(self, ceiling: "Limits | None") -> "Limits":
+        """Every value this sets, lowered to the ceiling's where that is lower; unset stay unset."""
+        if ceiling is None:
+            return self
+        out, sources = {}, dict(self.sources)
+        for n in LIMIT_FIELDS:
+            v, c = getattr(self, n), getattr(ceiling, n)
+            out[n] = v if v is None or c is None or v <= c else c
+            if v is not None and c is not None and c < v and n in ceiling.sources:
+                sources[n] = ceiling.sources[n]
+        return Limits(**out, sources=sources)
 
     def describe(self) -> str:
-        def g(v, unit):
-            return "-" if v is None else f"{v:.2f}{unit}"
-        return (f"horizontal {g(self.v_horizontal, ' m/s')} / {g(self.a_horizontal, ' m/s^2')}, "
-                f"up {g(self.v_up, ' m/s')} / {g(self.a_up, ' m/s^2')}, "
-                f"down {g(self.v_down, ' m/s')} / {g(self.a_down, ' m/s^2')}")
+        def g(n, unit):
+            v = getattr(self, n)
+            if v is None:
+                return "-"
+            src = self.sources.get(n)
+            return f"{v:.2f}{unit}" + (f" ({src})" if src else "")
+        return (f"horizontal {g('v_horizontal', ' m/s')} / {g('a_horizontal', ' m/s^2')}, "
+                f"up {g('v_up', ' m/s')} / {g('a_up', ' m/s^2')}, "
+                f"down {g('v_down', ' m/s')} / {g('a_down', ' m/s^2')}, jerk {g('jerk', ' m/s^3')}")
+
+
+def param_table(autopilot: str, kind: str = "hard") -> dict:
+    if kind not in ("mission", "hard"):
+        raise ValueError(f"limit kind {kind!r} is neither 'mission' nor 'hard'.")
+    if autopilot == "px4":
+        return PX4_MISSION if kind == "mission" else PX4_HARD
+    return ARDUPILOT_MISSION if kind == "mission" else ARDUPILOT_HARD
 
 
 def param_names(autopilot: str) -> list[str]:
-    return list(PX4_PARAMS if autopilot == "px4" else ARDUPILOT_PARAMS)
+    """Every parameter the limits are read from (mission settings and hard maxima), once each."""
+    return list(dict.fromkeys([*param_table(autopilot, "mission"), *param_table(autopilot, "hard")]))
+
+
+def flight_limits(autopilot: str, params: dict[str, float], user: "Limits | None" = None,
+                  margin: float = DEFAULT_MARGIN) -> tuple["Limits", "Limits"]:
+    """(limits to plan at, ceiling). The mission settings (what AUTO flies; never above the hard
+    maxima) where the user gave no flag; a flag replaces its setting but stays under margin x the
+    hard maximum, which is also the ceiling a mission's DO_CHANGE_SPEED may reach."""
+    hard = Limits.from_params(autopilot, params, "hard")
+    ceiling = hard.scaled(margin)
+    mission = Limits.from_params(autopilot, params, "mission").capped(hard)
+    return mission.override(user.capped(ceiling) if user is not None else None), ceiling
 
 
 def default_params(autopilot: str) -> dict[str, float]:

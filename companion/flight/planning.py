@@ -150,9 +150,15 @@ class FlightPlan:
                 f"{self.planning_time_s * 1e3:.1f} ms with {self.allocator_flown}")
 
 
-def _leg_limits(leg: Leg, limits: Limits) -> Limits:
-    """The plan's limits, lowered by this leg's DO_CHANGE_SPEED (never raised above them)."""
-    return limits.combine(Limits(v_horizontal=leg.v_horizontal, v_up=leg.v_up, v_down=leg.v_down))
+def _leg_limits(leg: Leg, limits: Limits, ceiling: Limits | None = None) -> Limits:
+    """The plan's limits with this leg's DO_CHANGE_SPEED in place of the mission speed: up to the
+    ceiling (margin x the hard maxima) when one is given, else never above the plan's limits."""
+    change = Limits(v_horizontal=leg.v_horizontal, v_up=leg.v_up, v_down=leg.v_down,
+                    sources={k: "DO_CHANGE_SPEED" for k in ("v_horizontal", "v_up", "v_down")
+                             if getattr(leg, k) is not None})
+    if ceiling is None:
+        return limits.combine(change)
+    return limits.override(change.capped(ceiling))
 
 
 def _limit_args(lim: Limits) -> dict:
@@ -264,8 +270,12 @@ def _check_ground_clearance(i: int, traj: planner.Trajectory, w: np.ndarray, rou
 
 def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = None, *,
                start: np.ndarray | None = None, start_velocity: np.ndarray | None = None,
-               start_acceleration: np.ndarray | None = None) -> FlightPlan:
+               start_acceleration: np.ndarray | None = None, ceiling: Limits | None = None) -> FlightPlan:
     """Plan every leg of `route` (see the module docstring).
+
+    limits: what the mission is flown at (the autopilot's mission settings, the user's flags);
+    ceiling: what a DO_CHANGE_SPEED may raise them to (margin x the hard maxima; None: the
+    limits themselves).
 
     start: the vehicle's present NED position; it becomes the first point of leg 0 (the
     route's own first point is kept after it unless they coincide). Without it the plan
@@ -290,7 +300,7 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
             raise PlanningError("the vehicle's velocity or acceleration is not finite; cannot hand over.")
         p0 = np.asarray(start, float).reshape(3)
         try:
-            brake = _brake(p0, v0, a0, limits.combine(_leg_limits(legs[0], limits)) if legs else limits)
+            brake = _brake(p0, v0, a0, limits.combine(_leg_limits(legs[0], limits, ceiling)) if legs else limits)
         except ValueError as exc:
             raise PlanningError(f"cannot hand over to the new plan: {exc}.") from exc
         start = brake.waypoints[-1]
@@ -335,7 +345,7 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
             if planned:
                 planned[-1].hold_s += leg.hold_s
             continue
-        lim = _leg_limits(leg, limits)
+        lim = _leg_limits(leg, limits, ceiling)
         durations, flown, cost, tvp_cost = _durations(w, allocator, lim, notes)
         try:
             traj = _scale(planner.min_snap(w, durations), lim)

@@ -31,6 +31,8 @@ class FlightReport:
     failsafe_seen: bool = False
     end_action: str | None = None
     replans: int = 0
+    time_dilation_s: float = 0.0        # seconds the plan clock was slowed for a lagging vehicle
+    clock_rate_min: float = 1.0         # the slowest it ran (1: never slowed)
     setpoints_sent: int = 0
     notes: list[str] = field(default_factory=list)
     errors: list[str] = field(default_factory=list)
@@ -45,4 +47,5 @@ class FlightReport:
         pt = "-" if self.planning_time_s is None else f"{self.planning_time_s * 1e3:.1f} ms"
         return (f"{'completed' if self.completed else 'stopped'}: {self.stop_reason} | waypoints reached "
                 f"{n_ok}/{len(self.waypoints)} | tracking RMS {rms} | planning {pt} with {self.allocator_flown or '-'}"
+                f"{f' | time dilation {self.time_dilation_s:.1f} s' if self.time_dilation_s >= 0.05 else ''}"
                 f"{' | failsafe seen' if self.failsafe_seen else ''}")

@@ -13,6 +13,15 @@ so the new plan starts from the state the vehicle is in at that moment.
 Yaw: along the track while moving faster than 0.5 m/s horizontally, the item's yaw while
 holding at a point that sets one, otherwise the last yaw.
 
+Time dilation: the plan is read on its own clock tau, which runs at a rate r <= 1 of real
+time. While the vehicle follows, r = 1 (tau is the plan's time exactly). When it falls behind
+the setpoint by more than `dilate_from_m` (speed saturation at the tilt limit, a head wind),
+r is lowered - at most to MIN_RATE, by about 1 m/s^2 of feed-forward at a time - so the setpoint
+waits for the vehicle on the same path instead of running away to the stray limit; it
+recovers when the lag is gone. The commanded state is that of the dilated path: position
+p(tau), velocity r p'(tau), acceleration r^2 p''(tau) + r' p'(tau). `stats.dilation_s` is how
+many seconds the flight took longer because of it. The stray stop stays the last defence.
+
 Before every setpoint the watchdog checks the vehicle (when `guard` is on); a stop ends
 the stream for good: `stopped` is set and nothing is sent afterwards.
 """
@@ -33,6 +42,9 @@ from companion.mavlink.dialect import mavlink
 TYPE_MASK_POS_VEL_ACC_YAW = 0x0800
 YAW_ALONG_TRACK_MIN_SPEED = 0.5
 INTERVALS_KEPT = 30_000
+MIN_RATE = 0.2          # the plan clock never runs slower than this
+RATE_ACCEL = 1.0        # m/s^2: the most acceleration feed-forward a change of rate may add
+RATE_RECOVER = 0.5      # 1/s: the plan clock returns to real time at most this fast
 
 
 @dataclass
@@ -46,6 +58,8 @@ class StreamStats:
     track_sq_sum: float = 0.0
     track_n: int = 0
     track_max: float = 0.0
+    dilation_s: float = 0.0      # real seconds minus plan seconds while following a plan
+    min_rate: float = 1.0        # the slowest the plan clock ran
 
     def add_interval(self, dt: float) -> None:
         self.intervals.append(dt)
@@ -63,12 +77,16 @@ class StreamStats:
 
 
 class Streamer:
-    def __init__(self, link, *, rate_hz: float = 50.0, stray_m: float = 8.0, on_stop=None, monitor=None):
+    def __init__(self, link, *, rate_hz: float = 50.0, stray_m: float = 8.0, on_stop=None, monitor=None,
+                 dilate_from_m: float | None = 2.0):
         if not (math.isfinite(rate_hz) and 2.0 <= rate_hz <= 200.0):
             raise ValueError(f"setpoint rate {rate_hz!r} Hz is out of range; use 2..200 Hz (PX4 needs >= 2 Hz).")
         self.link = link
         self.rate_hz = rate_hz
         self.stray_m = stray_m
+        # lag at which the plan clock starts to slow (None: never), and where it reaches MIN_RATE
+        self.dilate_from_m = dilate_from_m
+        self.dilate_full_m = None if dilate_from_m is None else max(dilate_from_m + 1.0, 0.6 * stray_m)
         self.on_stop = on_stop
         self.monitor = monitor
         self.stats = StreamStats()
@@ -78,10 +96,13 @@ class Streamer:
         self._lock = threading.Lock()
         self._plan = None
         self._plan_t0 = 0.0
+        # the plan clock: tau = tau_base + rate * (now - t_base); rate 1 keeps tau = now - t0 exactly
+        self._tau_base, self._t_base, self._rate, self._rate_dot = 0.0, 0.0, 1.0, 0.0
         self._pending = None   # (plan, start_at)
         self._hold_pos: np.ndarray | None = None
         self._yaw = 0.0
         self._last_sp = None
+        self._last_rate_time: float | None = None
         self._done_event = threading.Event()
         self._quit = threading.Event()
         self._thread = threading.Thread(target=self._run, name="setpoints", daemon=True)
@@ -121,24 +142,30 @@ class Streamer:
         self.guard_since = time.monotonic() if on else None
 
     def plan_progress(self) -> tuple[object, float] | None:
-        """(plan, seconds into it) of the plan being flown."""
+        """(plan, seconds into it on the plan's clock) of the plan being flown."""
         with self._lock:
             if self._plan is None:
                 return None
-            return self._plan, time.monotonic() - self._plan_t0
+            return self._plan, self._tau(time.monotonic())
+
+    @property
+    def rate(self) -> float:
+        """How fast the plan clock runs now (1: real time)."""
+        return self._rate
 
     def state_at(self, when: float):
-        """(position, velocity, acceleration) the stream will command at monotonic time `when`."""
+        """(position, velocity, acceleration) the stream will command at monotonic time `when`
+        (the plan clock going on at its present rate)."""
         with self._lock:
-            plan, t0 = self._plan, self._plan_t0
+            plan, tau, rate = self._plan, self._tau(when), self._rate
             if self._pending is not None and self._pending[1] <= when:
-                plan, t0 = self._pending
+                plan, tau, rate = self._pending[0], when - self._pending[1], 1.0
             hold = self._hold_pos
         if plan is None:
             z = np.zeros(3)
             return hold.copy(), z, z.copy()
-        s = plan.state(when - t0)
-        return s.position, s.velocity, s.acceleration
+        s = plan.state(tau)
+        return s.position, rate * s.velocity, rate * rate * s.acceleration
 
     def plan_started_at(self, plan) -> float | None:
         """When the stream first sent a setpoint of `plan` (None if not yet)."""
@@ -195,6 +222,42 @@ class Streamer:
             if next_t < time.monotonic() - 5 * period:  # we were suspended: restart the schedule, don't burst
                 next_t = time.monotonic() + period
 
+    def _tau(self, now: float) -> float:
+        return self._tau_base + self._rate * (now - self._t_base)
+
+    def _set_rate(self, now: float, rate: float) -> None:
+        self._tau_base, self._t_base = self._tau(now), now
+        self._rate = rate
+
+    def _lag(self, now: float) -> float | None:
+        """How far the vehicle is from the last moving setpoint (None: no fresh position)."""
+        st = self.link.state
+        if self._last_sp is None or not self._last_sp[2] or st.position is None or st.position_time is None \
+                or now - st.position_time > 0.2:
+            return None
+        return float(np.linalg.norm(np.asarray(st.position) - self._last_sp[0]))
+
+    def _update_rate(self, now: float, plan) -> None:
+        """Slow the plan clock while the vehicle lags, return to real time when it follows."""
+        lag = self._lag(now) if self.dilate_from_m is not None else None
+        if lag is None:
+            target = 1.0
+        else:
+            x = (lag - self.dilate_from_m) / (self.dilate_full_m - self.dilate_from_m)
+            target = 1.0 - (1.0 - MIN_RATE) * min(1.0, max(0.0, x))
+        dt = 0.0 if self._last_rate_time is None else now - self._last_rate_time
+        self._last_rate_time = now
+        if target == self._rate or dt <= 0:
+            self._rate_dot = 0.0
+            return
+        speed = float(np.linalg.norm(plan.state(self._tau(now)).velocity))
+        step = (RATE_ACCEL / max(speed, 1.0)) * dt  # a rate change adds r' p'(tau) to the acceleration
+        if target > self._rate:
+            step = min(step, RATE_RECOVER * dt)
+        new = min(target, self._rate + step) if target > self._rate else max(target, self._rate - step)
+        self._rate_dot = (new - self._rate) / dt
+        self._set_rate(now, new)
+
     def _setpoint(self, now: float):
         with self._lock:
             if self._pending is not None and self._pending[1] <= now:
@@ -203,16 +266,31 @@ class Streamer:
                 self.first_plan_setpoint_time = None
                 self._started = (self._started + [(self._plan, now)])[-8:]
                 self.targets = [[t, math.inf] for t in self._plan.targets]
-            plan, t0 = self._plan, self._plan_t0
+                # a new plan starts from the dilated state handed over (state_at): on its own clock
+                self._tau_base, self._t_base, self._rate, self._rate_dot = now - self._plan_t0, now, 1.0, 0.0
+                self._last_rate_time = None
+            plan = self._plan
+            if plan is not None:
+                last = self._last_rate_time
+                prev = self._tau(last) if last is not None else None
+                self._update_rate(now, plan)
+                tau, rate, rate_dot = self._tau(now), self._rate, self._rate_dot
         if plan is None:
             z = np.zeros(3)
             return self._hold_pos, z, z, None, False
-        s = plan.state(now - t0)
+        s = plan.state(tau)
         if self.first_plan_setpoint_time is None:
             self.first_plan_setpoint_time = now
         if s.phase == "done":
             self._done_event.set()
-        return s.position, s.velocity, s.acceleration, s.yaw_deg, s.phase == "moving"
+        moving = s.phase == "moving"
+        if moving and prev is not None:
+            self.stats.dilation_s += max(0.0, (now - last) - (tau - prev))
+            self.stats.min_rate = min(self.stats.min_rate, rate)
+        if rate == 1.0 and rate_dot == 0.0:
+            return s.position, s.velocity, s.acceleration, s.yaw_deg, moving
+        acc = rate * rate * s.acceleration + rate_dot * s.velocity
+        return s.position, rate * s.velocity, acc, s.yaw_deg, moving
 
     def _send(self, sp, now: float) -> None:
         pos, vel, acc, yaw_deg, moving = sp
@@ -230,7 +308,7 @@ class Streamer:
         self.stats.sent += 1
         if self.first_send_time is None:
             self.first_send_time = now
-        self._last_sp = (np.asarray(pos, float).copy(), now)
+        self._last_sp = (np.asarray(pos, float).copy(), now, moving)
 
     def _account(self, sp, now: float) -> None:
         st = self.link.state

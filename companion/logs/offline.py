@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.flight.limits import DEFAULT_MARGIN, Limits
+from companion.flight.limits import DEFAULT_MARGIN, Limits, default_params, flight_limits
 from companion.flight.planning import (
     ALLOCATORS,
     DEFAULT_LIMITS,
@@ -136,10 +136,12 @@ def offline_origin(mission: Mission) -> tuple[tuple[float, float, float], str | 
 
 
 def limits_from_params(autopilot: str, params: dict[str, float] | None) -> Limits:
-    """The default planning limits, lowered by the autopilot's own parameters when a log has them."""
-    if not params:
-        return DEFAULT_LIMITS
-    return DEFAULT_LIMITS.combine(Limits.from_params(autopilot, params).scaled(DEFAULT_MARGIN))
+    """What the autopilot's AUTO mode would fly the mission at: its mission settings (PX4
+    MPC_XY_CRUISE ..., ArduPilot WPNAV_*) from the log's parameters, the documented defaults
+    for those the log does not hold (flight.limits)."""
+    values = default_params(autopilot if autopilot in ("px4", "ardupilot") else "px4")
+    values.update({k: v for k, v in (params or {}).items() if k in values})
+    return flight_limits(autopilot, values, margin=DEFAULT_MARGIN)[0]
 
 
 def _warm_up(name: str) -> None:
