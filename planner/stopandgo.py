@@ -1,0 +1,84 @@
+"""The stop-and-go reference: fly each drawn straight segment on its own, rest to rest.
+
+Each segment is a jerk-limited S-curve (a trapezoid in acceleration) along its line, at the
+largest speed/acceleration whose horizontal and vertical components both respect their own
+limits (climb and descent separately). It is the time a careful autopilot needs when it stops
+dead at every waypoint, and the yardstick for planner.plan_leg.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def line_limits(d: np.ndarray, limits):
+    """(v, a, j) along each segment direction d (k, 3): each component within its own limit."""
+    L = np.linalg.norm(d, axis=1)
+    e = d / np.maximum(L, 1e-300)[:, None]
+    ch = np.hypot(e[:, 0], e[:, 1])
+    ez = e[:, 2]
+    with np.errstate(divide="ignore"):
+        vz = np.where(ez > 0, limits.v_down, limits.v_up)
+        v = np.minimum(limits.v_horizontal / ch, vz / np.abs(ez))
+        # accelerating and braking use both vertical directions: the smaller bounds both
+        a = np.minimum(limits.a_horizontal / ch, min(limits.a_up, limits.a_down) / np.abs(ez))
+    return v, a, np.full_like(v, float(limits.jerk))
+
+
+def _accel_phase(u, a, j):
+    """(time, distance) to reach speed u from rest (and back down: the same) under a, j."""
+    t = np.where(u * j <= a * a, 2.0 * np.sqrt(u / j), u / a + a / j)
+    return t, u * t / 2.0
+
+
+def scurve_time(d, v, a, j) -> np.ndarray:
+    """Minimum rest-to-rest time over distance d with |speed| <= v, |accel| <= a, |jerk| <= j."""
+    d, v, a, j = np.broadcast_arrays(*(np.asarray(x, float) for x in (d, v, a, j)))
+    ta, da = _accel_phase(v, a, j)
+    cruise = 2.0 * da <= d
+    out = np.where(cruise, 2.0 * ta + (d - 2.0 * da) / np.where(v > 0, v, 1.0), 0.0)
+    # no cruise: the peak speed u < v with u * t_acc(u) = d (monotone in u): bisection
+    lo, hi = np.zeros_like(v), v.copy()
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        t, _ = _accel_phase(mid, a, j)
+        big = mid * t > d
+        hi = np.where(big, mid, hi)
+        lo = np.where(big, lo, mid)
+    t, _ = _accel_phase(hi, a, j)
+    return np.where(cruise, out, 2.0 * t)
+
+
+def scurve_position(d, v, a, j, s_query) -> np.ndarray:
+    """Time at which the rest-to-rest S-curve over d first reaches each distance s_query
+    (used to split a segment's S-curve time among its pieces). Scalars d, v, a, j."""
+    T = float(scurve_time(d, v, a, j))
+    t = np.linspace(0.0, T, 400)
+    # integrate the symmetric profile numerically: speed from the jerk-limited ramp
+    ta, da = _accel_phase(v, a, j)
+    u = v if 2 * da <= d else _peak(d, v, a, j)
+    tr, _ = _accel_phase(u, a, j)
+    speed = np.interp(t, [0, tr, T - tr, T], [0, u, u, 0])  # the ramp shape does not matter much here
+    s = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(t))])
+    s *= d / s[-1] if s[-1] > 0 else 1.0
+    return np.interp(s_query, s, t)
+
+
+def _peak(d, v, a, j):
+    lo, hi = 0.0, float(v)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        t, _ = _accel_phase(mid, a, j)
+        lo, hi = (lo, mid) if mid * t > d else (mid, hi)
+    return hi
+
+
+def stop_and_go_time(waypoints, limits) -> float:
+    """Seconds to fly the drawn straight lines through `waypoints` (N, 3) NED, stopping dead at
+    every waypoint, each segment an S-curve at `limits` (planner.LegLimits)."""
+    from .timeopt import LegLimits, _as_waypoints3  # the public validation lives with plan_leg
+    if not isinstance(limits, LegLimits):
+        raise ValueError(f"limits is a {type(limits).__name__}; pass a planner.LegLimits.")
+    w = _as_waypoints3(waypoints)
+    d = np.diff(w, axis=0)
+    v, a, j = line_limits(d, limits)
+    return float(scurve_time(np.linalg.norm(d, axis=1), v, a, j).sum())

@@ -1,0 +1,399 @@
+"""Time-optimal leg planning: minimise rho * T + J (snap) under speed/accel/jerk limits and a
+corridor, with the trajectory's waypoints free inside their acceptance spheres.
+
+Algorithm (MINCO/GCOPTER, Wang et al. T-RO 2022, on our Hermite banded solve):
+- a leg splits at holds (`stops`) into rest-to-rest sub-legs (the first may start moving);
+- each drawn segment gets k pieces (1-3, from its length vs the distance needed to reach cruise
+  speed), so a long segment can accelerate, cruise and brake; intermediate points are free;
+- decision variables: log-durations of every piece, interior waypoints through a smooth map onto
+  their acceptance sphere (q = w + r 2 xi / (1 + |xi|^2): always inside, no constraint needed),
+  intermediate points (kept in the corridor by the penalty);
+- objective rho * sum T + J + penalties integrated along each piece (planner.penalties); the
+  coefficients come from one banded solve, the gradient from one banded adjoint solve
+  (planner.adjoint), both O(pieces); L-BFGS-B (memory 10), so the whole plan is linear in N;
+- the optimiser sees limits as penalties, so afterwards every sub-leg is verified exactly
+  (planner.verify) and repaired: a rest-to-rest sub-leg is time-scaled so the binding limit is
+  exactly active (the path, hence the corridor, does not change); a corridor failure re-solves
+  with a 10x corridor weight and a tighter margin, and as a last resort the sub-leg stops at every
+  waypoint on the drawn lines (inside the corridor by construction).
+Initial allocation: per piece, the piece's share of its segment's S-curve time at the limits.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+from scipy.optimize import minimize
+
+from . import minsnap
+from .adjoint import chain, snap_cost_terms
+from .penalties import PenaltySpec, penalty_terms
+from .stopandgo import _accel_phase, line_limits, scurve_position, scurve_time
+from .trajectory import Trajectory
+from .verify import LIMIT_NAMES, corridor_check, limit_peaks, time_factor
+
+
+@dataclass(frozen=True)
+class LegLimits:
+    """Kinematic limits, NED: horizontal norm (axes 0, 1) and vertical separately (climb = -z).
+
+    Defaults are PX4's mission settings: MPC_XY_CRUISE 5, MPC_Z_V_AUTO_UP 3, MPC_Z_V_AUTO_DN 1.5,
+    MPC_ACC_HOR 3, MPC_ACC_UP_MAX 4, MPC_ACC_DOWN_MAX 3, MPC_JERK_AUTO 4 (jerk: 3-D norm).
+    """
+
+    v_horizontal: float = 5.0
+    v_up: float = 3.0
+    v_down: float = 1.5
+    a_horizontal: float = 3.0
+    a_up: float = 4.0
+    a_down: float = 3.0
+    jerk: float = 4.0
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, (int, float, np.floating, np.integer)) and np.isfinite(v) and v > 0):
+                raise ValueError(f"LegLimits.{f.name}={v!r} is not a positive finite number; give it in SI units (m/s, m/s^2, m/s^3).")
+
+    def scaled(self, k: float) -> "LegLimits":
+        return LegLimits(*(getattr(self, f.name) * k for f in fields(self)))
+
+
+@dataclass
+class PlanReport:
+    """What plan_leg achieved, verified on the returned polynomials."""
+
+    total_time: float
+    stop_and_go_time: float
+    corridor: float
+    corridor_deviation: float        # max distance from the drawn lines outside acceptance spheres (+ bound slack)
+    corridor_bound: float            # certified max of the allowed-set violation; <= 0 means inside everywhere
+    peaks: dict                      # exact peaks, keys as LegLimits fields
+    limits: LegLimits
+    iterations: int
+    evaluations: int
+    solve_ms: float
+    sublegs: int
+    pieces: int
+    repairs: list = field(default_factory=list)  # what the verification had to fix, one line each
+
+    @property
+    def ratio(self) -> float:
+        return self.total_time / self.stop_and_go_time if self.stop_and_go_time > 0 else float("nan")
+
+    @property
+    def within_limits(self) -> bool:
+        return all(self.peaks[k] <= getattr(self.limits, k) * (1 + 1e-6) for k in LIMIT_NAMES)
+
+    def __str__(self) -> str:
+        pk = ", ".join(f"{k} {self.peaks[k]:.2f}/{getattr(self.limits, k):g}" for k in LIMIT_NAMES)
+        return (f"T {self.total_time:.1f} s ({self.ratio:.2f}x stop-and-go {self.stop_and_go_time:.1f} s), "
+                f"corridor dev {self.corridor_deviation:.2f}/{self.corridor:g} m, {pk}; "
+                f"{self.iterations} it, {self.solve_ms:.1f} ms")
+
+
+class PlannedTrajectory(Trajectory):
+    """A Trajectory (sampled by the companion as usual) with the plan's `report`."""
+
+    report: PlanReport
+
+
+# ---------------------------------------------------------------------------------------------
+# input checks: one sentence each, what was wrong and what to do
+
+
+def _as_waypoints3(waypoints) -> np.ndarray:
+    try:
+        w = np.asarray(waypoints, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"waypoints could not be read as numbers ({exc}); pass an (N, 3) NED array of floats.") from None
+    if w.ndim != 2 or w.shape[1] != 3:
+        raise ValueError(f"waypoints have shape {w.shape}; pass an (N, 3) array of NED positions in metres.")
+    if len(w) < 2:
+        raise ValueError(f"got {len(w)} waypoint(s); a leg needs at least 2 (the start and one target).")
+    if not np.isfinite(w).all():
+        bad = int(np.flatnonzero(~np.isfinite(w).all(axis=1))[0])
+        raise ValueError(f"waypoint {bad} is NaN or infinite; give every waypoint finite coordinates.")
+    short = np.linalg.norm(np.diff(w, axis=0), axis=1) < 1e-6
+    if short.any():
+        i = int(np.flatnonzero(short)[0])
+        raise ValueError(f"waypoints {i} and {i + 1} are the same point; remove the repeat (planner.merge_repeated) before planning.")
+    return w
+
+
+def _per_point(value, n, name, default, *, allow_zero):
+    arr = np.full(n, float(default)) if value is None else np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise ValueError(f"{name} has shape {arr.shape}; pass one value per waypoint ({n},) or a single number.")
+    ok = np.isfinite(arr) & ((arr >= 0) if allow_zero else (arr > 0))
+    if not ok.all():
+        i = int(np.flatnonzero(~ok)[0])
+        raise ValueError(f"{name}[{i}] = {arr[i]!r}; every {name} must be a finite number >= 0 metres.")
+    return arr
+
+
+def _vector3(value, name):
+    if value is None:
+        return np.zeros(3)
+    v = np.asarray(value, dtype=float).reshape(-1)
+    if v.shape != (3,) or not np.isfinite(v).all():
+        raise ValueError(f"{name} must be 3 finite NED components (m/s or m/s^2), got {value!r}.")
+    return v
+
+
+# ---------------------------------------------------------------------------------------------
+# one sub-leg (rest at the end; rest or moving at the start)
+
+
+@dataclass
+class _SubLeg:
+    W: np.ndarray            # (n, 3) drawn waypoints
+    r: np.ndarray            # (n,) acceptance radii used for the corridor exemption
+    start: np.ndarray        # (3, 3) v, a, j at the start
+    piece_seg: np.ndarray    # (m,) drawn segment of each piece
+    Q0: np.ndarray           # (m+1, 3) initial piece points
+    T0: np.ndarray           # (m,) initial durations
+    wp_idx: np.ndarray       # piece-point indices that are interior waypoints (free in their sphere)
+    wp_of: np.ndarray        # their drawn waypoint index
+    in_idx: np.ndarray       # piece-point indices that are intermediate points
+
+
+def _split(W, r, start, limits):
+    """Pieces per drawn segment and the initial allocation (S-curve share per piece)."""
+    d = np.diff(W, axis=0)
+    L = np.linalg.norm(d, axis=1)
+    v, a, j = line_limits(d, limits)
+    _, dacc = _accel_phase(v, a, j)
+    ts = scurve_time(L, v, a, j)
+    pts, T0, seg, kinds, wp_of = [W[0]], [], [], [], []
+    for s in range(len(L)):
+        if L[s] < 1.5 * dacc[s]:
+            fr = np.array([1.0])
+        elif L[s] < 3.0 * dacc[s]:
+            fr = np.array([0.5, 1.0])
+        else:
+            fr = np.array([dacc[s] / L[s], 1.0 - dacc[s] / L[s], 1.0])
+        tq = scurve_position(L[s], v[s], a[s], j[s], fr * L[s])
+        tq[-1] = ts[s]
+        T0.extend(np.diff(np.concatenate([[0.0], tq])))
+        for f in fr:
+            pts.append(W[s] + f * d[s])
+            kinds.append("in")
+        kinds[-1] = "wp"
+        wp_of.append(s + 1)
+        seg.extend([s] * len(fr))
+    kinds = np.array(kinds)
+    wp_idx = 1 + np.flatnonzero(kinds[:-1] == "wp")
+    return _SubLeg(W, r, start, np.array(seg), np.array(pts), np.maximum(np.array(T0), 1e-2),
+                   wp_idx, np.array(wp_of[:-1], int), 1 + np.flatnonzero(kinds[:-1] == "in"))
+
+
+def _piece_sets(sl: _SubLeg, corridor_margin=0.0, radius_scale=1.0):
+    """Per piece: own and neighbouring drawn segments, and the spheres at its segment's ends."""
+    n_seg = len(sl.W) - 1
+    s = sl.piece_seg
+    cand = np.stack([s, np.maximum(s - 1, 0), np.minimum(s + 1, n_seg - 1)], axis=1)
+    seg_a, seg_b = sl.W[cand], sl.W[cand + 1]
+    ball_c = np.stack([sl.W[s], sl.W[s + 1]], axis=1)
+    ball_r = np.stack([sl.r[s], sl.r[s + 1]], axis=1) * radius_scale
+    return seg_a, seg_b, ball_c, ball_r
+
+
+def _sphere_map(xi):
+    """q offset = 2 xi / (1 + |xi|^2) (inside the unit ball) and its Jacobian (symmetric)."""
+    n2 = (xi * xi).sum(-1, keepdims=True)
+    f = 2.0 * xi / (1.0 + n2)
+    Jm = 2.0 / (1.0 + n2)[..., None] * np.eye(3) - 4.0 * xi[..., :, None] * xi[..., None, :] / ((1.0 + n2) ** 2)[..., None]
+    return f, Jm
+
+
+class _Objective:
+    """rho * sum T + J + P as a function of the packed variables, with its exact gradient."""
+
+    def __init__(self, sl: _SubLeg, limits: LegLimits, corridor, rho, w_kin, w_cor, K, margin):
+        self.sl, self.rho = sl, rho
+        self.m = len(sl.T0)
+        seg_a, seg_b, ball_c, ball_r = _piece_sets(sl, radius_scale=1.0 - margin)
+        self.spec = PenaltySpec(limits.v_horizontal, limits.v_up, limits.v_down, limits.a_horizontal, limits.a_up,
+                                limits.a_down, limits.jerk, seg_a, seg_b, ball_c, ball_r,
+                                corridor * (1.0 - margin), w_kin * rho, w_cor * rho, K)
+        self.r_wp = sl.r[sl.wp_of] * (1.0 - margin)
+        self.c = corridor
+        self.end = np.zeros((3, 3))
+        self.scale = rho * sl.T0.sum()
+        self.evaluations = 0
+
+    def unpack(self, x):
+        sl, m = self.sl, self.m
+        nw, ni = len(sl.wp_idx), len(sl.in_idx)
+        T = sl.T0 * np.exp(x[:m])
+        xi = x[m:m + 3 * nw].reshape(nw, 3)
+        de = x[m + 3 * nw:m + 3 * (nw + ni)].reshape(ni, 3)
+        Q = sl.Q0.copy()
+        f, Jm = _sphere_map(xi)
+        Q[sl.wp_idx] = sl.W[sl.wp_of] + self.r_wp[:, None] * f
+        Q[sl.in_idx] = sl.Q0[sl.in_idx] + self.c * de
+        return T, Q, Jm
+
+    def __call__(self, x):
+        self.evaluations += 1
+        T, Q, Jm = self.unpack(x)
+        a = minsnap.solve_coefficients(Q, T, self.sl.start, self.end)
+        J, gJa, gJT = snap_cost_terms(a, T)
+        P, gPa, gPT = penalty_terms(a, T, self.spec)
+        F = self.rho * T.sum() + J + P
+        dQ, dT = chain(a, T, gJa + gPa, gJT + gPT + self.rho)
+        g = np.concatenate([dT * T, (self.r_wp[:, None, None] * Jm @ dQ[self.sl.wp_idx][..., None])[..., 0].ravel(),
+                            self.c * dQ[self.sl.in_idx].ravel()])
+        if not np.isfinite(F):
+            return 1e30, np.zeros_like(x)
+        return F / self.scale, g / self.scale
+
+    def n_vars(self):
+        return self.m + 3 * (len(self.sl.wp_idx) + len(self.sl.in_idx))
+
+
+def _optimise(sl, limits, corridor, rho, w_kin, w_cor, K, margin, x0, max_iter, tol):
+    obj = _Objective(sl, limits, corridor, rho, w_kin, w_cor, K, margin)
+    x0 = np.zeros(obj.n_vars()) if x0 is None else x0
+    bounds = [(-4.0, 4.0)] * obj.m + [(None, None)] * (obj.n_vars() - obj.m)
+    res = minimize(obj, x0, jac=True, method="L-BFGS-B", bounds=bounds,
+                   options=dict(maxiter=max_iter, ftol=tol, gtol=1e-9, maxcor=10))
+    T, Q, _ = obj.unpack(res.x)
+    return res.x, T, Q, int(res.nit), obj.evaluations
+
+
+def _trajectory(Q, T, start) -> Trajectory:
+    a = minsnap.solve_coefficients(Q, T, start, np.zeros((3, 3)))
+    return Trajectory(Q, T, a, start, np.zeros((3, 3)), minsnap.cost_from_coefficients(a, T))
+
+
+def _fit_limits(traj: Trajectory, limits: LegLimits) -> tuple[Trajectory, float]:
+    """Time-scale so that the binding limit is active (exact for rest-to-rest; moving start:
+    fixed-point iterations that keep the start state, ending on the feasible side)."""
+    eta = time_factor(limit_peaks(traj), limits)
+    if not traj.start.any():
+        return (_trajectory(traj.waypoints, traj.durations * eta, traj.start) if eta > 0 else traj), eta
+    total, out = 1.0, traj
+    for _ in range(40):
+        total *= eta if eta > 1 else 1.0 + 0.5 * (eta - 1.0)
+        out = _trajectory(traj.waypoints, traj.durations * total, traj.start)
+        eta = time_factor(limit_peaks(out), limits)
+        if eta <= 1.0 and eta > 0.995:
+            break
+    while eta > 1.0:  # make sure we end feasible
+        total *= eta * 1.001
+        out = _trajectory(traj.waypoints, traj.durations * total, traj.start)
+        eta = time_factor(limit_peaks(out), limits)
+    return out, total
+
+
+def _stop_everywhere(sl: _SubLeg, limits: LegLimits) -> Trajectory:
+    """Fallback: rest at every drawn waypoint, pieces on the drawn lines (zero corridor deviation;
+    a min-snap rest-to-rest polynomial through collinear points stays on their line)."""
+    trajs = []
+    for s in range(len(sl.W) - 1):
+        w = np.array([sl.W[s], sl.W[s + 1]])
+        start = sl.start if s == 0 else np.zeros((3, 3))
+        if start.any():  # a moving start cannot stay on the line; brake is handled by the optimiser path
+            start = np.zeros((3, 3))
+        v, a, j = line_limits(np.diff(w, axis=0), limits)
+        T = scurve_time(np.linalg.norm(w[1] - w[0]), v, a, j)
+        t, _ = _fit_limits(_trajectory(w, np.atleast_1d(T), start), limits)
+        trajs.append(t)
+    return _concat(trajs)
+
+
+def _concat(trajs) -> Trajectory:
+    Q = np.concatenate([trajs[0].waypoints] + [t.waypoints[1:] for t in trajs[1:]])
+    T = np.concatenate([t.durations for t in trajs])
+    a = np.concatenate([t.coefficients for t in trajs])
+    return Trajectory(Q, T, a, trajs[0].start, trajs[-1].end, float(sum(t.cost for t in trajs)))
+
+
+def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.0, acceptance=2.0, stops=None,
+             start_velocity=None, start_acceleration=None, rho: float = 1000.0, max_iter: int = 300,
+             tol: float = 1e-7, samples_per_piece: int = 8) -> PlannedTrajectory:
+    """Time-optimal trajectory through `waypoints` (N, 3) NED, ending at rest at the last one.
+
+    limits: planner.LegLimits (PX4 mission defaults). corridor: every point within this many
+    metres of the drawn polyline, except inside acceptance spheres. acceptance: radius per
+    waypoint (N,) or one number; the trajectory passes every waypoint within it (the start and
+    the end exactly). stops: (N,) bools, a hold: passed exactly, at rest. start_velocity /
+    start_acceleration: a moving start (re-plan hand-over); the start sphere is widened to the
+    braking distance so that the vehicle may turn. rho: weight of time against snap (J + rho T).
+    Returns a Trajectory with `.report` (planner.PlanReport), every figure verified exactly.
+    """
+    t_start = time.perf_counter()
+    limits = LegLimits() if limits is None else limits
+    if not isinstance(limits, LegLimits):
+        raise ValueError(f"limits is a {type(limits).__name__}; pass a planner.LegLimits(v_horizontal=..., ...).")
+    w = _as_waypoints3(waypoints)
+    n = len(w)
+    if not (np.isfinite(corridor) and corridor > 0):
+        raise ValueError(f"corridor={corridor!r} must be a positive number of metres (e.g. 2.0).")
+    if not (np.isfinite(rho) and rho > 0):
+        raise ValueError(f"rho={rho!r} must be a positive weight of flight time against snap (e.g. 1000).")
+    r = _per_point(acceptance, n, "acceptance", 2.0, allow_zero=True)
+    st = np.zeros(n, bool) if stops is None else np.asarray(stops, dtype=bool).reshape(-1)
+    if st.shape != (n,):
+        raise ValueError(f"stops has {st.size} entries for {n} waypoints; pass one bool per waypoint.")
+    v0, a0 = _vector3(start_velocity, "start_velocity"), _vector3(start_acceleration, "start_acceleration")
+    for name, val, lim in (("horizontal speed", np.hypot(*v0[:2]), limits.v_horizontal),
+                           ("climb speed", -v0[2], limits.v_up), ("descent speed", v0[2], limits.v_down),
+                           ("horizontal acceleration", np.hypot(*a0[:2]), limits.a_horizontal),
+                           ("upward acceleration", -a0[2], limits.a_up), ("downward acceleration", a0[2], limits.a_down)):
+        if val > lim * 1.0001:
+            raise ValueError(f"the start state's {name} {val:.3g} exceeds its limit {lim:g}; "
+                             "start the plan from a state within the limits (or raise the limit).")
+    r = r.copy()
+    if v0.any() or a0.any():  # room to brake and turn: the start sphere covers the stopping distance
+        sp = np.linalg.norm(v0)
+        r[0] = max(r[0], sp * sp / (2.0 * min(limits.a_horizontal, limits.a_up, limits.a_down))
+                   + np.linalg.norm(a0) ** 2 / limits.jerk + corridor)
+    cuts = [0] + [i for i in range(1, n - 1) if st[i]] + [n - 1]
+    trajs, segs, nit, nev, repairs, pieces = [], [], 0, 0, [], 0
+    for k, (i0, i1) in enumerate(zip(cuts[:-1], cuts[1:])):
+        start = np.zeros((3, 3))
+        if k == 0:
+            start[0], start[1] = v0, a0
+        sl = _split(w[i0:i1 + 1], r[i0:i1 + 1], start, limits)
+        sets = _piece_sets(sl)
+        x, margin, w_cor, ok = None, 0.1, 1e4, False
+        for attempt in range(3):
+            x, T, Q, it, ev = _optimise(sl, limits, corridor, rho, 1e3, w_cor, samples_per_piece, margin, x, max_iter, tol)
+            nit, nev = nit + it, nev + ev
+            traj, eta = _fit_limits(_trajectory(Q, T, start), limits)
+            bound, _ = corridor_check(traj, sets, corridor)
+            if bound <= 0.0:
+                ok = True
+                break
+            repairs.append(f"sub-leg {k}: corridor exceeded by {bound:.3f} m; re-solved with a {10 * w_cor:g} weight")
+            margin, w_cor = min(0.3, margin + 0.1), w_cor * 10
+        if not ok:
+            repairs.append(f"sub-leg {k}: still outside the corridor; flown stopping at every waypoint")
+            traj = _stop_everywhere(sl, limits)
+            segs.append(np.arange(len(sl.W) - 1))
+        else:
+            segs.append(sl.piece_seg)
+        pieces += len(traj.durations)
+        trajs.append(traj)
+    full = _concat(trajs)
+    out = PlannedTrajectory(full.waypoints, full.durations, full.coefficients, full.start, full.end, full.cost)
+    # the report's figures, on the whole returned plan
+    all_sets = _global_sets(w, r, segs, cuts)
+    bound, dev = corridor_check(out, all_sets, corridor)
+    from .stopandgo import stop_and_go_time
+    out.report = PlanReport(out.total_time, stop_and_go_time(w, limits), corridor, dev, bound, limit_peaks(out),
+                            limits, nit, nev, (time.perf_counter() - t_start) * 1e3, len(trajs), pieces, repairs)
+    return out
+
+
+def _global_sets(w, r, segs, cuts):
+    """Per piece of the whole plan, the corridor sets of its sub-leg and drawn segment."""
+    parts = [_piece_sets(_SubLeg(w[i0:i1 + 1], r[i0:i1 + 1], None, s, None, None, None, None, None))
+             for s, i0, i1 in zip(segs, cuts[:-1], cuts[1:])]
+    return tuple(np.concatenate([p[k] for p in parts]) for k in range(4))
