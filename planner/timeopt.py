@@ -161,6 +161,9 @@ class _SubLeg:
     in_idx: np.ndarray       # piece-point indices that are intermediate points
 
 
+PIECE_LENGTH = 2.0  # in units of the distance to reach cruise speed from rest
+
+
 def _split(W, r, start, limits):
     """Pieces per drawn segment and the initial allocation (S-curve share per piece)."""
     d = np.diff(W, axis=0)
@@ -170,12 +173,10 @@ def _split(W, r, start, limits):
     ts = scurve_time(L, v, a, j)
     pts, T0, seg, kinds, wp_of = [W[0]], [], [], [], []
     for s in range(len(L)):
-        if L[s] < 1.5 * dacc[s]:
-            fr = np.array([1.0])
-        elif L[s] < 3.0 * dacc[s]:
-            fr = np.array([0.5, 1.0])
-        else:
-            fr = np.array([dacc[s] / L[s], 1.0 - dacc[s] / L[s], 1.0])
+        # pieces no longer than ~2x the distance to reach cruise speed: each piece is short
+        # enough in time for its K samples to see the limits, and a long line can cruise
+        k = max(1, int(np.ceil(L[s] / (PIECE_LENGTH * dacc[s]))))
+        fr = np.arange(1, k + 1) / k
         tq = scurve_position(L[s], v[s], a[s], j[s], fr * L[s])
         tq[-1] = ts[s]
         T0.extend(np.diff(np.concatenate([[0.0], tq])))
