@@ -84,7 +84,7 @@ def corridor_violation(p: np.ndarray, seg_a, seg_b, ball_c, ball_r, corridor):
 def penalty_terms(a: np.ndarray, T: np.ndarray, spec: PenaltySpec):
     """(P, dP/da (m, 8, 3), dP/dT at fixed a (m,)) for normalised coefficients a (m, 8, 3)."""
     B, wq = basis(spec.K)
-    q = np.einsum("kjn,ind->kijd", B, a)                # (4, m, L, 3): d^k/ds^k
+    q = np.matmul(B[:, None], a[None])                  # (4, m, L, 3): d^k/ds^k
     Ti = T[:, None, None]
     p, v, ac, jk = q[0], q[1] / Ti, q[2] / Ti ** 2, q[3] / Ti ** 3
     phi = np.zeros(p.shape[:2])
@@ -112,9 +112,10 @@ def penalty_terms(a: np.ndarray, T: np.ndarray, spec: PenaltySpec):
     dt = T[:, None] * wq[None, :]                        # quadrature weights in seconds
     P = float((phi * dt).sum())
     # back to the normalised coefficients: v = q1 / T, acc = q2 / T^2, jerk = q3 / T^3
-    g_a = (np.einsum("ij,jn,ijd->ind", dt, B[0], gp) + np.einsum("ij,jn,ijd->ind", dt / T[:, None], B[1], gv)
-           + np.einsum("ij,jn,ijd->ind", dt / T[:, None] ** 2, B[2], ga)
-           + np.einsum("ij,jn,ijd->ind", dt / T[:, None] ** 3, B[3], gj))
+    Tm = T[:, None, None]
+    G = np.stack([gp * dt[..., None], gv * (dt[..., None] / Tm), ga * (dt[..., None] / Tm ** 2),
+                  gj * (dt[..., None] / Tm ** 3)])
+    g_a = np.matmul(B.transpose(0, 2, 1)[:, None], G).sum(axis=0)
     chainT = -((gv * v).sum(-1) + 2.0 * (ga * ac).sum(-1) + 3.0 * (gj * jk).sum(-1)) / T[:, None]
     g_T = (phi * wq[None, :]).sum(1) + (chainT * dt).sum(1)
     return P, g_a, g_T

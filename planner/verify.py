@@ -47,7 +47,7 @@ def corridor_check(traj: Trajectory, piece_sets, corridor: float, *, lipschitz_m
     """
     seg_a, seg_b, ball_c, ball_r = piece_sets
     vmax = traj.max_speed
-    T = traj.total_time
+    T = float(traj.breaks[-1])  # not durations.sum(): PPoly is NaN past its last break
     h = 2.0 * lipschitz_m / vmax if vmax > 0 else T
     n = int(np.ceil(T / h)) + 1
     t = np.unique(np.concatenate([np.linspace(0.0, T, n), traj.breaks]))
@@ -55,7 +55,7 @@ def corridor_check(traj: Trajectory, piece_sets, corridor: float, *, lipschitz_m
     # a break belongs to both pieces: checking it against the later one is enough (it is also
     # the earlier piece's end, whose sets it shares through its end sphere)
     idx = np.clip(np.searchsorted(traj.breaks, t, side="right") - 1, 0, len(traj.durations) - 1)
-    p = traj(t)[:, None, :]
+    p = traj.ppoly(np.clip(t, 0.0, T))[:, None, :]
     g, _ = corridor_violation(p, seg_a[idx], seg_b[idx], ball_c[idx], ball_r[idx], corridor)
     g = g[:, 0]
     # distance to the capsules alone, where outside every sphere
