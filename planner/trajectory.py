@@ -49,7 +49,9 @@ class Trajectory:
 
     @cached_property
     def total_time(self) -> float:
-        return float(self.durations.sum())
+        # the last break, not durations.sum(): the two can differ in the last bit, and PPoly is
+        # NaN past its last break (the final sample would be NaN)
+        return float(self.breaks[-1])
 
     @property
     def dim(self) -> int:

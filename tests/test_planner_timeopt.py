@@ -1,0 +1,270 @@
+"""plan_leg: gradients vs finite differences, the optimiser vs an independent one, and the
+returned plan checked on dense samples independently of the planner's own bounds."""
+import re
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+import planner
+from planner import LegLimits, minsnap, plan_leg, stop_and_go_time
+from planner.adjoint import chain, snap_cost_terms
+from planner.penalties import PenaltySpec, penalty_terms
+from planner.timeopt import _Objective, _split
+
+LIM = LegLimits()  # PX4 mission defaults
+
+
+def survey(lines, length=60.0, spacing=25.0, alt=-20.0):
+    pts = []
+    for i in range(lines):
+        xs = (0.0, length) if i % 2 == 0 else (length, 0.0)
+        pts += [[xs[0], i * spacing, alt], [xs[1], i * spacing, alt]]
+    return np.array(pts)
+
+
+def dense(traj, rate=500.0):
+    t = np.linspace(0.0, traj.total_time, int(traj.total_time * rate) + 2)
+    return t, traj(t), traj(t, 1), traj(t, 2), traj(t, 3)
+
+
+def seg_distance(p, a, b):
+    ab = b - a
+    t = np.clip(((p - a) @ ab) / (ab @ ab), 0.0, 1.0)
+    return np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
+
+
+def assert_within_limits(traj, lim=LIM, tol=1e-6):
+    _, _, v, a, j = dense(traj)
+    assert np.hypot(v[:, 0], v[:, 1]).max() <= lim.v_horizontal * (1 + tol)
+    assert (-v[:, 2]).max() <= lim.v_up * (1 + tol) and v[:, 2].max() <= lim.v_down * (1 + tol)
+    assert np.hypot(a[:, 0], a[:, 1]).max() <= lim.a_horizontal * (1 + tol)
+    assert (-a[:, 2]).max() <= lim.a_up * (1 + tol) and a[:, 2].max() <= lim.a_down * (1 + tol)
+    assert np.linalg.norm(j, axis=1).max() <= lim.jerk * (1 + tol)
+
+
+def max_outside_deviation(traj, w, radius):
+    """Largest distance to the drawn polyline (any segment) at dense samples outside every sphere."""
+    _, p, *_ = dense(traj, 200.0)
+    d = np.min([seg_distance(p, w[i], w[i + 1]) for i in range(len(w) - 1)], axis=0)
+    outside = np.min(np.linalg.norm(p[:, None] - w[None], axis=2) - radius, axis=1) > 0
+    return float(d[outside].max()) if outside.any() else 0.0
+
+
+# ---------------------------------------------------------------- gradients
+
+
+def test_adjoint_gradient_matches_finite_differences_with_moving_start():
+    rng = np.random.default_rng(0)
+    m = 6
+    w, T = rng.normal(size=(m + 1, 3)) * 5, rng.uniform(0.5, 3, m)
+    st, en = np.zeros((3, 3)), np.zeros((3, 3))
+    st[0], st[1] = [1, 2, 0.5], [0.3, 0, 0]
+    C = rng.normal(size=(m, 8, 3))
+
+    def W(w, T):  # J + a linear function of the coefficients + an explicit T term
+        a = minsnap.solve_coefficients(w, T, st, en)
+        J, gJ, gT = snap_cost_terms(a, T)
+        return J + (C * a).sum() + (T ** 2).sum(), a, gJ + C, gT + 2 * T
+
+    _, a, ga, gT = W(w, T)
+    dp, dT = chain(a, T, ga, gT)
+    h = 1e-6
+    fdT = [(W(w, T + h * e)[0] - W(w, T - h * e)[0]) / (2 * h) for e in np.eye(m)]
+    np.testing.assert_allclose(dT, fdT, rtol=1e-6, atol=1e-6 * np.abs(dT).max())
+    fdp = np.zeros_like(w)
+    for idx in np.ndindex(w.shape):
+        e = np.zeros_like(w); e[idx] = h
+        fdp[idx] = (W(w + e, T)[0] - W(w - e, T)[0]) / (2 * h)
+    np.testing.assert_allclose(dp, fdp, rtol=1e-6, atol=1e-6 * np.abs(dp).max())
+
+
+def test_adjoint_of_snap_cost_is_the_envelope_gradient():
+    rng = np.random.default_rng(1)
+    w, T = rng.normal(size=(5, 3)) * 4, rng.uniform(0.5, 2, 4)
+    J, g = planner.cost_and_gradient(w, T)
+    a = minsnap.solve_coefficients(w, T, np.zeros((3, 3)), np.zeros((3, 3)))
+    J2, gJa, gJT = snap_cost_terms(a, T)
+    assert J2 == pytest.approx(J, rel=1e-12)
+    np.testing.assert_allclose(chain(a, T, gJa, gJT)[1], g, rtol=1e-7)
+
+
+def test_penalty_gradient_matches_finite_differences():
+    rng = np.random.default_rng(2)
+    m = 4
+    a, T = rng.normal(size=(m, 8, 3)) * 3, rng.uniform(0.5, 2, m)
+    W = np.cumsum(rng.normal(size=(m + 1, 3)) * 3, 0)
+    spec = PenaltySpec(1, 1, 1, 1, 1, 1, 1, np.repeat(W[:-1, None], 3, 1), np.repeat(W[1:, None], 3, 1),
+                       np.stack([W[:-1], W[1:]], 1), np.ones((m, 2)), 0.5, 10.0, 10.0, 8)
+    P, ga, gT = penalty_terms(a, T, spec)
+    assert P > 0
+    h = 1e-6
+    fa = np.zeros_like(a)
+    for idx in np.ndindex(a.shape):
+        e = np.zeros_like(a); e[idx] = h
+        fa[idx] = (penalty_terms(a + e, T, spec)[0] - penalty_terms(a - e, T, spec)[0]) / (2 * h)
+    fT = [(penalty_terms(a, T + h * e, spec)[0] - penalty_terms(a, T - h * e, spec)[0]) / (2 * h) for e in np.eye(m)]
+    np.testing.assert_allclose(ga, fa, rtol=1e-5, atol=1e-7 * np.abs(ga).max())
+    np.testing.assert_allclose(gT, fT, rtol=1e-5, atol=1e-7 * np.abs(gT).max())
+
+
+def _objective(start=None):
+    w = np.array([[0, 0, -10], [30, 0, -10], [30, 20, -14], [5, 25, -12.0]])
+    st = np.zeros((3, 3)) if start is None else start
+    sl = _split(w, np.full(4, 2.0), st, LIM)
+    return _Objective(sl, LIM, 2.0, 1000.0, 1e3, 1e4, 6, 0.1)
+
+
+@pytest.mark.parametrize("moving", [False, True])
+def test_objective_gradient_in_all_variables_matches_finite_differences(moving):
+    st = np.zeros((3, 3))
+    if moving:
+        st[0], st[1] = [3.0, 1.0, -0.5], [0.5, -0.5, 0.2]
+    obj = _objective(st)
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=obj.n_vars()) * 0.3  # times, sphere and corridor offsets all perturbed
+    f, g = obj(x)
+    h = 1e-6
+    fd = np.array([(obj(x + h * e)[0] - obj(x - h * e)[0]) / (2 * h) for e in np.eye(len(x))])
+    np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-6 * np.abs(g).max())
+
+
+def test_lbfgs_optimum_is_not_improved_by_an_independent_derivative_free_search():
+    # Powell (no gradients) started at our optimum: the gradient that led there must be right
+    # for it to find nothing better; BFGS (dense, another implementation) agrees on the value
+    obj = _objective()
+    x0 = np.zeros(obj.n_vars())
+    ours = minimize(obj, x0, jac=True, method="L-BFGS-B", options=dict(maxiter=3000, ftol=1e-13, gtol=1e-11))
+    assert ours.fun < 0.9 * obj(x0)[0]
+    other = minimize(lambda x: obj(x)[0], ours.x, method="Powell", options=dict(maxfev=4000, xtol=1e-6, ftol=1e-12))
+    assert other.fun >= ours.fun * (1 - 2e-4)
+    bfgs = minimize(obj, x0, jac=True, method="BFGS", options=dict(maxiter=3000, gtol=1e-9))
+    assert bfgs.fun == pytest.approx(ours.fun, rel=1e-2)
+
+
+# ---------------------------------------------------------------- the returned plan
+
+
+def test_survey_is_faster_than_stop_and_go_inside_corridor_and_limits():
+    w = survey(4)
+    traj = plan_leg(w)
+    rep = traj.report
+    assert isinstance(traj, planner.Trajectory)
+    assert traj.total_time <= 0.95 * stop_and_go_time(w, LIM)
+    assert rep.total_time == pytest.approx(traj.total_time)
+    assert_within_limits(traj)
+    assert max_outside_deviation(traj, w, 2.0) <= 2.0
+    assert rep.corridor_bound <= 0 and rep.corridor_deviation <= 2.0 and rep.within_limits
+    # the reported peaks are the polynomials' (dense samples come within 1 % from below)
+    _, _, v, a, j = dense(traj, 2000.0)
+    assert np.hypot(v[:, 0], v[:, 1]).max() == pytest.approx(rep.peaks["v_horizontal"], rel=1e-2)
+    assert np.linalg.norm(j, axis=1).max() == pytest.approx(rep.peaks["jerk"], rel=1e-2)
+    # it ends at rest on the last waypoint, starts at rest on the first
+    np.testing.assert_allclose(traj(traj.total_time), w[-1], atol=1e-9)
+    np.testing.assert_allclose(traj(0.0), w[0], atol=1e-9)
+    assert np.abs(traj(traj.total_time, 1)).max() < 1e-8
+
+
+def test_long_line_cruises_at_the_limit():
+    w = np.array([[0, 0, -10], [357, 0, -10.0]])
+    traj = plan_leg(w)
+    sg = stop_and_go_time(w, LIM)
+    assert traj.total_time <= 1.05 * sg  # the single-polynomial plan took 156 s here
+    t = np.linspace(0.3, 0.7, 50) * traj.total_time
+    assert np.hypot(*traj(t, 1)[:, :2].T).min() > 0.9 * LIM.v_horizontal
+
+
+@pytest.mark.parametrize("angle_deg", [90.0, 150.0, 175.0])
+def test_sharp_corner_is_slowed_for_not_cut_wide(angle_deg):
+    th = np.radians(180.0 - angle_deg)  # turn angle
+    w = np.array([[0, 0, -10], [40, 0, -10], [40 + 40 * np.cos(th), 40 * np.sin(th), -10]])
+    traj = plan_leg(w, corridor=1.0, acceptance=1.0)
+    assert max_outside_deviation(traj, w, 1.0) <= 1.0
+    assert_within_limits(traj)
+    # the trajectory passes the corner within its acceptance radius
+    _, p, *_ = dense(traj)
+    assert np.linalg.norm(p - w[1], axis=1).min() <= 1.0
+
+
+def test_hold_is_passed_exactly_at_rest():
+    w = np.array([[0, 0, -10], [30, 0, -10], [30, 30, -15], [0, 30, -10.0]])
+    traj = plan_leg(w, stops=[False, True, False, False])
+    hit = np.flatnonzero(np.linalg.norm(traj.waypoints - w[1], axis=1) < 1e-12)
+    assert len(hit) == 1
+    tb = traj.breaks[hit[0]]
+    assert np.abs(traj(tb, 1)).max() < 1e-9 and np.abs(traj(tb, 2)).max() < 1e-9
+    assert traj.report.sublegs == 2
+    assert_within_limits(traj)
+
+
+def test_moving_start_is_honoured():
+    w = np.array([[0, 0, -10], [40, 10, -12], [60, 40, -12.0]])
+    v0, a0 = np.array([3.0, -1.0, 0.5]), np.array([0.5, 0.8, -0.3])
+    traj = plan_leg(w, start_velocity=v0, start_acceleration=a0)
+    np.testing.assert_allclose(traj(0.0, 1), v0, atol=1e-9)
+    np.testing.assert_allclose(traj(0.0, 2), a0, atol=1e-9)
+    np.testing.assert_allclose(traj(traj.total_time), w[-1], atol=1e-9)
+    assert_within_limits(traj)
+
+
+def test_climb_and_descent_limits_are_separate():
+    w = np.array([[0, 0, 0], [5, 0, -40], [10, 0, 0.0]])  # up 40 m, then down 40 m
+    traj = plan_leg(w)
+    _, _, v, *_ = dense(traj)
+    assert (-v[:, 2]).max() == pytest.approx(LIM.v_up, rel=0.05)     # climb reaches its 3 m/s
+    assert v[:, 2].max() <= LIM.v_down * (1 + 1e-6)                   # descent stays at 1.5 m/s
+    assert v[:, 2].max() > 0.9 * LIM.v_down
+
+
+# ---------------------------------------------------------------- stop-and-go reference
+
+
+def test_stop_and_go_matches_the_s_curve_formula():
+    d, v, a, j = 100.0, 5.0, 3.0, 4.0
+    t_acc = v / a + a / j
+    expect = 2 * t_acc + (d - v * t_acc) / v
+    assert stop_and_go_time([[0, 0, 0], [d, 0, 0]], LIM) == pytest.approx(expect)
+    # pure climb and pure descent use their own speeds: long enough to cruise
+    up = stop_and_go_time([[0, 0, 0], [0, 0, -60]], LIM)
+    down = stop_and_go_time([[0, 0, 0], [0, 0, 60]], LIM)
+    assert down > up > 60 / LIM.v_up
+    assert down > 60 / LIM.v_down
+    # short segment: never reaches cruise; time grows with distance, stops add up
+    short = stop_and_go_time([[0, 0, 0], [2, 0, 0]], LIM)
+    assert short < stop_and_go_time([[0, 0, 0], [3, 0, 0]], LIM)
+    assert stop_and_go_time([[0, 0, 0], [2, 0, 0], [4, 0, 0]], LIM) == pytest.approx(2 * short)
+
+
+# ---------------------------------------------------------------- bad input
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(waypoints=[[0, 0, 0]]), "at least 2"),
+    (dict(waypoints=[[0, 0], [1, 1]]), r"\(N, 3\)"),
+    (dict(waypoints=[[0, 0, 0], [0, 0, 0], [1, 0, 0]]), "same point"),
+    (dict(waypoints=[[0, 0, 0], [np.nan, 0, 0]]), "NaN"),
+    (dict(corridor=0.0), "corridor"),
+    (dict(corridor=-1.0), "corridor"),
+    (dict(acceptance=[1, 2, 3]), "one value per waypoint"),
+    (dict(acceptance=-1.0), "acceptance"),
+    (dict(stops=[True]), "stops"),
+    (dict(start_velocity=[1, 2]), "start_velocity"),
+    (dict(start_velocity=[9, 0, 0]), "exceeds its limit"),
+    (dict(start_velocity=[0, 0, 2.0]), "descent speed"),
+    (dict(limits={"v_horizontal": 5}), "LegLimits"),
+    (dict(rho=0.0), "rho"),
+])
+def test_bad_input_gets_one_clear_sentence(kwargs, match):
+    args = dict(waypoints=[[0, 0, 0], [10, 0, 0]])
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match) as exc:
+        plan_leg(args.pop("waypoints"), **args)
+    msg = str(exc.value)
+    assert msg.endswith(".") and not re.search(r"\.\s+[A-Z]", msg)  # one sentence
+
+
+def test_bad_limits_are_refused():
+    with pytest.raises(ValueError, match="LegLimits.jerk"):
+        LegLimits(jerk=0.0)
+    with pytest.raises(ValueError, match="LegLimits"):
+        stop_and_go_time([[0, 0, 0], [1, 0, 0]], dict(v_horizontal=5))
