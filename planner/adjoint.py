@@ -30,10 +30,11 @@ def snap_cost_terms(a: np.ndarray, T: np.ndarray):
 
 
 def chain(a: np.ndarray, T: np.ndarray, g_a: np.ndarray, g_T: np.ndarray):
-    """Total derivatives (dW/dp (m+1, D), dW/dT (m,)) of W(a(p, T), T).
+    """Total derivatives (dW/dp (m+1, D), dW/dT (m,), dW/dstart (3, D), dW/dend (3, D)) of
+    W(a(p, T, start, end), T), start/end being (v, a, j) at the two ends.
 
     a: the min-snap normalised coefficients (m, 8, D) for positions p and durations T;
-    g_a: dW/da (m, 8, D); g_T: dW/dT at fixed a (m,). Boundary derivatives are held fixed.
+    g_a: dW/da (m, 8, D); g_T: dW/dT at fixed a (m,).
     """
     m, _, D = a.shape
     Tp = T[:, None] ** _E[None, :]                                   # (m, 8): T^e_j
@@ -46,7 +47,7 @@ def chain(a: np.ndarray, T: np.ndarray, g_a: np.ndarray, g_T: np.ndarray):
     dp[:-1] += g_z[:, 0]
     dp[1:] += g_z[:, 4]
     if m == 1:
-        return dp, dT
+        return dp, dT, g_z[0, 1:4], g_z[-1, 5:8]
     n = 3 * (m - 1)
     band_idx, band_src, _, _, _ = _layout(m)
     blocks = 2.0 * _K[None] * Tp[:, :, None] * Tp[:, None, :] * T[:, None, None] ** -7.0
@@ -68,4 +69,5 @@ def chain(a: np.ndarray, T: np.ndarray, g_a: np.ndarray, g_T: np.ndarray):
     ML = 2.0 * Tp[:, :, None] * (_K @ (Tp[:, :, None] * Lam)) * T[:, None, None] ** -7.0
     dp[:-1] -= ML[:, 0]
     dp[1:] -= ML[:, 4]
-    return dp, dT
+    # the boundary states enter f exactly like the positions (fixed columns of M)
+    return dp, dT, g_z[0, 1:4] - ML[0, 1:4], g_z[-1, 5:8] - ML[-1, 5:8]

@@ -176,7 +176,16 @@ def _split(W, r, start, limits):
         # pieces no longer than ~2x the distance to reach cruise speed: each piece is short
         # enough in time for its K samples to see the limits, and a long line can cruise
         k = max(1, int(np.ceil(L[s] / (PIECE_LENGTH * dacc[s]))))
-        fr = np.arange(1, k + 1) / k
+        dist = list(np.arange(1, k) / k * L[s])
+        # where the leg starts or ends at rest the S-curve has three jerk phases within
+        # d_acc: two extra pieces there let the polynomial follow them
+        e = min(dacc[s], L[s] / 2)
+        ends = ([0.35 * e, 0.7 * e, e] if s == 0 and not start.any() else []) + \
+               ([L[s] - e, L[s] - 0.7 * e, L[s] - 0.35 * e] if s == len(L) - 1 else [])
+        if ends:
+            dist = [x for x in dist if min(abs(x - y) for y in ends) > 0.3 * e] + ends
+        dist = np.unique(np.round(np.array(dist + [L[s]]), 9))
+        fr = dist[dist > 1e-9 * L[s]] / L[s]
         tq = scurve_position(L[s], v[s], a[s], j[s], fr * L[s])
         tq[-1] = ts[s]
         T0.extend(np.diff(np.concatenate([[0.0], tq])))
@@ -212,7 +221,12 @@ def _sphere_map(xi):
 
 
 class _Objective:
-    """rho * sum T + J + P as a function of the packed variables, with its exact gradient."""
+    """rho * sum T + J + P as a function of the packed variables, with its exact gradient.
+
+    Variables: log duration factors (m), interior waypoints' sphere coordinates (3 each),
+    intermediate points' offsets in corridor units (3 each), and the jerk at both ends in units
+    of the jerk limit (3 + 3): at rest only velocity and acceleration must vanish, and a free
+    end jerk lets the start and stop follow the S-curve's immediate jerk step."""
 
     def __init__(self, sl: _SubLeg, limits: LegLimits, corridor, rho, w_kin, w_cor, K, margin):
         self.sl, self.rho = sl, rho
@@ -223,7 +237,7 @@ class _Objective:
                                 corridor * (1.0 - margin), w_kin * rho, w_cor * rho, K)
         self.r_wp = sl.r[sl.wp_of] * (1.0 - margin)
         self.c = corridor
-        self.end = np.zeros((3, 3))
+        self.jl = limits.jerk
         self.scale = rho * sl.T0.sum()
         self.evaluations = 0
 
@@ -237,58 +251,81 @@ class _Objective:
         f, Jm = _sphere_map(xi)
         Q[sl.wp_idx] = sl.W[sl.wp_of] + self.r_wp[:, None] * f
         Q[sl.in_idx] = sl.Q0[sl.in_idx] + self.c * de
-        return T, Q, Jm
+        start, end = sl.start.copy(), np.zeros((3, 3))
+        start[2] = self.jl * x[-6:-3]
+        end[2] = self.jl * x[-3:]
+        return T, Q, Jm, start, end
 
     def __call__(self, x):
         self.evaluations += 1
-        T, Q, Jm = self.unpack(x)
-        a = minsnap.solve_coefficients(Q, T, self.sl.start, self.end)
+        T, Q, Jm, start, end = self.unpack(x)
+        a = minsnap.solve_coefficients(Q, T, start, end)
         J, gJa, gJT = snap_cost_terms(a, T)
         P, gPa, gPT = penalty_terms(a, T, self.spec)
         F = self.rho * T.sum() + J + P
-        dQ, dT = chain(a, T, gJa + gPa, gJT + gPT + self.rho)
+        dQ, dT, ds, de = chain(a, T, gJa + gPa, gJT + gPT + self.rho)
         g = np.concatenate([dT * T, (self.r_wp[:, None, None] * Jm @ dQ[self.sl.wp_idx][..., None])[..., 0].ravel(),
-                            self.c * dQ[self.sl.in_idx].ravel()])
+                            self.c * dQ[self.sl.in_idx].ravel(), self.jl * ds[2], self.jl * de[2]])
         if not np.isfinite(F):
             return 1e30, np.zeros_like(x)
         return F / self.scale, g / self.scale
 
     def n_vars(self):
-        return self.m + 3 * (len(self.sl.wp_idx) + len(self.sl.in_idx))
+        return self.m + 3 * (len(self.sl.wp_idx) + len(self.sl.in_idx)) + 6
 
 
 def _optimise(sl, limits, corridor, rho, w_kin, w_cor, K, margin, x0, max_iter, tol):
     obj = _Objective(sl, limits, corridor, rho, w_kin, w_cor, K, margin)
     x0 = np.zeros(obj.n_vars()) if x0 is None else x0
-    bounds = [(-4.0, 4.0)] * obj.m + [(None, None)] * (obj.n_vars() - obj.m)
+    bounds = [(-4.0, 4.0)] * obj.m + [(None, None)] * (obj.n_vars() - obj.m - 6) + [(-1.0, 1.0)] * 6
     res = minimize(obj, x0, jac=True, method="L-BFGS-B", bounds=bounds,
                    options=dict(maxiter=max_iter, ftol=tol, gtol=1e-9, maxcor=10))
-    T, Q, _ = obj.unpack(res.x)
-    return res.x, T, Q, int(res.nit), obj.evaluations
+    T, Q, _, start, end = obj.unpack(res.x)
+    return res.x, _trajectory(Q, T, start, end), int(res.nit), obj.evaluations
 
 
-def _trajectory(Q, T, start) -> Trajectory:
-    a = minsnap.solve_coefficients(Q, T, start, np.zeros((3, 3)))
-    return Trajectory(Q, T, a, start, np.zeros((3, 3)), minsnap.cost_from_coefficients(a, T))
+def _trajectory(Q, T, start, end=None) -> Trajectory:
+    end = np.zeros((3, 3)) if end is None else end
+    a = minsnap.solve_coefficients(Q, T, start, end)
+    return Trajectory(Q, T, a, start, end, minsnap.cost_from_coefficients(a, T))
+
+
+def _time_scaled(traj: Trajectory, eta: float) -> Trajectory:
+    """Every duration times eta, exactly: with v = a = 0 at both ends the normalised coefficients
+    do not change (the boundary jerk scales by eta^-3 with the rest)."""
+    k = eta ** -np.arange(1.0, 4.0)[:, None]
+    return Trajectory(traj.waypoints, traj.durations * eta, traj.coefficients, traj.start * k, traj.end * k,
+                      traj.cost * eta ** -7.0)
 
 
 def _fit_limits(traj: Trajectory, limits: LegLimits) -> tuple[Trajectory, float]:
-    """Time-scale so that the binding limit is active (exact for rest-to-rest; moving start:
-    fixed-point iterations that keep the start state, ending on the feasible side)."""
+    """Time-scale so that the binding limit is active (exact when starting at rest; a moving
+    start: fixed-point iterations that keep the start state, ending on the feasible side)."""
     eta = time_factor(limit_peaks(traj), limits)
-    if not traj.start.any():
-        return (_trajectory(traj.waypoints, traj.durations * eta, traj.start) if eta > 0 else traj), eta
+    if not traj.start[:2].any():
+        return (_time_scaled(traj, eta) if eta > 0 else traj), eta
+    def at(total):  # the start's v, a are the vehicle's: kept; the free end jerks scale with time
+        st, en = traj.start.copy(), traj.end.copy()
+        st[2] *= total ** -3.0
+        en[2] *= total ** -3.0
+        return _trajectory(traj.waypoints, traj.durations * total, st, en)
+
     total, out = 1.0, traj
     for _ in range(40):
         total *= eta if eta > 1 else 1.0 + 0.5 * (eta - 1.0)
-        out = _trajectory(traj.waypoints, traj.durations * total, traj.start)
+        out = at(total)
         eta = time_factor(limit_peaks(out), limits)
-        if eta <= 1.0 and eta > 0.995:
+        if 0.995 < eta <= 1.0:
             break
-    while eta > 1.0:  # make sure we end feasible
+    for _ in range(60):  # make sure we end feasible
+        if eta <= 1.0:
+            break
         total *= eta * 1.001
-        out = _trajectory(traj.waypoints, traj.durations * total, traj.start)
+        out = at(total)
         eta = time_factor(limit_peaks(out), limits)
+    else:
+        raise ValueError("the limits cannot be met from this start state by slowing down (it is at its limits "
+                         "already); start the plan from a state a little inside the limits.")
     return out, total
 
 
@@ -298,9 +335,9 @@ def _stop_everywhere(sl: _SubLeg, limits: LegLimits) -> Trajectory:
     trajs = []
     for s in range(len(sl.W) - 1):
         w = np.array([sl.W[s], sl.W[s + 1]])
+        # a moving start keeps its state (the hand-over must be continuous); it is the one
+        # piece that may leave the line, and the corridor check still covers it
         start = sl.start if s == 0 else np.zeros((3, 3))
-        if start.any():  # a moving start cannot stay on the line; brake is handled by the optimiser path
-            start = np.zeros((3, 3))
         v, a, j = line_limits(np.diff(w, axis=0), limits)
         T = scurve_time(np.linalg.norm(w[1] - w[0]), v, a, j)
         t, _ = _fit_limits(_trajectory(w, np.atleast_1d(T), start), limits)
@@ -365,9 +402,9 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
         sets = _piece_sets(sl)
         x, margin, w_cor, ok = None, 0.1, 1e4, False
         for attempt in range(3):
-            x, T, Q, it, ev = _optimise(sl, limits, corridor, rho, 1e3, w_cor, samples_per_piece, margin, x, max_iter, tol)
+            x, traj, it, ev = _optimise(sl, limits, corridor, rho, 1e3, w_cor, samples_per_piece, margin, x, max_iter, tol)
             nit, nev = nit + it, nev + ev
-            traj, eta = _fit_limits(_trajectory(Q, T, start), limits)
+            traj, eta = _fit_limits(traj, limits)
             bound, _ = corridor_check(traj, sets, corridor)
             if bound <= 0.0:
                 ok = True
