@@ -14,6 +14,7 @@ from .corridor import InfeasibleProblem, corridor_distance, min_snap_constrained
 
 __all__ += ["InfeasibleProblem", "corridor_distance", "min_snap_constrained"]
 from .stopandgo import stop_and_go_time
-from .timeopt import LegLimits, PlannedTrajectory, PlanReport, plan_leg
+from .leginput import LegLimits
+from .timeopt import PlannedTrajectory, PlanReport, plan_leg
 
 __all__ += ["LegLimits", "PlannedTrajectory", "PlanReport", "plan_leg", "stop_and_go_time"]

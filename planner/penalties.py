@@ -36,7 +36,11 @@ def basis(K: int):
 
 @dataclass(frozen=True)
 class PenaltySpec:
-    """Limits (positive floats, as used in the optimisation) and each piece's allowed region."""
+    """Limits (positive floats, as used in the optimisation) and each piece's allowed region.
+
+    In the optimisation a piece may use its own drawn segment's capsule and the two acceptance
+    spheres at that segment's ends: a subset of what planner.verify allows (which adds the
+    neighbouring segments' capsules), so what is optimised is conservative and cheaper."""
 
     v_h: float
     v_up: float
@@ -45,77 +49,68 @@ class PenaltySpec:
     a_up: float
     a_down: float
     jerk: float
-    seg_a: np.ndarray      # (m, S, 3): start of the S drawn segments a piece may be near
-    seg_b: np.ndarray      # (m, S, 3)
-    ball_c: np.ndarray     # (m, 2, 3): acceptance spheres at the ends of the piece's own segment
-    ball_r: np.ndarray     # (m, 2)
+    seg_a: np.ndarray      # (m, 3): start of each piece's drawn segment
+    seg_b: np.ndarray      # (m, 3): its end
+    ball_r: np.ndarray     # (m, 2): acceptance radii at seg_a and seg_b
     corridor: float
     w_kin: float
     w_cor: float
     K: int = 12
 
-
-def _cubic(g):
-    gp = np.maximum(g, 0.0)
-    return gp ** 3, 3.0 * gp * gp
-
-
-def corridor_violation(p: np.ndarray, seg_a, seg_b, ball_c, ball_r, corridor):
-    """g(p) = min(distance to any capsule - c, distance to any sphere centre - r), in metres, and
-    dg/dp. g is 1-Lipschitz in p (a minimum of distances), which planner.verify relies on.
-    p: (m, L, 3); seg_*: (m, S, 3); ball_c: (m, B, 3); ball_r: (m, B)."""
-    ab = seg_b - seg_a                                                    # (m, S, 3)
-    ab2 = np.maximum((ab * ab).sum(-1), 1e-300)
-    ap = p[:, :, None, :] - seg_a[:, None]                                # (m, L, S, 3)
-    t = np.clip((ap * ab[:, None]).sum(-1) / ab2[:, None], 0.0, 1.0)
-    dv = ap - t[..., None] * ab[:, None]
-    dc = np.sqrt((dv * dv).sum(-1)) - corridor                            # (m, L, S)
-    bv = p[:, :, None, :] - ball_c[:, None]                               # (m, L, B, 3)
-    db = np.sqrt((bv * bv).sum(-1)) - ball_r[:, None]
-    allg = np.concatenate([dc, db], axis=2)
-    vecs = np.concatenate([dv, bv], axis=2)
-    k = np.argmin(allg, axis=2)
-    g = np.take_along_axis(allg, k[..., None], 2)[..., 0]
-    vec = np.take_along_axis(vecs, k[..., None, None], 2)[:, :, 0]
-    nrm = np.sqrt((vec * vec).sum(-1, keepdims=True))
-    return g, vec / np.maximum(nrm, 1e-12)
+    @property
+    def unit(self):
+        d = self.seg_b - self.seg_a
+        L = np.sqrt((d * d).sum(-1))
+        return d / L[:, None], L
 
 
 def penalty_terms(a: np.ndarray, T: np.ndarray, spec: PenaltySpec):
-    """(P, dP/da (m, 8, 3), dP/dT at fixed a (m,)) for normalised coefficients a (m, 8, 3)."""
+    """(P, dP/da (m, 8, 3), dP/dT at fixed a (m,)) for normalised coefficients a (m, 8, 3).
+
+    Arrays are laid out component first, (derivative, axis, piece, sample), so that every norm
+    is a few elementwise operations on (m, K+1) arrays rather than reductions over an axis of 3."""
     B, wq = basis(spec.K)
-    q = np.matmul(B[:, None], a[None])                  # (4, m, L, 3): d^k/ds^k
-    Ti = T[:, None, None]
-    p, v, ac, jk = q[0], q[1] / Ti, q[2] / Ti ** 2, q[3] / Ti ** 3
-    phi = np.zeros(p.shape[:2])
-    gp, gv, ga, gj = (np.zeros_like(p) for _ in range(4))
+    q = np.matmul(B[:, None], a[None]).transpose(0, 3, 1, 2)   # (4, 3, m, L): d^k/ds^k
+    iT = (1.0 / T)[:, None]
+    x = np.stack([q[0], q[1] * iT, q[2] * iT ** 2, q[3] * iT ** 3])  # p, v, acc, jerk in real time
+    G = np.zeros_like(x)                                            # dphi/d(p, v, acc, jerk)
+    phi = np.zeros(x.shape[2:])
     wk = spec.w_kin
 
-    def add(g, dgd, target, wt):
-        f, df = _cubic(g)
-        phi[...] += wt * f
-        target += (wt * df)[..., None] * dgd
+    def cubic(g, w):
+        gp = np.maximum(g, 0.0)
+        phi[...] += w * gp ** 3
+        return 3.0 * w * gp * gp
 
-    # speed and acceleration: horizontal norm, then signed vertical
-    for x, H, UP, DN, tgt in ((v, spec.v_h, spec.v_up, spec.v_down, gv), (ac, spec.a_h, spec.a_up, spec.a_down, ga)):
-        h2 = x[..., 0] ** 2 + x[..., 1] ** 2
-        d = np.zeros_like(x)
-        d[..., :2] = 2.0 * x[..., :2] / H ** 2
-        add(h2 / H ** 2 - 1.0, d, tgt, wk)
-        ez = np.zeros_like(x); ez[..., 2] = 1.0
-        add(x[..., 2] / DN - 1.0, ez / DN, tgt, wk)
-        add(-x[..., 2] / UP - 1.0, -ez / UP, tgt, wk)
-    add((jk * jk).sum(-1) / spec.jerk ** 2 - 1.0, 2.0 * jk / spec.jerk ** 2, gj, wk)
-    g, dg = corridor_violation(p, spec.seg_a, spec.seg_b, spec.ball_c, spec.ball_r, spec.corridor)
-    add(g / spec.corridor, dg / spec.corridor, gp, spec.w_cor)
+    for k, H, UP, DN in ((1, spec.v_h, spec.v_up, spec.v_down), (2, spec.a_h, spec.a_up, spec.a_down)):
+        X = x[k]
+        d = cubic((X[0] * X[0] + X[1] * X[1]) / H ** 2 - 1.0, wk) * (2.0 / H ** 2)
+        G[k, 0] += d * X[0]
+        G[k, 1] += d * X[1]
+        G[k, 2] += cubic(X[2] / DN - 1.0, wk) / DN - cubic(-X[2] / UP - 1.0, wk) / UP
+    X = x[3]
+    G[3] += cubic((X[0] * X[0] + X[1] * X[1] + X[2] * X[2]) / spec.jerk ** 2 - 1.0, wk) * (2.0 / spec.jerk ** 2) * X
+
+    # corridor: g = min(capsule distance - c, distance to either sphere centre - r), in units of c
+    U, L = spec.unit
+    ap = x[0] - spec.seg_a.T[:, :, None]                             # (3, m, L)
+    t = np.clip(ap[0] * U[:, 0, None] + ap[1] * U[:, 1, None] + ap[2] * U[:, 2, None], 0.0, L[:, None])
+    dv = ap - t * U.T[:, :, None]
+    bv = x[0] - spec.seg_b.T[:, :, None]
+    nd, na, nb = (np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) for v in (dv, ap, bv))
+    cands = np.stack([nd - spec.corridor, na - spec.ball_r[:, :1], nb - spec.ball_r[:, 1:]])
+    kmin = np.argmin(cands, axis=0)
+    g = np.take_along_axis(cands, kmin[None], 0)[0]
+    vec = np.where(kmin == 0, dv / np.maximum(nd, 1e-12), np.where(kmin == 1, ap / np.maximum(na, 1e-12),
+                                                                     bv / np.maximum(nb, 1e-12)))
+    G[0] += cubic(g / spec.corridor, spec.w_cor) / spec.corridor * vec
 
     dt = T[:, None] * wq[None, :]                        # quadrature weights in seconds
     P = float((phi * dt).sum())
     # back to the normalised coefficients: v = q1 / T, acc = q2 / T^2, jerk = q3 / T^3
-    Tm = T[:, None, None]
-    G = np.stack([gp * dt[..., None], gv * (dt[..., None] / Tm), ga * (dt[..., None] / Tm ** 2),
-                  gj * (dt[..., None] / Tm ** 3)])
-    g_a = np.matmul(B.transpose(0, 2, 1)[:, None], G).sum(axis=0)
-    chainT = -((gv * v).sum(-1) + 2.0 * (ga * ac).sum(-1) + 3.0 * (gj * jk).sum(-1)) / T[:, None]
+    scale = dt[None] * iT[None] ** np.arange(4.0)[:, None, None]     # (4, m, L)
+    Gs = (G * scale[:, None]).transpose(0, 2, 3, 1)                  # (4, m, L, 3)
+    g_a = np.matmul(B.transpose(0, 2, 1)[:, None], Gs).sum(axis=0)
+    chainT = -((G[1] * x[1]).sum(0) + 2.0 * (G[2] * x[2]).sum(0) + 3.0 * (G[3] * x[3]).sum(0)) * iT
     g_T = (phi * wq[None, :]).sum(1) + (chainT * dt).sum(1)
     return P, g_a, g_T

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .leginput import LegLimits, as_waypoints3
+
 
 def line_limits(d: np.ndarray, limits):
     """(v, a, j) along each segment direction d (k, 3): each component within its own limit."""
@@ -48,37 +50,33 @@ def scurve_time(d, v, a, j) -> np.ndarray:
     return np.where(cruise, out, 2.0 * t)
 
 
-def scurve_position(d, v, a, j, s_query) -> np.ndarray:
-    """Time at which the rest-to-rest S-curve over d first reaches each distance s_query
-    (used to split a segment's S-curve time among its pieces). Scalars d, v, a, j."""
-    T = float(scurve_time(d, v, a, j))
-    t = np.linspace(0.0, T, 400)
-    # integrate the symmetric profile numerically: speed from the jerk-limited ramp
+def scurve_times_at(d, v, a, j, x) -> np.ndarray:
+    """Approximate times at which rest-to-rest S-curves over d (k,) reach distances x (k, n):
+    a trapezoid in speed with the S-curve's ramp time, stretched to the S-curve's total time.
+    Only used to share a segment's time among its pieces (the optimiser starts from it)."""
+    d, v, a, j = (np.asarray(q, float) for q in (d, v, a, j))
+    T = scurve_time(d, v, a, j)
     ta, da = _accel_phase(v, a, j)
-    u = v if 2 * da <= d else _peak(d, v, a, j)
-    tr, _ = _accel_phase(u, a, j)
-    speed = np.interp(t, [0, tr, T - tr, T], [0, u, u, 0])  # the ramp shape does not matter much here
-    s = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(t))])
-    s *= d / s[-1] if s[-1] > 0 else 1.0
-    return np.interp(s_query, s, t)
-
-
-def _peak(d, v, a, j):
-    lo, hi = 0.0, float(v)
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        t, _ = _accel_phase(mid, a, j)
-        lo, hi = (lo, mid) if mid * t > d else (mid, hi)
-    return hi
+    u = np.where(2 * da <= d, v, d / np.maximum(ta, 1e-300))  # peak speed of the model
+    tr = np.where(2 * da <= d, ta, T / 2)
+    u = np.where(2 * da <= d, u, d / tr)                        # no cruise: a triangle over T
+    x = np.clip(np.asarray(x, float), 0.0, d[:, None])
+    ramp = (u * tr / 2)[:, None]
+    t = np.where(x <= ramp, np.sqrt(2 * x * tr[:, None] / u[:, None]),
+                 np.where(x <= d[:, None] - ramp, tr[:, None] + (x - ramp) / u[:, None],
+                          0.0))
+    model_T = 2 * tr + (d - u * tr) / u
+    back = model_T[:, None] - np.sqrt(np.maximum(2 * (d[:, None] - x) * tr[:, None] / u[:, None], 0.0))
+    t = np.where(x > d[:, None] - ramp, back, t)
+    return t * (T / model_T)[:, None]
 
 
 def stop_and_go_time(waypoints, limits) -> float:
     """Seconds to fly the drawn straight lines through `waypoints` (N, 3) NED, stopping dead at
     every waypoint, each segment an S-curve at `limits` (planner.LegLimits)."""
-    from .timeopt import LegLimits, _as_waypoints3  # the public validation lives with plan_leg
     if not isinstance(limits, LegLimits):
         raise ValueError(f"limits is a {type(limits).__name__}; pass a planner.LegLimits.")
-    w = _as_waypoints3(waypoints)
+    w = as_waypoints3(waypoints)
     d = np.diff(w, axis=0)
     v, a, j = line_limits(d, limits)
     return float(scurve_time(np.linalg.norm(d, axis=1), v, a, j).sum())

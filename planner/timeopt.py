@@ -21,7 +21,7 @@ Initial allocation: per piece, the piece's share of its segment's S-curve time a
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import minimize
@@ -29,35 +29,10 @@ from scipy.optimize import minimize
 from . import minsnap
 from .adjoint import chain, snap_cost_terms
 from .penalties import PenaltySpec, penalty_terms
-from .stopandgo import _accel_phase, line_limits, scurve_position, scurve_time
+from .leginput import LegLimits, as_waypoints3, per_point, vector3
+from .stopandgo import _accel_phase, line_limits, scurve_time, scurve_times_at, stop_and_go_time
 from .trajectory import Trajectory
-from .verify import LIMIT_NAMES, corridor_check, limit_peaks, time_factor
-
-
-@dataclass(frozen=True)
-class LegLimits:
-    """Kinematic limits, NED: horizontal norm (axes 0, 1) and vertical separately (climb = -z).
-
-    Defaults are PX4's mission settings: MPC_XY_CRUISE 5, MPC_Z_V_AUTO_UP 3, MPC_Z_V_AUTO_DN 1.5,
-    MPC_ACC_HOR 3, MPC_ACC_UP_MAX 4, MPC_ACC_DOWN_MAX 3, MPC_JERK_AUTO 4 (jerk: 3-D norm).
-    """
-
-    v_horizontal: float = 5.0
-    v_up: float = 3.0
-    v_down: float = 1.5
-    a_horizontal: float = 3.0
-    a_up: float = 4.0
-    a_down: float = 3.0
-    jerk: float = 4.0
-
-    def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if not (isinstance(v, (int, float, np.floating, np.integer)) and np.isfinite(v) and v > 0):
-                raise ValueError(f"LegLimits.{f.name}={v!r} is not a positive finite number; give it in SI units (m/s, m/s^2, m/s^3).")
-
-    def scaled(self, k: float) -> "LegLimits":
-        return LegLimits(*(getattr(self, f.name) * k for f in fields(self)))
+from .verify import LIMIT_NAMES, LIMIT_ORDER, corridor_check, limit_peaks, speed_bound, time_factor
 
 
 @dataclass
@@ -77,6 +52,7 @@ class PlanReport:
     sublegs: int
     pieces: int
     repairs: list = field(default_factory=list)  # what the verification had to fix, one line each
+    piece_segment: np.ndarray | None = None      # (pieces,) drawn segment (waypoint i -> i+1) of each piece
 
     @property
     def ratio(self) -> float:
@@ -97,51 +73,6 @@ class PlannedTrajectory(Trajectory):
     """A Trajectory (sampled by the companion as usual) with the plan's `report`."""
 
     report: PlanReport
-
-
-# ---------------------------------------------------------------------------------------------
-# input checks: one sentence each, what was wrong and what to do
-
-
-def _as_waypoints3(waypoints) -> np.ndarray:
-    try:
-        w = np.asarray(waypoints, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"waypoints could not be read as numbers ({exc}); pass an (N, 3) NED array of floats.") from None
-    if w.ndim != 2 or w.shape[1] != 3:
-        raise ValueError(f"waypoints have shape {w.shape}; pass an (N, 3) array of NED positions in metres.")
-    if len(w) < 2:
-        raise ValueError(f"got {len(w)} waypoint(s); a leg needs at least 2 (the start and one target).")
-    if not np.isfinite(w).all():
-        bad = int(np.flatnonzero(~np.isfinite(w).all(axis=1))[0])
-        raise ValueError(f"waypoint {bad} is NaN or infinite; give every waypoint finite coordinates.")
-    short = np.linalg.norm(np.diff(w, axis=0), axis=1) < 1e-6
-    if short.any():
-        i = int(np.flatnonzero(short)[0])
-        raise ValueError(f"waypoints {i} and {i + 1} are the same point; remove the repeat (planner.merge_repeated) before planning.")
-    return w
-
-
-def _per_point(value, n, name, default, *, allow_zero):
-    arr = np.full(n, float(default)) if value is None else np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        arr = np.full(n, float(arr))
-    if arr.shape != (n,):
-        raise ValueError(f"{name} has shape {arr.shape}; pass one value per waypoint ({n},) or a single number.")
-    ok = np.isfinite(arr) & ((arr >= 0) if allow_zero else (arr > 0))
-    if not ok.all():
-        i = int(np.flatnonzero(~ok)[0])
-        raise ValueError(f"{name}[{i}] = {arr[i]!r}; every {name} must be a finite number >= 0 metres.")
-    return arr
-
-
-def _vector3(value, name):
-    if value is None:
-        return np.zeros(3)
-    v = np.asarray(value, dtype=float).reshape(-1)
-    if v.shape != (3,) or not np.isfinite(v).all():
-        raise ValueError(f"{name} must be 3 finite NED components (m/s or m/s^2), got {value!r}.")
-    return v
 
 
 # ---------------------------------------------------------------------------------------------
@@ -172,6 +103,7 @@ def _split(W, r, start, limits):
     _, dacc = _accel_phase(v, a, j)
     ts = scurve_time(L, v, a, j)
     pts, T0, seg, kinds, wp_of = [W[0]], [], [], [], []
+    fracs = []
     for s in range(len(L)):
         # pieces no longer than ~2x the distance to reach cruise speed: each piece is short
         # enough in time for its K samples to see the limits, and a long line can cruise
@@ -185,8 +117,12 @@ def _split(W, r, start, limits):
         if ends:
             dist = [x for x in dist if min(abs(x - y) for y in ends) > 0.3 * e] + ends
         dist = np.unique(np.round(np.array(dist + [L[s]]), 9))
-        fr = dist[dist > 1e-9 * L[s]] / L[s]
-        tq = scurve_position(L[s], v[s], a[s], j[s], fr * L[s])
+        fracs.append(dist[dist > 1e-9 * L[s]] / L[s])
+    n_max = max(len(f) for f in fracs)
+    X = np.array([np.pad(f, (0, n_max - len(f)), constant_values=1.0) for f in fracs]) * L[:, None]
+    tq_all = scurve_times_at(L, v, a, j, X)
+    for s, fr in enumerate(fracs):
+        tq = tq_all[s, :len(fr)]
         tq[-1] = ts[s]
         T0.extend(np.diff(np.concatenate([[0.0], tq])))
         for f in fr:
@@ -231,9 +167,10 @@ class _Objective:
     def __init__(self, sl: _SubLeg, limits: LegLimits, corridor, rho, w_kin, w_cor, K, margin):
         self.sl, self.rho = sl, rho
         self.m = len(sl.T0)
-        seg_a, seg_b, ball_c, ball_r = _piece_sets(sl, radius_scale=1.0 - margin)
+        s = sl.piece_seg
         self.spec = PenaltySpec(limits.v_horizontal, limits.v_up, limits.v_down, limits.a_horizontal, limits.a_up,
-                                limits.a_down, limits.jerk, seg_a, seg_b, ball_c, ball_r,
+                                limits.a_down, limits.jerk, sl.W[s], sl.W[s + 1],
+                                np.stack([sl.r[s], sl.r[s + 1]], axis=1) * (1.0 - margin),
                                 corridor * (1.0 - margin), w_kin * rho, w_cor * rho, K)
         self.r_wp = sl.r[sl.wp_of] * (1.0 - margin)
         self.c = corridor
@@ -298,41 +235,46 @@ def _time_scaled(traj: Trajectory, eta: float) -> Trajectory:
                       traj.cost * eta ** -7.0)
 
 
-def _fit_limits(traj: Trajectory, limits: LegLimits) -> tuple[Trajectory, float]:
-    """Time-scale so that the binding limit is active (exact when starting at rest; a moving
-    start: fixed-point iterations that keep the start state, ending on the feasible side)."""
-    eta = time_factor(limit_peaks(traj), limits)
+def _fit_limits(traj: Trajectory, limits: LegLimits) -> tuple[Trajectory, dict]:
+    """Time-scale so that the binding limit is active; returns the result and its exact peaks.
+    Exact when starting at rest (peaks scale as eta^-k); a moving start: fixed-point iterations
+    that keep the start state, ending on the feasible side."""
+    peaks = limit_peaks(traj)
+    eta = time_factor(peaks, limits)
     if not traj.start[:2].any():
-        return (_time_scaled(traj, eta) if eta > 0 else traj), eta
+        if eta <= 0:
+            return traj, peaks
+        return _time_scaled(traj, eta), {k: v * eta ** -LIMIT_ORDER[k] for k, v in peaks.items()}
+
     def at(total):  # the start's v, a are the vehicle's: kept; the free end jerks scale with time
         st, en = traj.start.copy(), traj.end.copy()
         st[2] *= total ** -3.0
         en[2] *= total ** -3.0
-        return _trajectory(traj.waypoints, traj.durations * total, st, en)
+        out = _trajectory(traj.waypoints, traj.durations * total, st, en)
+        pk = limit_peaks(out)
+        return out, pk, time_factor(pk, limits)
 
     total, out = 1.0, traj
     for _ in range(40):
         total *= eta if eta > 1 else 1.0 + 0.5 * (eta - 1.0)
-        out = at(total)
-        eta = time_factor(limit_peaks(out), limits)
+        out, peaks, eta = at(total)
         if 0.995 < eta <= 1.0:
             break
     for _ in range(60):  # make sure we end feasible
         if eta <= 1.0:
             break
         total *= eta * 1.001
-        out = at(total)
-        eta = time_factor(limit_peaks(out), limits)
+        out, peaks, eta = at(total)
     else:
         raise ValueError("the limits cannot be met from this start state by slowing down (it is at its limits "
                          "already); start the plan from a state a little inside the limits.")
-    return out, total
+    return out, peaks
 
 
 def _stop_everywhere(sl: _SubLeg, limits: LegLimits) -> Trajectory:
     """Fallback: rest at every drawn waypoint, pieces on the drawn lines (zero corridor deviation;
     a min-snap rest-to-rest polynomial through collinear points stays on their line)."""
-    trajs = []
+    trajs, peaks = [], []
     for s in range(len(sl.W) - 1):
         w = np.array([sl.W[s], sl.W[s + 1]])
         # a moving start keeps its state (the hand-over must be continuous); it is the one
@@ -340,9 +282,10 @@ def _stop_everywhere(sl: _SubLeg, limits: LegLimits) -> Trajectory:
         start = sl.start if s == 0 else np.zeros((3, 3))
         v, a, j = line_limits(np.diff(w, axis=0), limits)
         T = scurve_time(np.linalg.norm(w[1] - w[0]), v, a, j)
-        t, _ = _fit_limits(_trajectory(w, np.atleast_1d(T), start), limits)
+        t, pk = _fit_limits(_trajectory(w, np.atleast_1d(T), start), limits)
         trajs.append(t)
-    return _concat(trajs)
+        peaks.append(pk)
+    return _concat(trajs), {k: max(p[k] for p in peaks) for k in LIMIT_NAMES}
 
 
 def _concat(trajs) -> Trajectory:
@@ -369,17 +312,17 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
     limits = LegLimits() if limits is None else limits
     if not isinstance(limits, LegLimits):
         raise ValueError(f"limits is a {type(limits).__name__}; pass a planner.LegLimits(v_horizontal=..., ...).")
-    w = _as_waypoints3(waypoints)
+    w = as_waypoints3(waypoints)
     n = len(w)
     if not (np.isfinite(corridor) and corridor > 0):
         raise ValueError(f"corridor={corridor!r} must be a positive number of metres (e.g. 2.0).")
     if not (np.isfinite(rho) and rho > 0):
         raise ValueError(f"rho={rho!r} must be a positive weight of flight time against snap (e.g. 1000).")
-    r = _per_point(acceptance, n, "acceptance", 2.0, allow_zero=True)
+    r = per_point(acceptance, n, "acceptance", 2.0, allow_zero=True)
     st = np.zeros(n, bool) if stops is None else np.asarray(stops, dtype=bool).reshape(-1)
     if st.shape != (n,):
         raise ValueError(f"stops has {st.size} entries for {n} waypoints; pass one bool per waypoint.")
-    v0, a0 = _vector3(start_velocity, "start_velocity"), _vector3(start_acceleration, "start_acceleration")
+    v0, a0 = vector3(start_velocity, "start_velocity"), vector3(start_acceleration, "start_acceleration")
     for name, val, lim in (("horizontal speed", np.hypot(*v0[:2]), limits.v_horizontal),
                            ("climb speed", -v0[2], limits.v_up), ("descent speed", v0[2], limits.v_down),
                            ("horizontal acceleration", np.hypot(*a0[:2]), limits.a_horizontal),
@@ -393,7 +336,7 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
         r[0] = max(r[0], sp * sp / (2.0 * min(limits.a_horizontal, limits.a_up, limits.a_down))
                    + np.linalg.norm(a0) ** 2 / limits.jerk + corridor)
     cuts = [0] + [i for i in range(1, n - 1) if st[i]] + [n - 1]
-    trajs, segs, nit, nev, repairs, pieces = [], [], 0, 0, [], 0
+    trajs, segs, checks, nit, nev, repairs = [], [], [], 0, 0, []
     for k, (i0, i1) in enumerate(zip(cuts[:-1], cuts[1:])):
         start = np.zeros((3, 3))
         if k == 0:
@@ -404,34 +347,29 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
         for attempt in range(3):
             x, traj, it, ev = _optimise(sl, limits, corridor, rho, 1e3, w_cor, samples_per_piece, margin, x, max_iter, tol)
             nit, nev = nit + it, nev + ev
-            traj, eta = _fit_limits(traj, limits)
-            bound, _ = corridor_check(traj, sets, corridor)
+            traj, peaks = _fit_limits(traj, limits)
+            bound, dev = corridor_check(traj, sets, corridor, vmax=speed_bound(peaks))
             if bound <= 0.0:
                 ok = True
                 break
             repairs.append(f"sub-leg {k}: corridor exceeded by {bound:.3f} m; re-solved with a {10 * w_cor:g} weight")
             margin, w_cor = min(0.3, margin + 0.1), w_cor * 10
+        seg = sl.piece_seg
         if not ok:
             repairs.append(f"sub-leg {k}: still outside the corridor; flown stopping at every waypoint")
-            traj = _stop_everywhere(sl, limits)
-            segs.append(np.arange(len(sl.W) - 1))
-        else:
-            segs.append(sl.piece_seg)
-        pieces += len(traj.durations)
+            traj, peaks = _stop_everywhere(sl, limits)
+            seg = np.arange(len(sl.W) - 1)
+            sl.piece_seg = seg
+            bound, dev = corridor_check(traj, _piece_sets(sl), corridor, vmax=speed_bound(peaks))
+        segs.append(i0 + seg)
         trajs.append(traj)
+        checks.append((bound, dev, peaks))
     full = _concat(trajs)
     out = PlannedTrajectory(full.waypoints, full.durations, full.coefficients, full.start, full.end, full.cost)
-    # the report's figures, on the whole returned plan
-    all_sets = _global_sets(w, r, segs, cuts)
-    bound, dev = corridor_check(out, all_sets, corridor)
-    from .stopandgo import stop_and_go_time
-    out.report = PlanReport(out.total_time, stop_and_go_time(w, limits), corridor, dev, bound, limit_peaks(out),
-                            limits, nit, nev, (time.perf_counter() - t_start) * 1e3, len(trajs), pieces, repairs)
+    # the whole plan's figures: the sub-legs' verified ones (the plan is their concatenation)
+    peaks = {key: max(c[2][key] for c in checks) for key in LIMIT_NAMES}
+    out.report = PlanReport(out.total_time, stop_and_go_time(w, limits), corridor, max(c[1] for c in checks),
+                            max(c[0] for c in checks), peaks, limits, nit, nev,
+                            (time.perf_counter() - t_start) * 1e3, len(trajs), len(out.durations), repairs,
+                            np.concatenate(segs))
     return out
-
-
-def _global_sets(w, r, segs, cuts):
-    """Per piece of the whole plan, the corridor sets of its sub-leg and drawn segment."""
-    parts = [_piece_sets(_SubLeg(w[i0:i1 + 1], r[i0:i1 + 1], None, s, None, None, None, None, None))
-             for s, i0, i1 in zip(segs, cuts[:-1], cuts[1:])]
-    return tuple(np.concatenate([p[k] for p in parts]) for k in range(4))

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from .penalties import corridor_violation
 from .trajectory import Trajectory
 
 LIMIT_NAMES = ("v_horizontal", "v_up", "v_down", "a_horizontal", "a_up", "a_down", "jerk")
@@ -37,29 +36,50 @@ def time_factor(peaks: dict[str, float], limits) -> float:
     return max((peaks[k] / getattr(limits, k)) ** (1.0 / LIMIT_ORDER[k]) for k in LIMIT_NAMES)
 
 
-def corridor_check(traj: Trajectory, piece_sets, corridor: float, *, lipschitz_m: float = 0.02):
-    """(bound, deviation): bound = certified max of g over all t (<= 0: inside everywhere);
-    deviation = largest distance from the local drawn segments at samples outside every acceptance
-    sphere, plus the same Lipschitz slack (metres).
+def speed_bound(peaks: dict[str, float]) -> float:
+    """An upper bound on |v| from the exact horizontal and vertical peaks (a Lipschitz constant)."""
+    return float(np.hypot(peaks["v_horizontal"], max(peaks["v_up"], peaks["v_down"])))
 
-    piece_sets: (seg_a (m, S, 3), seg_b, ball_c (m, B, 3), ball_r (m, B)) per piece.
-    The spacing h is chosen so that max|v| h / 2 <= lipschitz_m.
+
+def corridor_check(traj: Trajectory, piece_sets, corridor: float, *, vmax: float | None = None,
+                   lipschitz_m: float = 0.05):
+    """(bound, deviation): bound = certified max over all t of the allowed-set violation g
+    (<= 0: inside everywhere); deviation = largest distance from the local drawn segments at
+    samples outside every acceptance sphere, plus the same Lipschitz slack (metres).
+
+    piece_sets: (seg_a (m, S, 3), seg_b, ball_c (m, B, 3), ball_r (m, B)) per piece. vmax: a
+    bound on the speed (default: the exact peak). Each piece is sampled at both ends and
+    uniformly in between, so that vmax h / 2 <= lipschitz_m.
     """
     seg_a, seg_b, ball_c, ball_r = piece_sets
-    vmax = traj.max_speed
-    T = float(traj.breaks[-1])  # not durations.sum(): PPoly is NaN past its last break
-    h = 2.0 * lipschitz_m / vmax if vmax > 0 else T
-    n = int(np.ceil(T / h)) + 1
-    t = np.unique(np.concatenate([np.linspace(0.0, T, n), traj.breaks]))
-    slack = vmax * (T / (n - 1) if n > 1 else 0.0) / 2.0
-    # a break belongs to both pieces: checking it against the later one is enough (it is also
-    # the earlier piece's end, whose sets it shares through its end sphere)
-    idx = np.clip(np.searchsorted(traj.breaks, t, side="right") - 1, 0, len(traj.durations) - 1)
-    p = traj.ppoly(np.clip(t, 0.0, T))[:, None, :]
-    g, _ = corridor_violation(p, seg_a[idx], seg_b[idx], ball_c[idx], ball_r[idx], corridor)
-    g = g[:, 0]
-    # distance to the capsules alone, where outside every sphere
-    g_caps, _ = corridor_violation(p, seg_a[idx], seg_b[idx], ball_c[idx][:, :0], ball_r[idx][:, :0], 0.0)
-    outside = (np.linalg.norm(p[:, 0, None, :] - ball_c[idx], axis=-1) > ball_r[idx]).all(axis=1)
-    dev = float(g_caps[:, 0][outside].max()) + slack if outside.any() else 0.0
+    vmax = traj.max_speed if vmax is None else vmax
+    T = traj.durations
+    n = np.maximum(1, np.ceil(T * vmax / (2.0 * lipschitz_m))).astype(int)   # intervals per piece
+    slack = float(vmax * np.max(T / n) / 2.0)
+    idx = np.repeat(np.arange(len(T)), n + 1)
+    s = (np.arange(idx.size) - np.repeat(np.cumsum(n + 1) - (n + 1), n + 1)) / np.repeat(n, n + 1)
+    c = traj.coefficients[idx]                                     # (Ns, 8, 3) normalised
+    p = c[:, 7]
+    for k in range(6, -1, -1):                                     # Horner in s
+        p = p * s[:, None] + c[:, k]
+    p = p.T                                                        # (3, Ns): component first
+
+    def dist_to_segments(A, Bp):
+        best = np.full(p.shape[1], np.inf)
+        for q in range(A.shape[1]):
+            a3, ab = A[idx, q].T, (Bp[idx, q] - A[idx, q]).T
+            ap = p - a3
+            t = np.clip((ap * ab).sum(0) / np.maximum((ab * ab).sum(0), 1e-300), 0.0, 1.0)
+            dv = ap - t * ab
+            best = np.minimum(best, np.sqrt((dv * dv).sum(0)))
+        return best
+
+    caps = dist_to_segments(seg_a, seg_b)
+    balls = np.full(p.shape[1], np.inf)
+    for q in range(ball_c.shape[1]):
+        bv = p - ball_c[idx, q].T
+        balls = np.minimum(balls, np.sqrt((bv * bv).sum(0)) - ball_r[idx, q])
+    g = np.minimum(caps - corridor, balls)
+    outside = balls > 0
+    dev = float(caps[outside].max()) + slack if outside.any() else 0.0
     return float(g.max()) + slack, dev

@@ -100,8 +100,7 @@ def test_penalty_gradient_matches_finite_differences():
     m = 4
     a, T = rng.normal(size=(m, 8, 3)) * 3, rng.uniform(0.5, 2, m)
     W = np.cumsum(rng.normal(size=(m + 1, 3)) * 3, 0)
-    spec = PenaltySpec(1, 1, 1, 1, 1, 1, 1, np.repeat(W[:-1, None], 3, 1), np.repeat(W[1:, None], 3, 1),
-                       np.stack([W[:-1], W[1:]], 1), np.ones((m, 2)), 0.5, 10.0, 10.0, 8)
+    spec = PenaltySpec(1, 1, 1, 1, 1, 1, 1, W[:-1], W[1:], np.ones((m, 2)), 0.5, 10.0, 10.0, 8)
     P, ga, gT = penalty_terms(a, T, spec)
     assert P > 0
     h = 1e-6
