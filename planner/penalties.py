@@ -114,3 +114,15 @@ def penalty_terms(a: np.ndarray, T: np.ndarray, spec: PenaltySpec):
     chainT = -((G[1] * x[1]).sum(0) + 2.0 * (G[2] * x[2]).sum(0) + 3.0 * (G[3] * x[3]).sum(0)) * iT
     g_T = (phi * wq[None, :]).sum(1) + (chainT * dt).sum(1)
     return P, g_a, g_T
+
+
+def sampled_peaks(a: np.ndarray, T: np.ndarray, K: int = 6) -> dict[str, float]:
+    """Peaks at the quadrature samples (not exact: for the initial time scaling only)."""
+    B, _ = basis(K)
+    q = np.matmul(B[:, None], a[None]).transpose(0, 3, 1, 2)
+    iT = (1.0 / T)[:, None]
+    v, ac, jk = q[1] * iT, q[2] * iT ** 2, q[3] * iT ** 3
+    return dict(v_horizontal=float(np.sqrt(v[0] ** 2 + v[1] ** 2).max()), v_up=float(max(0.0, -v[2].min())),
+                v_down=float(max(0.0, v[2].max())), a_horizontal=float(np.sqrt(ac[0] ** 2 + ac[1] ** 2).max()),
+                a_up=float(max(0.0, -ac[2].min())), a_down=float(max(0.0, ac[2].max())),
+                jerk=float(np.sqrt((jk * jk).sum(0)).max()))

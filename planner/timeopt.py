@@ -28,7 +28,7 @@ from scipy.optimize import minimize
 
 from . import minsnap
 from .adjoint import chain, snap_cost_terms
-from .penalties import PenaltySpec, penalty_terms
+from .penalties import PenaltySpec, penalty_terms, sampled_peaks
 from .leginput import LegLimits, as_waypoints3, per_point, vector3
 from .stopandgo import _accel_phase, line_limits, scurve_time, scurve_times_at, stop_and_go_time
 from .trajectory import Trajectory
@@ -92,6 +92,8 @@ class _SubLeg:
     in_idx: np.ndarray       # piece-point indices that are intermediate points
 
 
+MAXCOR = 20
+W_KIN, W_COR = 1e3, 1e4  # penalty weights, in units of rho
 PIECE_LENGTH = 2.0  # in units of the distance to reach cruise speed from rest
 
 
@@ -133,8 +135,13 @@ def _split(W, r, start, limits):
         seg.extend([s] * len(fr))
     kinds = np.array(kinds)
     wp_idx = 1 + np.flatnonzero(kinds[:-1] == "wp")
-    return _SubLeg(W, r, start, np.array(seg), np.array(pts), np.maximum(np.array(T0), 1e-2),
-                   wp_idx, np.array(wp_of[:-1], int), 1 + np.flatnonzero(kinds[:-1] == "in"))
+    T0, Q0 = np.maximum(np.array(T0), 1e-2), np.array(pts)
+    # start the optimiser within the limits: the polynomial through these points with the
+    # S-curve's times overshoots them (much in jerk); one time factor from sampled peaks
+    a = minsnap.solve_coefficients(Q0, T0, start, np.zeros((3, 3)))
+    T0 = T0 * max(1.0, time_factor(sampled_peaks(a, T0), limits))
+    return _SubLeg(W, r, start, np.array(seg), Q0, T0, wp_idx, np.array(wp_of[:-1], int),
+                   1 + np.flatnonzero(kinds[:-1] == "in"))
 
 
 def _piece_sets(sl: _SubLeg, corridor_margin=0.0, radius_scale=1.0):
@@ -216,7 +223,7 @@ def _optimise(sl, limits, corridor, rho, w_kin, w_cor, K, margin, x0, max_iter, 
     x0 = np.zeros(obj.n_vars()) if x0 is None else x0
     bounds = [(-4.0, 4.0)] * obj.m + [(None, None)] * (obj.n_vars() - obj.m - 6) + [(-1.0, 1.0)] * 6
     res = minimize(obj, x0, jac=True, method="L-BFGS-B", bounds=bounds,
-                   options=dict(maxiter=max_iter, ftol=tol, gtol=1e-9, maxcor=10))
+                   options=dict(maxiter=max_iter, ftol=tol, gtol=1e-9, maxcor=MAXCOR))
     T, Q, _, start, end = obj.unpack(res.x)
     return res.x, _trajectory(Q, T, start, end), int(res.nit), obj.evaluations
 
@@ -343,9 +350,9 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
             start[0], start[1] = v0, a0
         sl = _split(w[i0:i1 + 1], r[i0:i1 + 1], start, limits)
         sets = _piece_sets(sl)
-        x, margin, w_cor, ok = None, 0.1, 1e4, False
+        x, margin, w_cor, ok = None, 0.1, W_COR, False
         for attempt in range(3):
-            x, traj, it, ev = _optimise(sl, limits, corridor, rho, 1e3, w_cor, samples_per_piece, margin, x, max_iter, tol)
+            x, traj, it, ev = _optimise(sl, limits, corridor, rho, W_KIN, w_cor, samples_per_piece, margin, x, max_iter, tol)
             nit, nev = nit + it, nev + ev
             traj, peaks = _fit_limits(traj, limits)
             bound, dev = corridor_check(traj, sets, corridor, vmax=speed_bound(peaks))

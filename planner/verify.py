@@ -41,45 +41,64 @@ def speed_bound(peaks: dict[str, float]) -> float:
     return float(np.hypot(peaks["v_horizontal"], max(peaks["v_up"], peaks["v_down"])))
 
 
-def corridor_check(traj: Trajectory, piece_sets, corridor: float, *, vmax: float | None = None,
-                   lipschitz_m: float = 0.05):
-    """(bound, deviation): bound = certified max over all t of the allowed-set violation g
-    (<= 0: inside everywhere); deviation = largest distance from the local drawn segments at
-    samples outside every acceptance sphere, plus the same Lipschitz slack (metres).
-
-    piece_sets: (seg_a (m, S, 3), seg_b, ball_c (m, B, 3), ball_r (m, B)) per piece. vmax: a
-    bound on the speed (default: the exact peak). Each piece is sampled at both ends and
-    uniformly in between, so that vmax h / 2 <= lipschitz_m.
-    """
+def _violations(traj: Trajectory, piece_sets, corridor: float, pieces: np.ndarray, h_m: float, vmax: float):
+    """Per sampled point of the given pieces: (piece index, g, capsule distance, sphere margin),
+    each piece sampled at both ends and uniformly in between with spacing <= h_m / vmax seconds;
+    returns also each piece's Lipschitz slack vmax * spacing / 2."""
     seg_a, seg_b, ball_c, ball_r = piece_sets
-    vmax = traj.max_speed if vmax is None else vmax
-    T = traj.durations
-    n = np.maximum(1, np.ceil(T * vmax / (2.0 * lipschitz_m))).astype(int)   # intervals per piece
-    slack = float(vmax * np.max(T / n) / 2.0)
-    idx = np.repeat(np.arange(len(T)), n + 1)
+    T = traj.durations[pieces]
+    n = np.maximum(1, np.ceil(T * vmax / h_m)).astype(int)          # intervals per piece
+    idx = np.repeat(pieces, n + 1)
     s = (np.arange(idx.size) - np.repeat(np.cumsum(n + 1) - (n + 1), n + 1)) / np.repeat(n, n + 1)
-    c = traj.coefficients[idx]                                     # (Ns, 8, 3) normalised
+    c = traj.coefficients[idx]                                       # (Ns, 8, 3) normalised
     p = c[:, 7]
-    for k in range(6, -1, -1):                                     # Horner in s
+    for k in range(6, -1, -1):                                       # Horner in s
         p = p * s[:, None] + c[:, k]
-    p = p.T                                                        # (3, Ns): component first
-
-    def dist_to_segments(A, Bp):
-        best = np.full(p.shape[1], np.inf)
-        for q in range(A.shape[1]):
-            a3, ab = A[idx, q].T, (Bp[idx, q] - A[idx, q]).T
-            ap = p - a3
-            t = np.clip((ap * ab).sum(0) / np.maximum((ab * ab).sum(0), 1e-300), 0.0, 1.0)
-            dv = ap - t * ab
-            best = np.minimum(best, np.sqrt((dv * dv).sum(0)))
-        return best
-
-    caps = dist_to_segments(seg_a, seg_b)
+    p = p.T                                                          # (3, Ns): component first
+    caps = np.full(p.shape[1], np.inf)
+    for q in range(seg_a.shape[1]):
+        a3, ab = seg_a[idx, q].T, (seg_b[idx, q] - seg_a[idx, q]).T
+        ap = p - a3
+        t = np.clip((ap * ab).sum(0) / np.maximum((ab * ab).sum(0), 1e-300), 0.0, 1.0)
+        dv = ap - t * ab
+        caps = np.minimum(caps, np.sqrt((dv * dv).sum(0)))
     balls = np.full(p.shape[1], np.inf)
     for q in range(ball_c.shape[1]):
         bv = p - ball_c[idx, q].T
         balls = np.minimum(balls, np.sqrt((bv * bv).sum(0)) - ball_r[idx, q])
-    g = np.minimum(caps - corridor, balls)
-    outside = balls > 0
-    dev = float(caps[outside].max()) + slack if outside.any() else 0.0
-    return float(g.max()) + slack, dev
+    slack = vmax * (T / n) / 2.0
+    return idx, np.minimum(caps - corridor, balls), caps, balls, slack
+
+
+def corridor_check(traj: Trajectory, piece_sets, corridor: float, *, vmax: float | None = None,
+                   lipschitz_m: float = 0.05):
+    """(bound, deviation): bound = certified max over all t of the allowed-set violation g
+    (<= 0: inside everywhere); deviation = largest distance from the local drawn segments at
+    samples outside every acceptance sphere, plus the Lipschitz slack (metres).
+
+    piece_sets: (seg_a (m, S, 3), seg_b, ball_c (m, B, 3), ball_r (m, B)) per piece. vmax: a
+    bound on the speed (default: the exact peak). Two passes: every piece with slack 0.5 m;
+    the pieces that this cannot certify with a 0.5 m margin again with slack `lipschitz_m`.
+    """
+    vmax = traj.max_speed if vmax is None else vmax
+    m = len(traj.durations)
+    if vmax <= 0:
+        return -np.inf, 0.0
+    g_max, dev_max = np.full(m, -np.inf), np.zeros(m)
+    todo = np.arange(m)
+    for h_slack in (max(0.5, lipschitz_m), lipschitz_m):
+        idx, g, caps, balls, slack = _violations(traj, piece_sets, corridor, todo, 2.0 * h_slack, vmax)
+        gm = np.full(m, -np.inf)
+        np.maximum.at(gm, idx, g)
+        dm = np.zeros(m)
+        out = balls > 0
+        np.maximum.at(dm, idx[out], caps[out])
+        sl = np.zeros(m)
+        sl[todo] = slack
+        g_max[todo] = gm[todo] + sl[todo]
+        dev_max[todo] = np.where(dm[todo] > 0, dm[todo] + sl[todo], 0.0)
+        # certified with room to spare at this resolution: done (deviation 0.5 m above its true value at most)
+        todo = todo[(g_max[todo] > -0.5) | (dev_max[todo] > corridor - 0.5)] if h_slack > lipschitz_m else todo[:0]
+        if not todo.size:
+            break
+    return float(g_max.max()), float(dev_max.max())
