@@ -303,8 +303,8 @@ def _concat(trajs) -> Trajectory:
 
 
 def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.0, acceptance=2.0, stops=None,
-             start_velocity=None, start_acceleration=None, rho: float = 1000.0, max_iter: int = 300,
-             tol: float = 1e-5, samples_per_piece: int = 6) -> PlannedTrajectory:
+             start_velocity=None, start_acceleration=None, rho: float = 1000.0, max_iter: int = 100,
+             tol: float = 1e-9, samples_per_piece: int = 6) -> PlannedTrajectory:
     """Time-optimal trajectory through `waypoints` (N, 3) NED, ending at rest at the last one.
 
     limits: planner.LegLimits (PX4 mission defaults). corridor: every point within this many
