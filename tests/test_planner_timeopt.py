@@ -273,3 +273,83 @@ def test_bad_limits_are_refused():
         LegLimits(jerk=0.0)
     with pytest.raises(ValueError, match="LegLimits"):
         stop_and_go_time([[0, 0, 0], [1, 0, 0]], dict(v_horizontal=5))
+
+
+# ---------------------------------------------------------------- independent checks of the pieces
+
+
+def test_penalty_value_matches_an_independent_quadrature_on_the_trajectory():
+    # the same integrand written directly on the scipy PPoly, trapezoid on the same instants
+    rng = np.random.default_rng(4)
+    w = np.cumsum(rng.normal(size=(5, 3)) * [10, 10, 3], 0)
+    T = rng.uniform(1.0, 3.0, 4)
+    traj = planner.min_snap(w, T)
+    lim = LegLimits(v_horizontal=2.0, v_up=0.5, v_down=0.4, a_horizontal=1.0, a_up=0.6, a_down=0.5, jerk=0.8)
+    radii = np.full((4, 2), 1.5)
+    spec = PenaltySpec(lim.v_horizontal, lim.v_up, lim.v_down, lim.a_horizontal, lim.a_up, lim.a_down, lim.jerk,
+                       w[:-1] + [0, 3, 0], w[1:] + [0, 3, 0], radii, 1.0, 7.0, 11.0, 6)  # shifted: corridor active
+    P, _, _ = penalty_terms(traj.coefficients, T, spec)
+    expect = 0.0
+    for i in range(4):
+        t = traj.breaks[i] + np.linspace(0, T[i], 7)
+        t[-1] = min(t[-1], traj.breaks[-1])
+        p, v, a, j = (traj(t, k) for k in range(4))
+        cub = lambda g: np.maximum(g, 0) ** 3  # noqa: E731
+        phi = 7.0 * (cub((v[:, :2] ** 2).sum(1) / 4.0 - 1) + cub(v[:, 2] / 0.4 - 1) + cub(-v[:, 2] / 0.5 - 1)
+                     + cub((a[:, :2] ** 2).sum(1) / 1.0 - 1) + cub(a[:, 2] / 0.5 - 1) + cub(-a[:, 2] / 0.6 - 1)
+                     + cub((j ** 2).sum(1) / 0.64 - 1))
+        A, B = w[i] + [0, 3, 0], w[i + 1] + [0, 3, 0]
+        caps = seg_distance(p, A, B) - 1.0
+        balls = np.minimum(np.linalg.norm(p - A, axis=1), np.linalg.norm(p - B, axis=1)) - 1.5
+        phi = phi + 11.0 * cub(np.minimum(caps, balls) / 1.0)
+        wq = np.full(7, 1 / 6); wq[[0, -1]] = 1 / 12
+        expect += T[i] * (wq * phi).sum()
+    assert P == pytest.approx(expect, rel=1e-9)
+
+
+def test_corridor_bound_is_above_the_dense_sampled_violation():
+    # the old single-polynomial plan swings out of a survey's corridor: the bound must see it
+    from planner.verify import corridor_check, limit_peaks, speed_bound
+    w = survey(3)
+    traj = planner.min_snap(w, planner.allocate(w, None, "tvp"))
+    n = len(w) - 1
+    s = np.arange(n)
+    cand = np.stack([s, np.maximum(s - 1, 0), np.minimum(s + 1, n - 1)], 1)
+    sets = (w[cand], w[cand + 1], np.stack([w[s], w[s + 1]], 1), np.full((n, 2), 2.0))
+    bound, dev = corridor_check(traj, sets, 2.0, vmax=speed_bound(limit_peaks(traj)))
+    t, p, *_ = dense(traj, 1000.0)
+    piece = np.clip(np.searchsorted(traj.breaks, t, side="right") - 1, 0, n - 1)
+    g = np.full(len(t), np.inf)
+    for q in range(3):
+        A, B = w[cand[piece, q]], w[cand[piece, q] + 1]
+        ab = B - A
+        tt = np.clip(((p - A) * ab).sum(1) / (ab * ab).sum(1), 0, 1)
+        g = np.minimum(g, np.linalg.norm(p - A - tt[:, None] * ab, axis=1) - 2.0)
+    for c in (w[s[piece]], w[s[piece] + 1]):
+        g = np.minimum(g, np.linalg.norm(p - c, axis=1) - 2.0)
+    assert g.max() > 1.0                      # it does leave the corridor
+    assert bound >= g.max() and bound <= g.max() + 0.1
+    assert dev >= g.max() + 2.0 - 1e-9
+
+
+def test_exact_peaks_match_dense_samples():
+    from planner.verify import limit_peaks
+    w = np.array([[0, 0, 0], [20, 5, -15], [35, -5, 4], [50, 0, -2.0]])
+    traj = planner.min_snap(w, [6.0, 7.0, 5.0])
+    pk = limit_peaks(traj)
+    _, _, v, a, j = dense(traj, 5000.0)
+    assert pk["v_horizontal"] == pytest.approx(np.hypot(v[:, 0], v[:, 1]).max(), rel=1e-5)
+    assert pk["v_up"] == pytest.approx((-v[:, 2]).max(), rel=1e-5)
+    assert pk["v_down"] == pytest.approx(v[:, 2].max(), rel=1e-5)
+    assert pk["a_horizontal"] == pytest.approx(np.hypot(a[:, 0], a[:, 1]).max(), rel=1e-5)
+    assert pk["a_up"] == pytest.approx((-a[:, 2]).max(), rel=1e-5)
+    assert pk["a_down"] == pytest.approx(a[:, 2].max(), rel=1e-5)
+    assert pk["jerk"] == pytest.approx(np.linalg.norm(j, axis=1).max(), rel=1e-5)
+
+
+def test_report_maps_pieces_to_drawn_segments():
+    w = survey(2)
+    traj = plan_leg(w, stops=[False, True, False, False])
+    seg = traj.report.piece_segment
+    assert len(seg) == len(traj.durations) and seg[0] == 0 and seg[-1] == len(w) - 2
+    assert np.all(np.diff(seg) >= 0)
