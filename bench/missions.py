@@ -212,14 +212,13 @@ def plan_old(legs):
 
 def measure(legs, trajs):
     """Flight time, worst corridor deviation outside spheres, worst peak/limit per limit."""
-    T, dev, ratios, peaks = 0.0, 0.0, {k: 0.0 for k in LIMIT_NAMES}, {}
+    T, dev, ratios = 0.0, 0.0, {k: 0.0 for k in LIMIT_NAMES}
     for leg, tr in _pair(legs, trajs):
         T += tr.total_time
         dev = max(dev, leg_deviation(leg, tr))
         pk = limit_peaks(tr)
         for k in LIMIT_NAMES:
-            if pk[k] / getattr(leg.limits, k) > ratios[k]:
-                ratios[k], peaks[k] = pk[k] / getattr(leg.limits, k), pk[k]
+            ratios[k] = max(ratios[k], pk[k] / getattr(leg.limits, k))
     return T, dev, ratios
 
 
@@ -236,16 +235,12 @@ def _pair(legs, trajs):
 
 
 def leg_deviation(leg, tr):
-    """Corridor deviation outside the acceptance spheres: each piece is assigned to the drawn
-    segment nearest to its midpoint and checked against it and its two neighbours."""
+    """Corridor deviation outside the acceptance spheres, the same rule for both methods: each
+    piece against its own drawn segment and the two neighbours, exempt inside the spheres at its
+    segment's ends (old: piece i is segment i; new: report.piece_segment)."""
     W, r = leg.w, leg.r
-    mids = tr(tr.breaks[:-1] + tr.durations / 2)
-    ab = W[1:] - W[:-1]
-    s = np.empty(len(mids), int)
-    for i0 in range(0, len(mids), 256):  # chunked: pieces x segments distances
-        ap = mids[i0:i0 + 256, None] - W[None, :-1]
-        t = np.clip((ap * ab).sum(-1) / (ab * ab).sum(-1), 0, 1)
-        s[i0:i0 + 256] = np.argmin(np.linalg.norm(ap - t[..., None] * ab, axis=-1), axis=1)
+    rep = getattr(tr, "report", None)
+    s = rep.piece_segment if rep is not None else np.arange(len(W) - 1)
     n_seg = len(W) - 1
     cand = np.stack([s, np.maximum(s - 1, 0), np.minimum(s + 1, n_seg - 1)], axis=1)
     sets = (W[cand], W[cand + 1], np.stack([W[s], W[s + 1]], 1), np.stack([r[s], r[s + 1]], 1))

@@ -94,6 +94,7 @@ class _SubLeg:
 
 MAXCOR = 20
 W_KIN, W_COR = 1e3, 1e4  # penalty weights, in units of rho
+MARGIN = 0.1  # the optimiser keeps this fraction of the corridor and sphere radii in reserve
 PIECE_LENGTH = 2.0  # in units of the distance to reach cruise speed from rest
 
 
@@ -350,7 +351,7 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
             start[0], start[1] = v0, a0
         sl = _split(w[i0:i1 + 1], r[i0:i1 + 1], start, limits)
         sets = _piece_sets(sl)
-        x, margin, w_cor, ok = None, 0.1, W_COR, False
+        x, margin, w_cor, ok = None, MARGIN, W_COR, False
         for attempt in range(3):
             x, traj, it, ev = _optimise(sl, limits, corridor, rho, W_KIN, w_cor, samples_per_piece, margin, x, max_iter, tol)
             nit, nev = nit + it, nev + ev
