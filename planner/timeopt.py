@@ -1,0 +1,383 @@
+"""Time-optimal leg planning: minimise rho * T + J (snap) under speed/accel/jerk limits and a
+corridor, with the trajectory's waypoints free inside their acceptance spheres.
+
+Algorithm (MINCO/GCOPTER, Wang et al. T-RO 2022, on our Hermite banded solve):
+- a leg splits at holds (`stops`) into rest-to-rest sub-legs (the first may start moving);
+- each drawn segment gets k pieces (1-3, from its length vs the distance needed to reach cruise
+  speed), so a long segment can accelerate, cruise and brake; intermediate points are free;
+- decision variables: log-durations of every piece, interior waypoints through a smooth map onto
+  their acceptance sphere (q = w + r 2 xi / (1 + |xi|^2): always inside, no constraint needed),
+  intermediate points (kept in the corridor by the penalty);
+- objective rho * sum T + J + penalties integrated along each piece (planner.penalties); the
+  coefficients come from one banded solve, the gradient from one banded adjoint solve
+  (planner.adjoint), both O(pieces); L-BFGS-B (memory 10), so the whole plan is linear in N;
+- the optimiser sees limits as penalties, so afterwards every sub-leg is verified exactly
+  (planner.verify) and repaired: a rest-to-rest sub-leg is time-scaled so the binding limit is
+  exactly active (the path, hence the corridor, does not change); a corridor failure re-solves
+  with a 10x corridor weight and a tighter margin, and as a last resort the sub-leg stops at every
+  waypoint on the drawn lines (inside the corridor by construction).
+Initial allocation: per piece, the piece's share of its segment's S-curve time at the limits.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize
+
+from . import minsnap
+from .adjoint import chain, snap_cost_terms
+from .penalties import PenaltySpec, penalty_terms, sampled_peaks
+from .leginput import LegLimits, as_waypoints3, per_point, vector3
+from .stopandgo import _accel_phase, line_limits, scurve_time, scurve_times_at, stop_and_go_time
+from .trajectory import Trajectory
+from .verify import LIMIT_NAMES, LIMIT_ORDER, corridor_check, limit_peaks, speed_bound, time_factor
+
+
+@dataclass
+class PlanReport:
+    """What plan_leg achieved, verified on the returned polynomials."""
+
+    total_time: float
+    stop_and_go_time: float
+    corridor: float
+    corridor_deviation: float        # max distance from the drawn lines outside acceptance spheres (+ bound slack)
+    corridor_bound: float            # certified max of the allowed-set violation; <= 0 means inside everywhere
+    peaks: dict                      # exact peaks, keys as LegLimits fields
+    limits: LegLimits
+    iterations: int
+    evaluations: int
+    solve_ms: float
+    sublegs: int
+    pieces: int
+    repairs: list = field(default_factory=list)  # what the verification had to fix, one line each
+    piece_segment: np.ndarray | None = None      # (pieces,) drawn segment (waypoint i -> i+1) of each piece
+
+    @property
+    def ratio(self) -> float:
+        return self.total_time / self.stop_and_go_time if self.stop_and_go_time > 0 else float("nan")
+
+    @property
+    def within_limits(self) -> bool:
+        return all(self.peaks[k] <= getattr(self.limits, k) * (1 + 1e-6) for k in LIMIT_NAMES)
+
+    def __str__(self) -> str:
+        pk = ", ".join(f"{k} {self.peaks[k]:.2f}/{getattr(self.limits, k):g}" for k in LIMIT_NAMES)
+        return (f"T {self.total_time:.1f} s ({self.ratio:.2f}x stop-and-go {self.stop_and_go_time:.1f} s), "
+                f"corridor dev {self.corridor_deviation:.2f}/{self.corridor:g} m, {pk}; "
+                f"{self.iterations} it, {self.solve_ms:.1f} ms")
+
+
+class PlannedTrajectory(Trajectory):
+    """A Trajectory (sampled by the companion as usual) with the plan's `report`."""
+
+    report: PlanReport
+
+
+# ---------------------------------------------------------------------------------------------
+# one sub-leg (rest at the end; rest or moving at the start)
+
+
+@dataclass
+class _SubLeg:
+    W: np.ndarray            # (n, 3) drawn waypoints
+    r: np.ndarray            # (n,) acceptance radii used for the corridor exemption
+    start: np.ndarray        # (3, 3) v, a, j at the start
+    piece_seg: np.ndarray    # (m,) drawn segment of each piece
+    Q0: np.ndarray           # (m+1, 3) initial piece points
+    T0: np.ndarray           # (m,) initial durations
+    wp_idx: np.ndarray       # piece-point indices that are interior waypoints (free in their sphere)
+    wp_of: np.ndarray        # their drawn waypoint index
+    in_idx: np.ndarray       # piece-point indices that are intermediate points
+
+
+MAXCOR = 20
+W_KIN, W_COR = 1e3, 1e4  # penalty weights, in units of rho
+MARGIN = 0.1  # the optimiser keeps this fraction of the corridor and sphere radii in reserve
+PIECE_LENGTH = 2.0  # in units of the distance to reach cruise speed from rest
+
+
+def _split(W, r, start, limits):
+    """Pieces per drawn segment and the initial allocation (S-curve share per piece)."""
+    d = np.diff(W, axis=0)
+    L = np.linalg.norm(d, axis=1)
+    v, a, j = line_limits(d, limits)
+    _, dacc = _accel_phase(v, a, j)
+    ts = scurve_time(L, v, a, j)
+    pts, T0, seg, kinds, wp_of = [W[0]], [], [], [], []
+    fracs = []
+    for s in range(len(L)):
+        # pieces no longer than ~2x the distance to reach cruise speed: each piece is short
+        # enough in time for its K samples to see the limits, and a long line can cruise
+        k = max(1, int(np.ceil(L[s] / (PIECE_LENGTH * dacc[s]))))
+        dist = list(np.arange(1, k) / k * L[s])
+        # where the leg starts or ends at rest the S-curve has three jerk phases within
+        # d_acc: two extra pieces there let the polynomial follow them
+        e = min(dacc[s], L[s] / 2)
+        ends = ([0.35 * e, 0.7 * e, e] if s == 0 and not start.any() else []) + \
+               ([L[s] - e, L[s] - 0.7 * e, L[s] - 0.35 * e] if s == len(L) - 1 else [])
+        if ends:
+            dist = [x for x in dist if min(abs(x - y) for y in ends) > 0.3 * e] + ends
+        dist = np.unique(np.round(np.array(dist + [L[s]]), 9))
+        fracs.append(dist[dist > 1e-9 * L[s]] / L[s])
+    n_max = max(len(f) for f in fracs)
+    X = np.array([np.pad(f, (0, n_max - len(f)), constant_values=1.0) for f in fracs]) * L[:, None]
+    tq_all = scurve_times_at(L, v, a, j, X)
+    for s, fr in enumerate(fracs):
+        tq = tq_all[s, :len(fr)]
+        tq[-1] = ts[s]
+        T0.extend(np.diff(np.concatenate([[0.0], tq])))
+        for f in fr:
+            pts.append(W[s] + f * d[s])
+            kinds.append("in")
+        kinds[-1] = "wp"
+        wp_of.append(s + 1)
+        seg.extend([s] * len(fr))
+    kinds = np.array(kinds)
+    wp_idx = 1 + np.flatnonzero(kinds[:-1] == "wp")
+    T0, Q0 = np.maximum(np.array(T0), 1e-2), np.array(pts)
+    # start the optimiser within the limits: the polynomial through these points with the
+    # S-curve's times overshoots them (much in jerk); one time factor from sampled peaks
+    a = minsnap.solve_coefficients(Q0, T0, start, np.zeros((3, 3)))
+    T0 = T0 * max(1.0, time_factor(sampled_peaks(a, T0), limits))
+    return _SubLeg(W, r, start, np.array(seg), Q0, T0, wp_idx, np.array(wp_of[:-1], int),
+                   1 + np.flatnonzero(kinds[:-1] == "in"))
+
+
+def _piece_sets(sl: _SubLeg, corridor_margin=0.0, radius_scale=1.0):
+    """Per piece: own and neighbouring drawn segments, and the spheres at its segment's ends."""
+    n_seg = len(sl.W) - 1
+    s = sl.piece_seg
+    cand = np.stack([s, np.maximum(s - 1, 0), np.minimum(s + 1, n_seg - 1)], axis=1)
+    seg_a, seg_b = sl.W[cand], sl.W[cand + 1]
+    ball_c = np.stack([sl.W[s], sl.W[s + 1]], axis=1)
+    ball_r = np.stack([sl.r[s], sl.r[s + 1]], axis=1) * radius_scale
+    return seg_a, seg_b, ball_c, ball_r
+
+
+def _sphere_map(xi):
+    """q offset = 2 xi / (1 + |xi|^2) (inside the unit ball) and its Jacobian (symmetric)."""
+    n2 = (xi * xi).sum(-1, keepdims=True)
+    f = 2.0 * xi / (1.0 + n2)
+    Jm = 2.0 / (1.0 + n2)[..., None] * np.eye(3) - 4.0 * xi[..., :, None] * xi[..., None, :] / ((1.0 + n2) ** 2)[..., None]
+    return f, Jm
+
+
+class _Objective:
+    """rho * sum T + J + P as a function of the packed variables, with its exact gradient.
+
+    Variables: log duration factors (m), interior waypoints' sphere coordinates (3 each),
+    intermediate points' offsets in corridor units (3 each), and the jerk at both ends in units
+    of the jerk limit (3 + 3): at rest only velocity and acceleration must vanish, and a free
+    end jerk lets the start and stop follow the S-curve's immediate jerk step."""
+
+    def __init__(self, sl: _SubLeg, limits: LegLimits, corridor, rho, w_kin, w_cor, K, margin):
+        self.sl, self.rho = sl, rho
+        self.m = len(sl.T0)
+        s = sl.piece_seg
+        self.spec = PenaltySpec(limits.v_horizontal, limits.v_up, limits.v_down, limits.a_horizontal, limits.a_up,
+                                limits.a_down, limits.jerk, sl.W[s], sl.W[s + 1],
+                                np.stack([sl.r[s], sl.r[s + 1]], axis=1) * (1.0 - margin),
+                                corridor * (1.0 - margin), w_kin * rho, w_cor * rho, K)
+        self.r_wp = sl.r[sl.wp_of] * (1.0 - margin)
+        self.c = corridor
+        self.jl = limits.jerk
+        self.scale = rho * sl.T0.sum()
+        self.evaluations = 0
+
+    def unpack(self, x):
+        sl, m = self.sl, self.m
+        nw, ni = len(sl.wp_idx), len(sl.in_idx)
+        T = sl.T0 * np.exp(x[:m])
+        xi = x[m:m + 3 * nw].reshape(nw, 3)
+        de = x[m + 3 * nw:m + 3 * (nw + ni)].reshape(ni, 3)
+        Q = sl.Q0.copy()
+        f, Jm = _sphere_map(xi)
+        Q[sl.wp_idx] = sl.W[sl.wp_of] + self.r_wp[:, None] * f
+        Q[sl.in_idx] = sl.Q0[sl.in_idx] + self.c * de
+        start, end = sl.start.copy(), np.zeros((3, 3))
+        start[2] = self.jl * x[-6:-3]
+        end[2] = self.jl * x[-3:]
+        return T, Q, Jm, start, end
+
+    def __call__(self, x):
+        self.evaluations += 1
+        T, Q, Jm, start, end = self.unpack(x)
+        a = minsnap.solve_coefficients(Q, T, start, end)
+        J, gJa, gJT = snap_cost_terms(a, T)
+        P, gPa, gPT = penalty_terms(a, T, self.spec)
+        F = self.rho * T.sum() + J + P
+        dQ, dT, ds, de = chain(a, T, gJa + gPa, gJT + gPT + self.rho)
+        g = np.concatenate([dT * T, (self.r_wp[:, None, None] * Jm @ dQ[self.sl.wp_idx][..., None])[..., 0].ravel(),
+                            self.c * dQ[self.sl.in_idx].ravel(), self.jl * ds[2], self.jl * de[2]])
+        if not np.isfinite(F):
+            return 1e30, np.zeros_like(x)
+        return F / self.scale, g / self.scale
+
+    def n_vars(self):
+        return self.m + 3 * (len(self.sl.wp_idx) + len(self.sl.in_idx)) + 6
+
+
+def _optimise(sl, limits, corridor, rho, w_kin, w_cor, K, margin, x0, max_iter, tol):
+    obj = _Objective(sl, limits, corridor, rho, w_kin, w_cor, K, margin)
+    x0 = np.zeros(obj.n_vars()) if x0 is None else x0
+    bounds = [(-4.0, 4.0)] * obj.m + [(None, None)] * (obj.n_vars() - obj.m - 6) + [(-1.0, 1.0)] * 6
+    res = minimize(obj, x0, jac=True, method="L-BFGS-B", bounds=bounds,
+                   options=dict(maxiter=max_iter, ftol=tol, gtol=1e-9, maxcor=MAXCOR))
+    T, Q, _, start, end = obj.unpack(res.x)
+    return res.x, _trajectory(Q, T, start, end), int(res.nit), obj.evaluations
+
+
+def _trajectory(Q, T, start, end=None) -> Trajectory:
+    end = np.zeros((3, 3)) if end is None else end
+    a = minsnap.solve_coefficients(Q, T, start, end)
+    return Trajectory(Q, T, a, start, end, minsnap.cost_from_coefficients(a, T))
+
+
+def _time_scaled(traj: Trajectory, eta: float) -> Trajectory:
+    """Every duration times eta, exactly: with v = a = 0 at both ends the normalised coefficients
+    do not change (the boundary jerk scales by eta^-3 with the rest)."""
+    k = eta ** -np.arange(1.0, 4.0)[:, None]
+    return Trajectory(traj.waypoints, traj.durations * eta, traj.coefficients, traj.start * k, traj.end * k,
+                      traj.cost * eta ** -7.0)
+
+
+def _fit_limits(traj: Trajectory, limits: LegLimits) -> tuple[Trajectory, dict]:
+    """Time-scale so that the binding limit is active; returns the result and its exact peaks.
+    Exact when starting at rest (peaks scale as eta^-k); a moving start: fixed-point iterations
+    that keep the start state, ending on the feasible side."""
+    peaks = limit_peaks(traj)
+    eta = time_factor(peaks, limits)
+    if not traj.start[:2].any():
+        if eta <= 0:
+            return traj, peaks
+        return _time_scaled(traj, eta), {k: v * eta ** -LIMIT_ORDER[k] for k, v in peaks.items()}
+
+    def at(total):  # the start's v, a are the vehicle's: kept; the free end jerks scale with time
+        st, en = traj.start.copy(), traj.end.copy()
+        st[2] *= total ** -3.0
+        en[2] *= total ** -3.0
+        out = _trajectory(traj.waypoints, traj.durations * total, st, en)
+        pk = limit_peaks(out)
+        return out, pk, time_factor(pk, limits)
+
+    total, out = 1.0, traj
+    for _ in range(40):
+        total *= eta if eta > 1 else 1.0 + 0.5 * (eta - 1.0)
+        out, peaks, eta = at(total)
+        if 0.995 < eta <= 1.0:
+            break
+    for _ in range(60):  # make sure we end feasible
+        if eta <= 1.0:
+            break
+        total *= eta * 1.001
+        out, peaks, eta = at(total)
+    else:
+        raise ValueError("the limits cannot be met from this start state by slowing down (it is at its limits "
+                         "already); start the plan from a state a little inside the limits.")
+    return out, peaks
+
+
+def _stop_everywhere(sl: _SubLeg, limits: LegLimits) -> Trajectory:
+    """Fallback: rest at every drawn waypoint, pieces on the drawn lines (zero corridor deviation;
+    a min-snap rest-to-rest polynomial through collinear points stays on their line)."""
+    trajs, peaks = [], []
+    for s in range(len(sl.W) - 1):
+        w = np.array([sl.W[s], sl.W[s + 1]])
+        # a moving start keeps its state (the hand-over must be continuous); it is the one
+        # piece that may leave the line, and the corridor check still covers it
+        start = sl.start if s == 0 else np.zeros((3, 3))
+        v, a, j = line_limits(np.diff(w, axis=0), limits)
+        T = scurve_time(np.linalg.norm(w[1] - w[0]), v, a, j)
+        t, pk = _fit_limits(_trajectory(w, np.atleast_1d(T), start), limits)
+        trajs.append(t)
+        peaks.append(pk)
+    return _concat(trajs), {k: max(p[k] for p in peaks) for k in LIMIT_NAMES}
+
+
+def _concat(trajs) -> Trajectory:
+    Q = np.concatenate([trajs[0].waypoints] + [t.waypoints[1:] for t in trajs[1:]])
+    T = np.concatenate([t.durations for t in trajs])
+    a = np.concatenate([t.coefficients for t in trajs])
+    return Trajectory(Q, T, a, trajs[0].start, trajs[-1].end, float(sum(t.cost for t in trajs)))
+
+
+def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.0, acceptance=2.0, stops=None,
+             start_velocity=None, start_acceleration=None, rho: float = 1000.0, max_iter: int = 100,
+             tol: float = 1e-9, samples_per_piece: int = 6) -> PlannedTrajectory:
+    """Time-optimal trajectory through `waypoints` (N, 3) NED, ending at rest at the last one.
+
+    limits: planner.LegLimits (PX4 mission defaults). corridor: every point within this many
+    metres of the drawn polyline, except inside acceptance spheres. acceptance: radius per
+    waypoint (N,) or one number; the trajectory passes every waypoint within it (the start and
+    the end exactly). stops: (N,) bools, a hold: passed exactly, at rest. start_velocity /
+    start_acceleration: a moving start (re-plan hand-over); the start sphere is widened to the
+    braking distance so that the vehicle may turn. rho: weight of time against snap (J + rho T).
+    Returns a Trajectory with `.report` (planner.PlanReport), every figure verified exactly.
+    """
+    t_start = time.perf_counter()
+    limits = LegLimits() if limits is None else limits
+    if not isinstance(limits, LegLimits):
+        raise ValueError(f"limits is a {type(limits).__name__}; pass a planner.LegLimits(v_horizontal=..., ...).")
+    w = as_waypoints3(waypoints)
+    n = len(w)
+    if not (np.isfinite(corridor) and corridor > 0):
+        raise ValueError(f"corridor={corridor!r} must be a positive number of metres (e.g. 2.0).")
+    if not (np.isfinite(rho) and rho > 0):
+        raise ValueError(f"rho={rho!r} must be a positive weight of flight time against snap (e.g. 1000).")
+    r = per_point(acceptance, n, "acceptance", 2.0, allow_zero=True)
+    st = np.zeros(n, bool) if stops is None else np.asarray(stops, dtype=bool).reshape(-1)
+    if st.shape != (n,):
+        raise ValueError(f"stops has {st.size} entries for {n} waypoints; pass one bool per waypoint.")
+    v0, a0 = vector3(start_velocity, "start_velocity"), vector3(start_acceleration, "start_acceleration")
+    for name, val, lim in (("horizontal speed", np.hypot(*v0[:2]), limits.v_horizontal),
+                           ("climb speed", -v0[2], limits.v_up), ("descent speed", v0[2], limits.v_down),
+                           ("horizontal acceleration", np.hypot(*a0[:2]), limits.a_horizontal),
+                           ("upward acceleration", -a0[2], limits.a_up), ("downward acceleration", a0[2], limits.a_down)):
+        if val > lim * 1.0001:
+            raise ValueError(f"the start state's {name} {val:.3g} exceeds its limit {lim:g}; "
+                             "start the plan from a state within the limits (or raise the limit).")
+    r = r.copy()
+    if v0.any() or a0.any():  # room to brake and turn: the start sphere covers the stopping distance
+        sp = np.linalg.norm(v0)
+        r[0] = max(r[0], sp * sp / (2.0 * min(limits.a_horizontal, limits.a_up, limits.a_down))
+                   + np.linalg.norm(a0) ** 2 / limits.jerk + corridor)
+    cuts = [0] + [i for i in range(1, n - 1) if st[i]] + [n - 1]
+    trajs, segs, checks, nit, nev, repairs = [], [], [], 0, 0, []
+    for k, (i0, i1) in enumerate(zip(cuts[:-1], cuts[1:])):
+        start = np.zeros((3, 3))
+        if k == 0:
+            start[0], start[1] = v0, a0
+        sl = _split(w[i0:i1 + 1], r[i0:i1 + 1], start, limits)
+        sets = _piece_sets(sl)
+        x, margin, w_cor, ok = None, MARGIN, W_COR, False
+        for attempt in range(3):
+            x, traj, it, ev = _optimise(sl, limits, corridor, rho, W_KIN, w_cor, samples_per_piece, margin, x, max_iter, tol)
+            nit, nev = nit + it, nev + ev
+            traj, peaks = _fit_limits(traj, limits)
+            bound, dev = corridor_check(traj, sets, corridor, vmax=speed_bound(peaks))
+            if bound <= 0.0:
+                ok = True
+                break
+            repairs.append(f"sub-leg {k}: corridor exceeded by {bound:.3f} m; re-solved with a {10 * w_cor:g} weight")
+            margin, w_cor = min(0.3, margin + 0.1), w_cor * 10
+        seg = sl.piece_seg
+        if not ok:
+            repairs.append(f"sub-leg {k}: still outside the corridor; flown stopping at every waypoint")
+            traj, peaks = _stop_everywhere(sl, limits)
+            seg = np.arange(len(sl.W) - 1)
+            sl.piece_seg = seg
+            bound, dev = corridor_check(traj, _piece_sets(sl), corridor, vmax=speed_bound(peaks))
+        segs.append(i0 + seg)
+        trajs.append(traj)
+        checks.append((bound, dev, peaks))
+    full = _concat(trajs)
+    out = PlannedTrajectory(full.waypoints, full.durations, full.coefficients, full.start, full.end, full.cost)
+    # the whole plan's figures: the sub-legs' verified ones (the plan is their concatenation)
+    peaks = {key: max(c[2][key] for c in checks) for key in LIMIT_NAMES}
+    out.report = PlanReport(out.total_time, stop_and_go_time(w, limits), corridor, max(c[1] for c in checks),
+                            max(c[0] for c in checks), peaks, limits, nit, nev,
+                            (time.perf_counter() - t_start) * 1e3, len(trajs), len(out.durations), repairs,
+                            np.concatenate(segs))
+    return out
