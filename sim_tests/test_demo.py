@@ -17,7 +17,13 @@ def test_demo_px4_exits_0_and_writes_png_and_tlog(tmp_path):
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     out = proc.stdout
     assert "waypoints reached 5/5" in out and "tracking error" in out and "planning time" in out
-    assert "allocator         asked learned, flown" in out
+    assert "allocator         asked timeopt, flown timeopt" in out
+    # the pilot's figures: faster than stopping at every point, on the drawn lines
+    sg = next(line for line in out.splitlines() if line.strip().startswith("flight time"))
+    ratio = float(sg.rsplit("(", 1)[1].split("x")[0])
+    assert ratio < 1.0, sg
+    corr = next(line for line in out.splitlines() if line.strip().startswith("corridor"))
+    assert float(corr.split()[1]) <= 2.0 + 1e-6, corr
     png, tlog = tmp_path / "demo_path.png", tmp_path / "demo.tlog"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     log = mavutil.mavlink_connection(str(tlog))

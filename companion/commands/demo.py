@@ -2,8 +2,8 @@
 
 Starts the bundled scripted autopilot (PX4 personality, or ArduPilot Copter), uploads the
 bundled sample mission over its GCS link the way QGroundControl does, runs the companion on
-its onboard link exactly as `companion run --arm` would (download, plan with the learned
-allocator, take off, fly offboard/guided), then prints a summary and writes the planned vs
+its onboard link exactly as `companion run --arm` would (download, plan with the time-optimal
+planner, take off, fly offboard/guided), then prints a summary and writes the planned vs
 flown path (PNG) and a .tlog of the companion's link into --out.
 """
 from __future__ import annotations
@@ -20,12 +20,15 @@ SAMPLE = "demo_mission.plan"
 
 
 def add_arguments(p) -> None:
+    from companion.flight.planning import ALLOCATORS, DEFAULT_CORRIDOR
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
                    help="simulated autopilot personality (default: px4)")
-    p.add_argument("--allocator", default="learned",
-                   choices=("learned", "learned+refine", "optimal", "bgd", "tvp"),
-                   help="time allocation method (default: learned; falls back to tvp, and says so, "
-                        "if the learned model is not installed)")
+    p.add_argument("--allocator", default="timeopt", choices=list(ALLOCATORS),
+                   help="timeopt (default): the time-optimal corridor planner; learned, learned+refine, optimal, "
+                        "bgd, tvp: the fixed-time snap allocation of the seed paper (learned falls back to tvp, "
+                        "and says so, if the model is not installed)")
+    p.add_argument("--corridor", type=float, default=DEFAULT_CORRIDOR, metavar="M",
+                   help="stay within M metres of the drawn lines outside acceptance spheres (default 2)")
     p.add_argument("--mission", default=None,
                    help="a .plan or QGC WPL 110 file to fly instead of the bundled sample")
     p.add_argument("--out", default="demo_out", help="directory for the PNG and the .tlog (default: ./demo_out)")
@@ -91,7 +94,7 @@ def main(args) -> int:
         say(f"ground station uploaded {len(upload.items)} items from {mission.source or SAMPLE}"
             + (f" (mission id {res.opaque_id:#010x})" if res.opaque_id else ""))
 
-        cfg = CompanionConfig(connect=sim.url("onboard"), allocator=args.allocator, arm=True, log_path=str(tlog),
+        cfg = CompanionConfig(connect=sim.url("onboard"), allocator=args.allocator, corridor=args.corridor, arm=True, log_path=str(tlog),
                               mission_wait_s=30.0)
         app = Companion(cfg, status=lambda line: say(f"companion: {line}"))
         runner = threading.Thread(target=app.run, name="companion", daemon=True)
@@ -122,6 +125,12 @@ def main(args) -> int:
               f"(companion's view); {truth} (simulator's ground truth)")
     if report.planning_time_s is not None:
         print(f"  planning time     {report.planning_time_s * 1e3:.1f} ms for {report.planned_duration_s:.1f} s of flight")
+        sg = report.stop_and_go_s
+        print(f"  flight time       planned {report.planned_duration_s:.1f} s; stop-and-go on the drawn lines "
+              + (f"{sg:.1f} s ({report.planned_duration_s / sg:.2f}x)" if sg else "-") + " at the same limits")
+    if report.corridor_deviation_m is not None:
+        print(f"  corridor          {report.corridor_deviation_m:.2f} m from the drawn lines at most "
+              "(outside the acceptance spheres)")
     print(f"  allocator         asked {report.allocator_requested}, flown {report.allocator_flown or '-'}")
     print(f"  time dilation     {report.time_dilation_s:.1f} s (the plan clock slowed for a lagging vehicle; "
           f"slowest {report.clock_rate_min:.2f}x real time)")

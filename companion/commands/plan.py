@@ -18,6 +18,8 @@ def add_arguments(parser) -> None:
                              "item 0 is a home entry, else PX4)")
     parser.add_argument("--segment", type=int, default=None,
                         help="for a .tlog holding several recordings: which one (0-based)")
+    parser.add_argument("--corridor", type=float, default=2.0, metavar="M",
+                        help="timeopt: stay within M metres of the drawn lines outside acceptance spheres (default 2)")
     parser.add_argument("--json", metavar="OUT", help="also write the results as JSON to OUT")
     parser.add_argument("--plot", metavar="OUT.png", help="also draw the planned trajectories to OUT.png")
 
@@ -47,8 +49,10 @@ def main(args) -> int:
         autopilot = args.autopilot or (log.autopilot if log is not None else None)
         limits = limits_from_params(autopilot or "px4", log.params if log is not None else None)
         origin = (log.origin or log.home) if log is not None else None  # LOCAL_NED's zero when logged
+        if not 0.1 <= args.corridor <= 1000.0:
+            raise OfflinePlanError(f"--corridor {args.corridor:g} is out of range; use 0.1..1000 m.")
         result = plan_offline(mission, args.allocator or ALLOCATORS, autopilot=autopilot, limits=limits,
-                              origin=origin)
+                              origin=origin, corridor=args.corridor)
     except (MissionFileError, LogError, OfflinePlanError) as e:
         print(f"companion plan: {e}", file=sys.stderr)
         return 2

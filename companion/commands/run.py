@@ -12,10 +12,15 @@ HELP = ("download the vehicle's mission, plan it (minimum snap, learned time all
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from companion.flight.planning import ALLOCATORS, DEFAULT_CORRIDOR
     p.add_argument("--connect", required=True, metavar="URL",
                    help="udpin:0.0.0.0:14540, udpout:HOST:PORT, tcp:HOST:PORT or /dev/ttyACM0,921600")
-    p.add_argument("--allocator", default="learned", choices=["learned", "learned+refine", "optimal", "bgd", "tvp"],
-                   help="time allocation (default learned; falls back to tvp if the model is missing)")
+    p.add_argument("--allocator", default="timeopt", choices=list(ALLOCATORS),
+                   help="timeopt (default): the time-optimal corridor planner; learned, learned+refine, optimal, "
+                        "bgd, tvp: the fixed-time snap allocation of the seed paper, one time factor per leg "
+                        "(learned falls back to tvp if the model is missing)")
+    p.add_argument("--corridor", type=float, default=DEFAULT_CORRIDOR, metavar="M",
+                   help="stay within M metres of the drawn lines outside acceptance spheres (default 2)")
     p.add_argument("--arm", action="store_true", help="arm and take off (off: wait for the pilot to arm)")
     p.add_argument("--rate", type=float, default=50.0, help="setpoint rate in Hz (default 50)")
     p.add_argument("--log", metavar="FILE", help="write a .tlog of both directions")
@@ -33,7 +38,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def main(args) -> int:
     from companion.flight.app import Companion, CompanionConfig
 
-    for name, v, lo, hi in (("--rate", args.rate, 2.0, 200.0), ("--stray", args.stray, 0.5, 1000.0)):
+    for name, v, lo, hi in (("--rate", args.rate, 2.0, 200.0), ("--stray", args.stray, 0.5, 1000.0),
+                            ("--corridor", args.corridor, 0.1, 1000.0)):
         if not lo <= v <= hi:
             print(f"error: {name} {v:g} is out of range; use {lo:g}..{hi:g}.", file=sys.stderr)
             return 2
@@ -42,7 +48,7 @@ def main(args) -> int:
         if v is not None and not v > 0:
             print(f"error: --{name} must be a positive number.", file=sys.stderr)
             return 2
-    cfg = CompanionConfig(connect=args.connect, allocator=args.allocator, arm=args.arm, rate_hz=args.rate,
+    cfg = CompanionConfig(connect=args.connect, allocator=args.allocator, corridor=args.corridor, arm=args.arm, rate_hz=args.rate,
                           log_path=args.log, signing_key_file=args.signing_key, vmax=args.vmax, amax=args.amax,
                           jmax=args.jmax, target_system=args.target_system, mission_wait_s=args.mission_wait,
                           stray_m=args.stray)

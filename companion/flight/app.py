@@ -44,7 +44,7 @@ import numpy as np
 from companion.flight.autopilots import adapter_for
 from companion.flight.commander import Commander, CompanionError, result_name
 from companion.flight.limits import DEFAULT_MARGIN, Limits, default_params, flight_limits, param_names
-from companion.flight.planning import ALLOCATORS, FlightPlan, PlanningError, plan_route
+from companion.flight.planning import ALLOCATORS, DEFAULT_CORRIDOR, TIMEOPT, FlightPlan, PlanningError, plan_route
 from companion.flight.report import FlightReport, WaypointResult
 from companion.flight.streamer import Streamer
 from companion.flight.watchdog import StallMonitor, Stop
@@ -65,7 +65,8 @@ __all__ = ["Companion", "CompanionConfig", "CompanionError", "FlightReport", "Wa
 @dataclass
 class CompanionConfig:
     connect: str = "udpin:0.0.0.0:14540"
-    allocator: str = "learned"          # learned | learned+refine | optimal | bgd | tvp
+    allocator: str = TIMEOPT            # timeopt (time-optimal corridor planner) | learned | ... | tvp
+    corridor: float = DEFAULT_CORRIDOR  # m either side of the drawn lines (timeopt)
     arm: bool = False                   # arm and take off ourselves (off: the pilot arms)
     rate_hz: float = 50.0
     log_path: str | None = None         # .tlog of both directions
@@ -193,7 +194,10 @@ class Companion:
         import planner
         w = np.array([[0.0, 0.0, 0.0], [4.0, 0.0, 0.0], [4.0, 3.0, -1.0], [0.0, 5.0, -2.0]])
         try:
-            planner.allocate(w, None, self.cfg.allocator)
+            if self.cfg.allocator == TIMEOPT:
+                planner.plan_leg(w)
+            else:
+                planner.allocate(w, None, self.cfg.allocator)
         except Exception as exc:
             if self.cfg.allocator in ("learned", "learned+refine"):
                 self._allocator = "tvp"  # don't pay for a failing load on every plan
@@ -289,7 +293,7 @@ class Companion:
         fut = self._pool.submit(lambda: plan_route(route, self._allocator, self.limits, start=start,
                                                    start_velocity=start_velocity,
                                                    start_acceleration=start_acceleration,
-                                                   ceiling=self.ceiling))
+                                                   ceiling=self.ceiling, corridor=self.cfg.corridor))
         if self.monitor is not None:
             self.monitor.planning(True)
         try:
@@ -346,7 +350,7 @@ class Companion:
             self.mission, self.route, self.plan = m, route, plan
             self._note_plan(plan)
             self.status(f"planned {plan.total_time:.1f} s in {plan.planning_time_s * 1e3:.1f} ms "
-                        f"({self.report.allocator_flown})")
+                        f"({self.report.allocator_flown}; {plan.figures()})")
             return True
         return False
 
@@ -357,6 +361,8 @@ class Companion:
         if self._unavailable and plan.allocator_flown == "tvp":
             self.report.allocator_flown = f"tvp ({self.cfg.allocator} unavailable)"
         self.report.end_action = plan.end_action
+        self.report.stop_and_go_s = plan.stop_and_go_time
+        self.report.corridor_deviation_m = plan.corridor_deviation
         for n in plan.notes:
             if n not in self.report.notes:
                 self.report.notes.append(n)

@@ -36,8 +36,12 @@ log = logging.getLogger(__name__)
 
 LEARNED = ("learned", "learned+refine")
 FALLBACK = "tvp"
-ALLOCATORS = ("learned", "learned+refine", "optimal", "bgd", "tvp")
+TIMEOPT = "timeopt"
+# timeopt: the time-optimal corridor planner (planner.plan_leg): what a mission is flown with.
+# The others: the seed paper's fixed-total-time snap allocation, then one time factor per leg.
+ALLOCATORS = (TIMEOPT, "learned", "learned+refine", "optimal", "bgd", "tvp")
 DEFAULT_LIMITS = Limits(v_horizontal=5.0, v_up=2.5, v_down=1.5, a_horizontal=2.5, a_up=2.0, a_down=1.5)
+DEFAULT_CORRIDOR = 2.0  # m either side of the drawn lines (outside the acceptance spheres)
 
 
 class PlanningError(ValueError):
@@ -54,6 +58,21 @@ class PlannedLeg:
     tvp_cost: float | None = None   # J of TVP at the same total time (learned only)
     t_start: float = 0.0            # on the plan's timeline
     hold_s: float = 0.0
+    stop_and_go_s: float | None = None     # the drawn lines flown stopping at every point, same limits
+    corridor_deviation: float | None = None  # max distance from the drawn lines outside acceptance spheres
+
+    def target_breaks(self) -> list[float]:
+        """Trajectory time at which each of the leg's targets is passed (its break point)."""
+        br = self.trajectory.breaks
+        seg = getattr(getattr(self.trajectory, "report", None), "piece_segment", None)
+        if seg is None:  # one polynomial per drawn segment
+            return [float(br[j]) for j in range(len(self.leg.targets))]
+        seg = np.asarray(seg)
+        out = [0.0]
+        for j in range(1, len(self.leg.targets)):
+            last_piece = np.flatnonzero(seg == j - 1)
+            out.append(float(br[last_piece[-1] + 1]) if len(last_piece) else float(br[-1]))
+        return out
 
     @property
     def t_end(self) -> float:
@@ -109,12 +128,24 @@ class FlightPlan:
         """(target, time it is planned to be reached) for every target once."""
         out = []
         for i, pl in enumerate(self.legs):
-            br = pl.trajectory.breaks
-            for j, tg in enumerate(pl.leg.targets):
+            for j, (tg, tb) in enumerate(zip(pl.leg.targets, pl.target_breaks())):
                 if i > 0 and j == 0:
                     continue
-                out.append((tg, pl.t_start + float(br[j])))
+                out.append((tg, pl.t_start + tb))
         return out
+
+    @property
+    def stop_and_go_time(self) -> float | None:
+        """The same route flown on the drawn lines stopping at every point (holds included)."""
+        vals = [pl.stop_and_go_s for pl in self.legs if pl.leg.kind != "brake"]
+        if not vals or any(v is None for v in vals):
+            return None
+        return float(sum(vals) + sum(pl.hold_s for pl in self.legs))
+
+    @property
+    def corridor_deviation(self) -> float | None:
+        vals = [pl.corridor_deviation for pl in self.legs if pl.corridor_deviation is not None]
+        return max(vals) if vals else None
 
     def state(self, t: float) -> PlanState:
         """Setpoint at plan time t (clipped to [0, total_time])."""
@@ -148,6 +179,16 @@ class FlightPlan:
     def summary(self) -> str:
         return (f"{len(self.targets)} points in {len(self.legs)} leg(s), {self.total_time:.1f} s, planned in "
                 f"{self.planning_time_s * 1e3:.1f} ms with {self.allocator_flown}")
+
+    def figures(self) -> str:
+        """The pilot's figures: against stop-and-go on the drawn lines, and the corridor."""
+        sg, dev = self.stop_and_go_time, self.corridor_deviation
+        parts = []
+        if sg:
+            parts.append(f"{self.total_time / sg:.2f}x stop-and-go {sg:.1f} s")
+        if dev is not None:
+            parts.append(f"{dev:.1f} m off the drawn lines at most")
+        return ", ".join(parts)
 
 
 def _leg_limits(leg: Leg, limits: Limits, ceiling: Limits | None = None) -> Limits:
@@ -249,6 +290,54 @@ def _durations(w: np.ndarray, method: str, lim: Limits, notes: list[str]) -> tup
     return t, method, cost, None
 
 
+def polyline_deviation(traj: planner.Trajectory, waypoints: np.ndarray, radii, dt: float = 0.02) -> float:
+    """Largest distance of the path from the drawn polyline, outside every acceptance sphere.
+
+    Measured on samples every `dt` seconds against the whole polyline (nearest segment), with
+    no knowledge of how the planner split it: an independent check of the planner's own
+    certified figure (between samples the error is at most v_max dt / 2).
+    """
+    w = np.asarray(waypoints, float)
+    t = np.append(np.arange(0.0, traj.total_time, dt), traj.total_time)
+    p = np.asarray(traj(t))
+    a, d = w[:-1], np.diff(w, axis=0)
+    L2 = np.maximum((d * d).sum(axis=1), 1e-12)
+    u = np.clip(((p[:, None, :] - a[None]) * d[None]).sum(axis=2) / L2, 0.0, 1.0)
+    dist = np.linalg.norm(p[:, None, :] - (a[None] + u[..., None] * d[None]), axis=2).min(axis=1)
+    r = np.asarray(radii, float).reshape(-1)
+    inside = (np.linalg.norm(p[:, None, :] - w[None], axis=2) <= r[None]).any(axis=1)
+    out = dist[~inside]
+    return float(out.max()) if out.size else 0.0
+
+
+def planner_limits(lim: Limits) -> "planner.LegLimits":
+    """planner.LegLimits from Limits; a bound Limits leaves open takes PX4's mission default."""
+    d = planner.LegLimits()
+    return planner.LegLimits(**{k: (getattr(lim, k) if getattr(lim, k) is not None else getattr(d, k))
+                                for k in ("v_horizontal", "v_up", "v_down", "a_horizontal", "a_up", "a_down", "jerk")})
+
+
+def _within(v0: np.ndarray, a0: np.ndarray, lim: Limits) -> bool:
+    """Whether a moving start state is inside the limits (else it is braked first)."""
+    pl = planner_limits(lim)
+    return (math.hypot(v0[0], v0[1]) <= pl.v_horizontal and -v0[2] <= pl.v_up and v0[2] <= pl.v_down
+            and math.hypot(a0[0], a0[1]) <= pl.a_horizontal and -a0[2] <= pl.a_up and a0[2] <= pl.a_down)
+
+
+def _plan_timeopt(i: int, leg: Leg, w: np.ndarray, lim: Limits, corridor: float, moving, t_cursor: float) -> PlannedLeg:
+    """One leg with the time-optimal planner: limits and corridor verified on the polynomials."""
+    v0, a0 = moving
+    try:
+        traj = planner.plan_leg(w, limits=planner_limits(lim), corridor=corridor,
+                                acceptance=[t.acceptance_radius for t in leg.targets],
+                                start_velocity=v0, start_acceleration=a0)
+    except ValueError as exc:
+        raise PlanningError(f"leg {i} cannot be planned ({exc}).") from exc
+    rep = traj.report
+    return PlannedLeg(leg, traj, TIMEOPT, TIMEOPT, float(traj.cost), None, t_cursor, leg.hold_s,
+                      stop_and_go_s=rep.stop_and_go_time, corridor_deviation=rep.corridor_deviation)
+
+
 GROUND_CLEARANCE_M = 1.0  # a plan may come no closer to the ground than this, unless a waypoint does
 
 
@@ -270,9 +359,13 @@ def _check_ground_clearance(i: int, traj: planner.Trajectory, w: np.ndarray, rou
 
 def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = None, *,
                start: np.ndarray | None = None, start_velocity: np.ndarray | None = None,
-               start_acceleration: np.ndarray | None = None, ceiling: Limits | None = None) -> FlightPlan:
+               start_acceleration: np.ndarray | None = None, ceiling: Limits | None = None,
+               corridor: float = DEFAULT_CORRIDOR) -> FlightPlan:
     """Plan every leg of `route` (see the module docstring).
 
+    allocator: "timeopt" (the time-optimal corridor planner, planner.plan_leg) or one of the
+    fixed-total-time snap allocators (then one time factor per leg, as the seed paper).
+    corridor: metres either side of the drawn lines the path must stay within (timeopt).
     limits: what the mission is flown at (the autopilot's mission settings, the user's flags);
     ceiling: what a DO_CHANGE_SPEED may raise them to (margin x the hard maxima; None: the
     limits themselves).
@@ -295,7 +388,10 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
     brake = None
     v0 = np.zeros(3) if start_velocity is None else np.asarray(start_velocity, float).reshape(3)
     a0 = np.zeros(3) if start_acceleration is None else np.asarray(start_acceleration, float).reshape(3)
-    if start is not None and (np.linalg.norm(v0) > 0.05 or np.linalg.norm(a0) > 0.05):
+    moving_start = start is not None and (np.linalg.norm(v0) > 0.05 or np.linalg.norm(a0) > 0.05)
+    if moving_start and allocator == TIMEOPT and legs and _within(v0, a0, _leg_limits(legs[0], limits, ceiling)):
+        pass  # the time-optimal planner starts the first leg from the moving state itself
+    elif moving_start:
         if not (np.all(np.isfinite(v0)) and np.all(np.isfinite(a0))):
             raise PlanningError("the vehicle's velocity or acceleration is not finite; cannot hand over.")
         p0 = np.asarray(start, float).reshape(3)
@@ -346,13 +442,19 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
                 planned[-1].hold_s += leg.hold_s
             continue
         lim = _leg_limits(leg, limits, ceiling)
-        durations, flown, cost, tvp_cost = _durations(w, allocator, lim, notes)
-        try:
-            traj = _scale(planner.min_snap(w, durations), lim)
-        except ValueError as exc:
-            raise PlanningError(f"leg {i} cannot be planned within the limits ({exc}).") from exc
-        _check_ground_clearance(i, traj, w, route)
-        pl = PlannedLeg(leg, traj, allocator, flown, cost, tvp_cost, t_cursor, leg.hold_s)
+        if allocator == TIMEOPT:
+            moving = (v0, a0) if (i == 0 and brake is None and start is not None) else (None, None)
+            pl = _plan_timeopt(i, leg, w, lim, corridor, moving, t_cursor)
+        else:
+            durations, flown, cost, tvp_cost = _durations(w, allocator, lim, notes)
+            try:
+                traj = _scale(planner.min_snap(w, durations), lim)
+            except ValueError as exc:
+                raise PlanningError(f"leg {i} cannot be planned within the limits ({exc}).") from exc
+            pl = PlannedLeg(leg, traj, allocator, flown, cost, tvp_cost, t_cursor, leg.hold_s,
+                            stop_and_go_s=planner.stop_and_go_time(w, planner_limits(lim)),
+                            corridor_deviation=polyline_deviation(traj, w, [t.acceptance_radius for t in leg.targets]))
+        _check_ground_clearance(i, pl.trajectory, w, route)
         planned.append(pl)
         t_cursor = pl.t_end + pl.hold_s
     if not planned:

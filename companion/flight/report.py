@@ -24,6 +24,8 @@ class FlightReport:
     tracking_max_m: float | None = None
     planning_time_s: float | None = None
     planned_duration_s: float | None = None
+    stop_and_go_s: float | None = None          # the same route on the drawn lines, stopping at every point
+    corridor_deviation_m: float | None = None   # the plan's farthest point from the drawn lines (outside spheres)
     allocator_requested: str = ""
     allocator_flown: str = ""
     stop_reason: str = ""

@@ -20,6 +20,7 @@ import numpy as np
 from companion.flight.limits import DEFAULT_MARGIN, Limits, default_params, flight_limits
 from companion.flight.planning import (
     ALLOCATORS,
+    DEFAULT_CORRIDOR,
     DEFAULT_LIMITS,
     FlightPlan,
     PlanningError,
@@ -72,11 +73,22 @@ class AllocatorResult:
             return np.zeros(0)
         return np.concatenate([pl.trajectory.durations for pl in self.plan.legs])
 
+    @property
+    def stop_and_go_time(self) -> float:
+        sg = self.plan.stop_and_go_time if self.plan else None
+        return math.nan if sg is None else sg
+
+    @property
+    def corridor_deviation(self) -> float:
+        dev = self.plan.corridor_deviation if self.plan else None
+        return math.nan if dev is None else dev
+
     def row(self) -> dict:
         return {"allocator": self.allocator, "flown": self.plan.allocator_flown if self.plan else None,
                 "segments": self.segments, "total_time_s": _num(self.total_time), "cost": _num(self.cost),
                 "peak_speed_mps": _num(self.peak_speed), "peak_accel_mps2": _num(self.peak_acceleration),
                 "plan_time_ms": _num(self.plan.planning_time_s * 1e3) if self.plan else None,
+                "stop_and_go_s": _num(self.stop_and_go_time), "corridor_deviation_m": _num(self.corridor_deviation),
                 "error": self.error}
 
 
@@ -95,14 +107,15 @@ class OfflinePlan:
 
     def table(self) -> str:
         """A fixed-width text table, one row per allocator."""
-        head = (f"{'allocator':<16} {'segs':>4} {'T [s]':>8} {'cost J':>11} {'v max':>6} {'a max':>6} {'plan ms':>8}  "
-                "flown")
+        head = (f"{'allocator':<16} {'segs':>4} {'T [s]':>8} {'stop&go':>8} {'ratio':>6} {'corr m':>6} {'cost J':>11} "
+                f"{'v max':>6} {'a max':>6} {'plan ms':>8}  flown")
         lines = [head, "-" * (len(head) + 20)]
         for r in self.results:
             if not r.ok:
                 lines.append(f"{r.allocator:<16} failed: {r.error}")
                 continue
-            lines.append(f"{r.allocator:<16} {r.segments:>4} {r.total_time:>8.2f} {r.cost:>11.4g} "
+            lines.append(f"{r.allocator:<16} {r.segments:>4} {r.total_time:>8.2f} {r.stop_and_go_time:>8.2f} "
+                         f"{r.total_time / r.stop_and_go_time:>6.2f} {r.corridor_deviation:>6.2f} {r.cost:>11.4g} "
                          f"{r.peak_speed:>6.2f} {r.peak_acceleration:>6.2f} {r.plan.planning_time_s * 1e3:>8.1f}  "
                          f"{r.plan.allocator_flown}")
         return "\n".join(lines)
@@ -156,7 +169,8 @@ def _warm_up(name: str) -> None:
 
 
 def plan_offline(mission: Mission, allocators=ALLOCATORS, *, autopilot: str | None = None,
-                 limits: Limits | None = None, origin: tuple[float, float, float] | None = None) -> OfflinePlan:
+                 limits: Limits | None = None, origin: tuple[float, float, float] | None = None,
+                 corridor: float = DEFAULT_CORRIDOR) -> OfflinePlan:
     """Build the route once and plan it with every allocator; failures are kept per allocator."""
     autopilot = autopilot or guess_autopilot(mission)
     notes = []
@@ -182,7 +196,7 @@ def plan_offline(mission: Mission, allocators=ALLOCATORS, *, autopilot: str | No
         _warm_up(name)
         t0 = time.perf_counter()
         try:
-            plan = plan_route(route, name, limits)
+            plan = plan_route(route, name, limits, corridor=corridor)
             res = AllocatorResult(name, plan=plan)
             for n in plan.notes:
                 if n not in out.notes:
