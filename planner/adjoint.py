@@ -20,6 +20,8 @@ from scipy.linalg import solveh_banded
 from .hessian import _E, _FREE, _K, _KT, _U_OF_A, _layout
 from .minsnap import _HERMITE, _Q
 
+_KFF = _K[np.ix_(_FREE, _FREE)]
+
 
 def snap_cost_terms(a: np.ndarray, T: np.ndarray):
     """J = sum_i T_i^-7 a_i^T Q a_i with its partials in a (m, 8, D) and in T (a fixed)."""
@@ -50,8 +52,9 @@ def chain(a: np.ndarray, T: np.ndarray, g_a: np.ndarray, g_T: np.ndarray):
         return dp, dT, g_z[0, 1:4], g_z[-1, 5:8]
     n = 3 * (m - 1)
     band_idx, band_src, _, _, _ = _layout(m)
-    blocks = 2.0 * _K[None] * Tp[:, :, None] * Tp[:, None, :] * T[:, None, None] ** -7.0
-    band = np.bincount(band_idx, blocks[:, _FREE][:, :, _FREE].ravel()[band_src], minlength=6 * n).reshape(6, n)
+    Tf = Tp[:, _FREE] * (T ** -3.5)[:, None]                        # only the free rows/columns
+    blocks = (2.0 * _KFF)[None] * Tf[:, :, None] * Tf[:, None, :]
+    band = np.bincount(band_idx, blocks.ravel()[band_src], minlength=6 * n).reshape(6, n)
     gx = np.zeros((m - 1, 3, D))                                     # dW/dx: both segments at a knot
     gx += g_z[:-1, 5:8]
     gx += g_z[1:, 1:4]

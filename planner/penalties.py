@@ -64,17 +64,29 @@ class PenaltySpec:
         return d / L[:, None], L
 
 
+def _derivatives(a: np.ndarray, K: int) -> np.ndarray:
+    """d^k/ds^k (k = 0..3) of every piece at the K + 1 samples, (4, 3, m, K+1): one GEMM."""
+    B, _ = basis(K)
+    m = a.shape[0]
+    q = (B.reshape(-1, 8) @ a.transpose(1, 0, 2).reshape(8, -1)).reshape(4, K + 1, m, 3)
+    return np.ascontiguousarray(q.transpose(0, 3, 2, 1))
+
+
 def penalty_terms(a: np.ndarray, T: np.ndarray, spec: PenaltySpec):
     """(P, dP/da (m, 8, 3), dP/dT at fixed a (m,)) for normalised coefficients a (m, 8, 3).
 
     Arrays are laid out component first, (derivative, axis, piece, sample), so that every norm
-    is a few elementwise operations on (m, K+1) arrays rather than reductions over an axis of 3."""
+    is a few elementwise operations on (m, K+1) arrays rather than reductions over an axis of 3;
+    the maps from and to the coefficients are one matrix product each."""
     B, wq = basis(spec.K)
-    q = np.matmul(B[:, None], a[None]).transpose(0, 3, 1, 2)   # (4, 3, m, L): d^k/ds^k
+    m, L = a.shape[0], spec.K + 1
+    x = _derivatives(a, spec.K)                                    # then p, v, acc, jerk in real time
     iT = (1.0 / T)[:, None]
-    x = np.stack([q[0], q[1] * iT, q[2] * iT ** 2, q[3] * iT ** 3])  # p, v, acc, jerk in real time
-    G = np.zeros_like(x)                                            # dphi/d(p, v, acc, jerk)
-    phi = np.zeros(x.shape[2:])
+    x[1] *= iT
+    x[2] *= iT ** 2
+    x[3] *= iT ** 3
+    G = np.zeros_like(x)                                           # dphi/d(p, v, acc, jerk)
+    phi = np.zeros((m, L))
     wk = spec.w_kin
 
     def cubic(g, w):
@@ -84,42 +96,51 @@ def penalty_terms(a: np.ndarray, T: np.ndarray, spec: PenaltySpec):
 
     for k, H, UP, DN in ((1, spec.v_h, spec.v_up, spec.v_down), (2, spec.a_h, spec.a_up, spec.a_down)):
         X = x[k]
-        d = cubic((X[0] * X[0] + X[1] * X[1]) / H ** 2 - 1.0, wk) * (2.0 / H ** 2)
+        d = cubic((X[0] * X[0] + X[1] * X[1]) * (1.0 / H ** 2) - 1.0, wk) * (2.0 / H ** 2)
         G[k, 0] += d * X[0]
         G[k, 1] += d * X[1]
-        G[k, 2] += cubic(X[2] / DN - 1.0, wk) / DN - cubic(-X[2] / UP - 1.0, wk) / UP
+        G[k, 2] += cubic(X[2] * (1.0 / DN) - 1.0, wk) * (1.0 / DN) - cubic(X[2] * (-1.0 / UP) - 1.0, wk) * (1.0 / UP)
     X = x[3]
-    G[3] += cubic((X[0] * X[0] + X[1] * X[1] + X[2] * X[2]) / spec.jerk ** 2 - 1.0, wk) * (2.0 / spec.jerk ** 2) * X
+    G[3] += cubic((X[0] * X[0] + X[1] * X[1] + X[2] * X[2]) * (1.0 / spec.jerk ** 2) - 1.0, wk) \
+        * (2.0 / spec.jerk ** 2) * X
 
-    # corridor: g = min(capsule distance - c, distance to either sphere centre - r), in units of c
-    U, L = spec.unit
+    # corridor: g = min(capsule distance - c, distance to either sphere centre - r), in units of
+    # c; the gradient only where g > 0 (few samples once the path is inside)
+    U, Ls = spec.unit
     ap = x[0] - spec.seg_a.T[:, :, None]                             # (3, m, L)
-    t = np.clip(ap[0] * U[:, 0, None] + ap[1] * U[:, 1, None] + ap[2] * U[:, 2, None], 0.0, L[:, None])
+    t = np.clip(ap[0] * U[:, 0, None] + ap[1] * U[:, 1, None] + ap[2] * U[:, 2, None], 0.0, Ls[:, None])
     dv = ap - t * U.T[:, :, None]
     bv = x[0] - spec.seg_b.T[:, :, None]
     nd, na, nb = (np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) for v in (dv, ap, bv))
-    cands = np.stack([nd - spec.corridor, na - spec.ball_r[:, :1], nb - spec.ball_r[:, 1:]])
-    kmin = np.argmin(cands, axis=0)
-    g = np.take_along_axis(cands, kmin[None], 0)[0]
-    vec = np.where(kmin == 0, dv / np.maximum(nd, 1e-12), np.where(kmin == 1, ap / np.maximum(na, 1e-12),
-                                                                     bv / np.maximum(nb, 1e-12)))
-    G[0] += cubic(g / spec.corridor, spec.w_cor) / spec.corridor * vec
+    gc, ga_, gb = nd - spec.corridor, na - spec.ball_r[:, :1], nb - spec.ball_r[:, 1:]
+    g = np.minimum(gc, np.minimum(ga_, gb))
+    act = np.nonzero(g > 0.0)
+    if act[0].size:
+        ga, gs = g[act] / spec.corridor, 3.0 * spec.w_cor * (g[act] / spec.corridor) ** 2 / spec.corridor
+        phi[act] += spec.w_cor * ga ** 3
+        which = np.where(gc[act] == g[act], 0, np.where(ga_[act] == g[act], 1, 2))
+        vec = np.where(which == 0, dv[:, act[0], act[1]] / np.maximum(nd[act], 1e-12),
+                       np.where(which == 1, ap[:, act[0], act[1]] / np.maximum(na[act], 1e-12),
+                                bv[:, act[0], act[1]] / np.maximum(nb[act], 1e-12)))
+        G[0][:, act[0], act[1]] += gs * vec
 
     dt = T[:, None] * wq[None, :]                        # quadrature weights in seconds
     P = float((phi * dt).sum())
     # back to the normalised coefficients: v = q1 / T, acc = q2 / T^2, jerk = q3 / T^3
-    scale = dt[None] * iT[None] ** np.arange(4.0)[:, None, None]     # (4, m, L)
-    Gs = (G * scale[:, None]).transpose(0, 2, 3, 1)                  # (4, m, L, 3)
-    g_a = np.matmul(B.transpose(0, 2, 1)[:, None], Gs).sum(axis=0)
     chainT = -((G[1] * x[1]).sum(0) + 2.0 * (G[2] * x[2]).sum(0) + 3.0 * (G[3] * x[3]).sum(0)) * iT
     g_T = (phi * wq[None, :]).sum(1) + (chainT * dt).sum(1)
+    G[0] *= dt
+    G[1] *= dt * iT
+    G[2] *= dt * iT ** 2
+    G[3] *= dt * iT ** 3
+    Gf = G.transpose(0, 3, 2, 1).reshape(4 * L, m * 3)              # rows (k, sample), columns (piece, axis)
+    g_a = (B.reshape(-1, 8).T @ Gf).reshape(8, m, 3).transpose(1, 0, 2)
     return P, g_a, g_T
 
 
 def sampled_peaks(a: np.ndarray, T: np.ndarray, K: int = 6) -> dict[str, float]:
     """Peaks at the quadrature samples (not exact: for the initial time scaling only)."""
-    B, _ = basis(K)
-    q = np.matmul(B[:, None], a[None]).transpose(0, 3, 1, 2)
+    q = _derivatives(a, K)
     iT = (1.0 / T)[:, None]
     v, ac, jk = q[1] * iT, q[2] * iT ** 2, q[3] * iT ** 3
     return dict(v_horizontal=float(np.sqrt(v[0] ** 2 + v[1] ** 2).max()), v_up=float(max(0.0, -v[2].min())),
