@@ -254,17 +254,36 @@ def sg_time(legs):
     return sum(stop_and_go_time(leg.w, leg.limits) for leg in legs)
 
 
+def ideal_time(legs):
+    """Every corner at full speed: each segment at its line speed, plus one S-curve start and stop
+    per rest-to-rest leg (the start/stop overhead t_acc - d_acc / v). Not a strict bound (a cut
+    corner is a little shorter) but what no planner can beat by more than that."""
+    from planner.stopandgo import _accel_phase, line_limits
+    total = 0.0
+    for leg in legs:
+        d = np.diff(leg.w, axis=0)
+        v, a, j = line_limits(d, leg.limits)
+        L = np.linalg.norm(d, axis=1)
+        total += float((L / v).sum())
+        for k in (0, -1):
+            ta, da = _accel_phase(v[k], a[k], j[k])
+            total += float(max(0.0, ta - da / v[k])) if 2 * da <= L.sum() else float(ta)
+    return total
+
+
 def run(missions, out_dir):
     rows, plots = [], []
-    header = (f"{'mission':34s} {'N':>4s} {'method':7s} {'T s':>7s} {'S&G s':>7s} {'ratio':>5s} {'dev m':>5s} "
+    header = (f"{'mission':34s} {'N':>4s} {'method':7s} {'T s':>7s} {'S&G s':>7s} {'ideal':>7s} {'ratio':>5s} {'dev m':>5s} "
               + " ".join(f"{k[:5]:>5s}" for k in LIMIT_NAMES) + f" {'ms':>7s}")
-    print("peaks are peak/limit (v_h, v_up, v_down, a_h, a_up, a_down, jerk); dev = max corridor deviation "
-          f"outside acceptance spheres (corridor {CORRIDOR} m)")
+    print("ratio = T / stop-and-go; ideal = every corner at full speed (see ideal_time); peaks are peak/limit "
+          "(v_h, v_up, v_down, a_h, a_up, a_down, jerk) on the exact polynomials; dev = max corridor deviation "
+          f"outside acceptance spheres (corridor {CORRIDOR} m), Lipschitz-bounded")
     print(header)
     print("-" * len(header))
     for name, legs in missions.items():
         n = sum(len(leg.w) for leg in legs) - (len(legs) - 1)
         sg = sg_time(legs)
+        ideal = ideal_time(legs)
         res = {}
         for method, fn in (("new", plan_new), ("old", plan_old)):
             t0 = time.perf_counter()
@@ -273,8 +292,9 @@ def run(missions, out_dir):
             trajs = out[0] if method == "new" else out
             T, dev, ratios = measure(legs, trajs)
             res[method] = (trajs, T, dev)
-            rows.append(dict(mission=name, method=method, T=T, sg=sg, ratio=T / sg, dev=dev, ratios=ratios, ms=ms, n=n))
-            print(f"{name[:34]:34s} {n:4d} {method:7s} {T:7.1f} {sg:7.1f} {T / sg:5.2f} {dev:5.2f} "
+            rows.append(dict(mission=name, method=method, T=T, sg=sg, ratio=T / sg, dev=dev, ratios=ratios, ms=ms, n=n,
+                             ideal=ideal))
+            print(f"{name[:34]:34s} {n:4d} {method:7s} {T:7.1f} {sg:7.1f} {ideal:7.1f} {T / sg:5.2f} {dev:5.2f} "
                   + " ".join(f"{ratios[k]:5.2f}" for k in LIMIT_NAMES) + f" {ms:7.0f}", flush=True)
         plots.append((name, legs, res))
     new = [r for r in rows if r["method"] == "new"]
@@ -283,6 +303,7 @@ def run(missions, out_dir):
     for label, rs in (("new", new), ("old", old)):
         worst = max(max(r["ratios"].values()) for r in rs)
         print(f"{label}: mean ratio {np.mean([r['ratio'] for r in rs]):.3f}, max ratio {max(r['ratio'] for r in rs):.3f}, "
+              f"mean T / ideal {np.mean([r['T'] / r['ideal'] for r in rs]):.3f}, "
               f"max dev {max(r['dev'] for r in rs):.2f} m (corridor {CORRIDOR}), worst peak/limit {worst:.4f}, "
               f"missions within corridor {sum(r['dev'] <= CORRIDOR for r in rs)}/{len(rs)}")
     if out_dir:
