@@ -3,20 +3,25 @@ corridor, with the trajectory's waypoints free inside their acceptance spheres.
 
 Algorithm (MINCO/GCOPTER, Wang et al. T-RO 2022, on our Hermite banded solve):
 - a leg splits at holds (`stops`) into rest-to-rest sub-legs (the first may start moving);
-- each drawn segment gets k pieces (1-3, from its length vs the distance needed to reach cruise
-  speed), so a long segment can accelerate, cruise and brake; intermediate points are free;
+- each drawn segment is cut into pieces no longer than 2 d_acc (d_acc: the distance an S-curve
+  needs to reach cruise speed from rest), so a long segment can accelerate, cruise and brake, plus
+  three short pieces where the sub-leg starts or stops at rest (the S-curve's jerk phases);
 - decision variables: log-durations of every piece, interior waypoints through a smooth map onto
-  their acceptance sphere (q = w + r 2 xi / (1 + |xi|^2): always inside, no constraint needed),
-  intermediate points (kept in the corridor by the penalty);
+  their acceptance sphere (q = w + r 2 xi / (1 + |xi|^2): always inside, no constraint needed;
+  free rather than fixed because a corner cut inside the sphere is what lets the vehicle keep its
+  speed), intermediate points (kept in the corridor by the penalty), the jerk at both ends
+  (rest means v = a = 0; a free jerk lets the start and stop follow the S-curve's jerk step);
 - objective rho * sum T + J + penalties integrated along each piece (planner.penalties); the
   coefficients come from one banded solve, the gradient from one banded adjoint solve
-  (planner.adjoint), both O(pieces); L-BFGS-B (memory 10), so the whole plan is linear in N;
+  (planner.adjoint), both O(pieces); L-BFGS-B (memory 20, 100 iterations), so the whole plan is
+  linear in N;
 - the optimiser sees limits as penalties, so afterwards every sub-leg is verified exactly
   (planner.verify) and repaired: a rest-to-rest sub-leg is time-scaled so the binding limit is
   exactly active (the path, hence the corridor, does not change); a corridor failure re-solves
   with a 10x corridor weight and a tighter margin, and as a last resort the sub-leg stops at every
   waypoint on the drawn lines (inside the corridor by construction).
-Initial allocation: per piece, the piece's share of its segment's S-curve time at the limits.
+Initial allocation: per piece, the piece's share of its segment's S-curve time at the limits,
+stretched by one factor so that the initial polynomial is within the limits at the samples.
 """
 from __future__ import annotations
 
@@ -145,7 +150,7 @@ def _split(W, r, start, limits):
                    1 + np.flatnonzero(kinds[:-1] == "in"))
 
 
-def _piece_sets(sl: _SubLeg, corridor_margin=0.0, radius_scale=1.0):
+def _piece_sets(sl: _SubLeg, radius_scale=1.0):
     """Per piece: own and neighbouring drawn segments, and the spheres at its segment's ends."""
     n_seg = len(sl.W) - 1
     s = sl.piece_seg
@@ -314,9 +319,18 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
     the end exactly). stops: (N,) bools, a hold: passed exactly, at rest. start_velocity /
     start_acceleration: a moving start (re-plan hand-over); the start sphere is widened to the
     braking distance so that the vehicle may turn. rho: weight of time against snap (J + rho T).
-    Returns a Trajectory with `.report` (planner.PlanReport), every figure verified exactly.
+    max_iter / tol: L-BFGS-B iterations and relative-decrease stop; samples_per_piece: K, the
+    penalty quadrature's intervals per piece. Returns a Trajectory with `.report`
+    (planner.PlanReport): total time, stop-and-go time, corridor deviation and certified bound,
+    exact peaks against the limits, iterations, solve ms, repairs made.
     """
     t_start = time.perf_counter()
+    if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 1):
+        raise ValueError(f"max_iter={max_iter!r} must be a positive integer number of L-BFGS iterations (e.g. 100).")
+    if not (isinstance(samples_per_piece, (int, np.integer)) and samples_per_piece >= 2):
+        raise ValueError(f"samples_per_piece={samples_per_piece!r} must be an integer >= 2 (e.g. 6).")
+    if not (np.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol={tol!r} must be a small positive number (e.g. 1e-9).")
     limits = LegLimits() if limits is None else limits
     if not isinstance(limits, LegLimits):
         raise ValueError(f"limits is a {type(limits).__name__}; pass a planner.LegLimits(v_horizontal=..., ...).")

@@ -258,6 +258,8 @@ def test_stop_and_go_matches_the_s_curve_formula():
     (dict(start_velocity=[0, 0, 2.0]), "descent speed"),
     (dict(limits={"v_horizontal": 5}), "LegLimits"),
     (dict(rho=0.0), "rho"),
+    (dict(max_iter=0), "max_iter"),
+    (dict(samples_per_piece=1), "samples_per_piece"),
 ])
 def test_bad_input_gets_one_clear_sentence(kwargs, match):
     args = dict(waypoints=[[0, 0, 0], [10, 0, 0]])
