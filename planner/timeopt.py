@@ -270,35 +270,55 @@ def _fit_limits(traj: Trajectory, limits: LegLimits) -> tuple[Trajectory, dict]:
     total, out = 1.0, traj
     for _ in range(40):
         total *= eta if eta > 1 else 1.0 + 0.5 * (eta - 1.0)
+        total = min(total, 4.0)  # stretching cannot undo what the start state itself forces
         out, peaks, eta = at(total)
-        if 0.995 < eta <= 1.0:
+        if 0.995 < eta <= 1.0 or (total >= 4.0 and eta > 1.0):
             break
-    for _ in range(60):  # make sure we end feasible
-        if eta <= 1.0:
-            break
-        total *= eta * 1.001
-        out, peaks, eta = at(total)
-    else:
-        raise ValueError("the limits cannot be met from this start state by slowing down (it is at its limits "
-                         "already); start the plan from a state a little inside the limits.")
-    return out, peaks
+    return out, peaks  # the caller checks the peaks (a moving start may stay infeasible)
 
 
-def _stop_everywhere(sl: _SubLeg, limits: LegLimits) -> Trajectory:
+def _brake(p0, start, limits: LegLimits):
+    """One piece from the moving start to rest straight ahead (p0 + v0 T / 2), the shortest T in
+    a 1.25x ladder that keeps the limits: the hand-over fallback's first piece."""
+    v0, a0 = start[0], start[1]
+    T = max(0.5, 2.0 * np.linalg.norm(v0) / limits.a_horizontal)
+    for _ in range(40):
+        p1 = p0 + v0 * T / 2.0
+        if np.linalg.norm(p1 - p0) < 1e-3:  # only an acceleration to cancel: stop a few cm ahead
+            p1 = p0 + a0 / (np.linalg.norm(a0) + 1e-12) * 0.01
+        st = start.copy()
+        st[2] = 0.0
+        traj = _trajectory(np.array([p0, p1]), np.array([T]), st)
+        pk = limit_peaks(traj)
+        if time_factor(pk, limits) <= 1.0:
+            return traj, pk
+        T *= 1.25
+    raise ValueError("the vehicle cannot come to rest within the limits from this start state; "
+                     "start the plan from a state a little inside the limits.")
+
+
+def _stop_everywhere(sl: _SubLeg, limits: LegLimits):
     """Fallback: rest at every drawn waypoint, pieces on the drawn lines (zero corridor deviation;
-    a min-snap rest-to-rest polynomial through collinear points stays on their line)."""
-    trajs, peaks = [], []
-    for s in range(len(sl.W) - 1):
-        w = np.array([sl.W[s], sl.W[s + 1]])
-        # a moving start keeps its state (the hand-over must be continuous); it is the one
-        # piece that may leave the line, and the corridor check still covers it
-        start = sl.start if s == 0 else np.zeros((3, 3))
+    a min-snap rest-to-rest polynomial through collinear points stays on their line). A moving
+    start first brakes straight ahead and comes back to the start point, both inside the start
+    sphere (widened to contain the braking). Returns (trajectory, peaks, drawn segment per piece)."""
+    trajs, peaks, segs = [], [], []
+    W = sl.W
+    if sl.start[:2].any():
+        b, pk = _brake(W[0], sl.start, limits)
+        trajs.append(b)
+        peaks.append(pk)
+        W = np.vstack([b.waypoints[-1:], W])
+        segs.append(0)
+    for s in range(len(W) - 1):
+        w = W[s:s + 2]
         v, a, j = line_limits(np.diff(w, axis=0), limits)
         T = scurve_time(np.linalg.norm(w[1] - w[0]), v, a, j)
-        t, pk = _fit_limits(_trajectory(w, np.atleast_1d(T), start), limits)
+        t, pk = _fit_limits(_trajectory(w, np.atleast_1d(T), np.zeros((3, 3))), limits)
         trajs.append(t)
         peaks.append(pk)
-    return _concat(trajs), {k: max(p[k] for p in peaks) for k in LIMIT_NAMES}
+        segs.append(max(0, s - (len(W) - len(sl.W))))
+    return _concat(trajs), {k: max(p[k] for p in peaks) for k in LIMIT_NAMES}, np.array(segs)
 
 
 def _concat(trajs) -> Trajectory:
@@ -353,10 +373,14 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
             raise ValueError(f"the start state's {name} {val:.3g} exceeds its limit {lim:g}; "
                              "start the plan from a state within the limits (or raise the limit).")
     r = r.copy()
-    if v0.any() or a0.any():  # room to brake and turn: the start sphere covers the stopping distance
-        sp = np.linalg.norm(v0)
-        r[0] = max(r[0], sp * sp / (2.0 * min(limits.a_horizontal, limits.a_up, limits.a_down))
-                   + np.linalg.norm(a0) ** 2 / limits.jerk + corridor)
+    if v0.any() or a0.any():
+        # room to brake and turn: the start sphere contains the straight-ahead braking manoeuvre
+        # (the fallback flies it), with a margin
+        start = np.zeros((3, 3))
+        start[0], start[1] = v0, a0
+        b, _ = _brake(w[0], start, limits)
+        reach = np.linalg.norm(b(np.linspace(0.0, b.total_time, 200)) - w[0], axis=1).max()
+        r[0] = max(r[0], reach + 0.25 + b.max_speed * b.total_time / 400.0)
     cuts = [0] + [i for i in range(1, n - 1) if st[i]] + [n - 1]
     trajs, segs, checks, nit, nev, repairs = [], [], [], 0, 0, []
     for k, (i0, i1) in enumerate(zip(cuts[:-1], cuts[1:])):
@@ -365,22 +389,30 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
             start[0], start[1] = v0, a0
         sl = _split(w[i0:i1 + 1], r[i0:i1 + 1], start, limits)
         sets = _piece_sets(sl)
-        x, margin, w_cor, ok = None, MARGIN, W_COR, False
+        x, margin, w_cor, w_kin, ok = None, MARGIN, W_COR, W_KIN, False
         for attempt in range(3):
-            x, traj, it, ev = _optimise(sl, limits, corridor, rho, W_KIN, w_cor, samples_per_piece, margin, x, max_iter, tol)
+            # a moving start cannot be repaired by one time factor (the start state is fixed):
+            # there the optimiser works to limits 5 % (then 10 %, 15 %) inside the real ones
+            lim_opt = limits.scaled(1.0 - 0.05 * (attempt + 1)) if start[:2].any() else limits
+            x, traj, it, ev = _optimise(sl, lim_opt, corridor, rho, w_kin, w_cor, samples_per_piece, margin, x,
+                                        max_iter, tol)
             nit, nev = nit + it, nev + ev
             traj, peaks = _fit_limits(traj, limits)
             bound, dev = corridor_check(traj, sets, corridor, vmax=speed_bound(peaks))
-            if bound <= 0.0:
+            feasible = time_factor(peaks, limits) <= 1.0 + 1e-9
+            if bound <= 0.0 and feasible:
                 ok = True
                 break
-            repairs.append(f"sub-leg {k}: corridor exceeded by {bound:.3f} m; re-solved with a {10 * w_cor:g} weight")
+            if not feasible:  # only a moving start can leave the limits after time scaling
+                repairs.append(f"sub-leg {k}: limits exceeded near the moving start; re-solved with 10x penalties")
+                w_kin *= 10
+            else:
+                repairs.append(f"sub-leg {k}: corridor exceeded by {bound:.3f} m; re-solved with a 10x corridor weight")
             margin, w_cor = min(0.3, margin + 0.1), w_cor * 10
         seg = sl.piece_seg
         if not ok:
-            repairs.append(f"sub-leg {k}: still outside the corridor; flown stopping at every waypoint")
-            traj, peaks = _stop_everywhere(sl, limits)
-            seg = np.arange(len(sl.W) - 1)
+            repairs.append(f"sub-leg {k}: flown stopping at every waypoint on the drawn lines")
+            traj, peaks, seg = _stop_everywhere(sl, limits)
             sl.piece_seg = seg
             bound, dev = corridor_check(traj, _piece_sets(sl), corridor, vmax=speed_bound(peaks))
         segs.append(i0 + seg)

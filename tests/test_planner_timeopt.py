@@ -212,6 +212,20 @@ def test_moving_start_is_honoured():
     assert_within_limits(traj)
 
 
+def test_moving_start_against_the_first_segment_brakes_and_turns_inside_the_start_sphere():
+    w = np.array([[0, 0, -10], [40, 0, -10], [40, 40, -10.0]])
+    traj = plan_leg(w, start_velocity=[-4.0, 1.0, 0.0])
+    np.testing.assert_allclose(traj(0.0, 1), [-4.0, 1.0, 0.0], atol=1e-9)
+    assert_within_limits(traj)
+    assert traj.report.corridor_bound <= 0.0
+
+
+def test_start_state_that_must_overshoot_a_limit_is_refused():
+    # 4.9 m/s and still accelerating at 2.5 m/s^2: with jerk 4 the speed passes 5 m/s first
+    with pytest.raises(ValueError, match="cannot come to rest within the limits"):
+        plan_leg([[0, 0, -10], [40, 0, -10]], start_velocity=[0, 4.9, 0], start_acceleration=[0, 2.5, 0])
+
+
 def test_climb_and_descent_limits_are_separate():
     w = np.array([[0, 0, 0], [5, 0, -40], [10, 0, 0.0]])  # up 40 m, then down 40 m
     traj = plan_leg(w)
