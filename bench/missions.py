@@ -304,7 +304,7 @@ def run(missions, out_dir):
         worst = max(max(r["ratios"].values()) for r in rs)
         print(f"{label}: mean ratio {np.mean([r['ratio'] for r in rs]):.3f}, max ratio {max(r['ratio'] for r in rs):.3f}, "
               f"mean T / ideal {np.mean([r['T'] / r['ideal'] for r in rs]):.3f}, "
-              f"max dev {max(r['dev'] for r in rs):.2f} m (corridor {CORRIDOR}), worst peak/limit {worst:.4f}, "
+              f"max dev {max(r['dev'] for r in rs):.2f} m (corridor {CORRIDOR}), worst peak/limit {worst:.6f}, "
               f"missions within corridor {sum(r['dev'] <= CORRIDOR for r in rs)}/{len(rs)}")
     if out_dir:
         plot_worst(plots, rows, out_dir)

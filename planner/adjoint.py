@@ -39,12 +39,15 @@ def chain(a: np.ndarray, T: np.ndarray, g_a: np.ndarray, g_T: np.ndarray):
     g_a: dW/da (m, 8, D); g_T: dW/dT at fixed a (m,).
     """
     m, _, D = a.shape
-    Tp = T[:, None] ** _E[None, :]                                   # (m, 8): T^e_j
+    T2 = T * T
+    one = np.ones_like(T)
+    Tp = np.stack([one, T, T2, T2 * T] * 2, axis=1)                  # (m, 8): T^e_j
+    dTp = np.stack([0 * T, one, 2 * T, 3 * T2] * 2, axis=1)          # d T^e_j / dT
     u = _U_OF_A @ a                                                  # normalised Hermite data
     z = u / Tp[:, :, None]
     g_u = _HERMITE.T @ g_a                                           # dW/du
     g_z = g_u * Tp[:, :, None]                                       # dW/dz at fixed T
-    dT = g_T + (g_u * (_E * T[:, None] ** (_E - 1.0))[:, :, None] * z).sum(axis=(1, 2))
+    dT = g_T + np.einsum("ijd,ij,ijd->i", g_u, dTp, z)
     dp = np.zeros((m + 1, D))
     dp[:-1] += g_z[:, 0]
     dp[1:] += g_z[:, 4]
@@ -67,9 +70,9 @@ def chain(a: np.ndarray, T: np.ndarray, g_a: np.ndarray, g_T: np.ndarray):
     Lam[1:, 1:4] = lam.reshape(m - 1, 3, D)
     Lam[:-1, 5:8] = lam.reshape(m - 1, 3, D)
     # f_x,T_i = 2 dM_i/dT z_i (on segment i's rows); f_x,p = 2 M_i[:, position columns]
-    Fs = 2.0 * T[:, None, None] ** -8.0 * Tp[:, :, None] * (_KT @ u)
-    dT -= (Lam * Fs).sum(axis=(1, 2))
-    ML = 2.0 * Tp[:, :, None] * (_K @ (Tp[:, :, None] * Lam)) * T[:, None, None] ** -7.0
+    iT7 = 1.0 / (T2 * T2 * T2 * T)
+    dT -= 2.0 * iT7 / T * np.einsum("ijd,ij,ijd->i", Lam, Tp, _KT @ u)
+    ML = (2.0 * iT7)[:, None, None] * Tp[:, :, None] * (_K @ (Tp[:, :, None] * Lam))
     dp[:-1] -= ML[:, 0]
     dp[1:] -= ML[:, 4]
     # the boundary states enter f exactly like the positions (fixed columns of M)
