@@ -160,6 +160,8 @@ def test_survey_is_faster_than_stop_and_go_inside_corridor_and_limits():
     assert_within_limits(traj)
     assert max_outside_deviation(traj, w, 2.0) <= 2.0
     assert rep.corridor_bound <= 0 and rep.corridor_deviation <= 2.0 and rep.within_limits
+    _, p, *_ = dense(traj, 200.0)  # every waypoint passed within its acceptance radius
+    assert np.linalg.norm(p[:, None] - w[None], axis=2).min(axis=0).max() <= 2.0
     # the reported peaks are the polynomials' (dense samples come within 1 % from below)
     _, _, v, a, j = dense(traj, 2000.0)
     assert np.hypot(v[:, 0], v[:, 1]).max() == pytest.approx(rep.peaks["v_horizontal"], rel=1e-2)
