@@ -207,6 +207,10 @@ class _Objective:
         return T, Q, Jm, start, end
 
     def __call__(self, x):
+        with np.errstate(all="ignore"):  # a trial step far out may overflow: it is then rejected
+            return self._evaluate(x)
+
+    def _evaluate(self, x):
         self.evaluations += 1
         T, Q, Jm, start, end = self.unpack(x)
         a = minsnap.solve_coefficients(Q, T, start, end)
