@@ -3,20 +3,25 @@ corridor, with the trajectory's waypoints free inside their acceptance spheres.
 
 Algorithm (MINCO/GCOPTER, Wang et al. T-RO 2022, on our Hermite banded solve):
 - a leg splits at holds (`stops`) into rest-to-rest sub-legs (the first may start moving);
-- each drawn segment gets k pieces (1-3, from its length vs the distance needed to reach cruise
-  speed), so a long segment can accelerate, cruise and brake; intermediate points are free;
+- each drawn segment is cut into pieces no longer than 2 d_acc (d_acc: the distance an S-curve
+  needs to reach cruise speed from rest), so a long segment can accelerate, cruise and brake, plus
+  three short pieces where the sub-leg starts or stops at rest (the S-curve's jerk phases);
 - decision variables: log-durations of every piece, interior waypoints through a smooth map onto
-  their acceptance sphere (q = w + r 2 xi / (1 + |xi|^2): always inside, no constraint needed),
-  intermediate points (kept in the corridor by the penalty);
+  their acceptance sphere (q = w + r 2 xi / (1 + |xi|^2): always inside, no constraint needed;
+  free rather than fixed because a corner cut inside the sphere is what lets the vehicle keep its
+  speed), intermediate points (kept in the corridor by the penalty), the jerk at both ends
+  (rest means v = a = 0; a free jerk lets the start and stop follow the S-curve's jerk step);
 - objective rho * sum T + J + penalties integrated along each piece (planner.penalties); the
   coefficients come from one banded solve, the gradient from one banded adjoint solve
-  (planner.adjoint), both O(pieces); L-BFGS-B (memory 10), so the whole plan is linear in N;
+  (planner.adjoint), both O(pieces); L-BFGS-B (memory 20, 100 iterations), so the whole plan is
+  linear in N;
 - the optimiser sees limits as penalties, so afterwards every sub-leg is verified exactly
   (planner.verify) and repaired: a rest-to-rest sub-leg is time-scaled so the binding limit is
   exactly active (the path, hence the corridor, does not change); a corridor failure re-solves
   with a 10x corridor weight and a tighter margin, and as a last resort the sub-leg stops at every
   waypoint on the drawn lines (inside the corridor by construction).
-Initial allocation: per piece, the piece's share of its segment's S-curve time at the limits.
+Initial allocation: per piece, the piece's share of its segment's S-curve time at the limits,
+stretched by one factor so that the initial polynomial is within the limits at the samples.
 """
 from __future__ import annotations
 
@@ -145,7 +150,7 @@ def _split(W, r, start, limits):
                    1 + np.flatnonzero(kinds[:-1] == "in"))
 
 
-def _piece_sets(sl: _SubLeg, corridor_margin=0.0, radius_scale=1.0):
+def _piece_sets(sl: _SubLeg, radius_scale=1.0):
     """Per piece: own and neighbouring drawn segments, and the spheres at its segment's ends."""
     n_seg = len(sl.W) - 1
     s = sl.piece_seg
@@ -202,6 +207,10 @@ class _Objective:
         return T, Q, Jm, start, end
 
     def __call__(self, x):
+        with np.errstate(all="ignore"):  # a trial step far out may overflow: it is then rejected
+            return self._evaluate(x)
+
+    def _evaluate(self, x):
         self.evaluations += 1
         T, Q, Jm, start, end = self.unpack(x)
         a = minsnap.solve_coefficients(Q, T, start, end)
@@ -265,35 +274,55 @@ def _fit_limits(traj: Trajectory, limits: LegLimits) -> tuple[Trajectory, dict]:
     total, out = 1.0, traj
     for _ in range(40):
         total *= eta if eta > 1 else 1.0 + 0.5 * (eta - 1.0)
+        total = min(total, 4.0)  # stretching cannot undo what the start state itself forces
         out, peaks, eta = at(total)
-        if 0.995 < eta <= 1.0:
+        if 0.995 < eta <= 1.0 or (total >= 4.0 and eta > 1.0):
             break
-    for _ in range(60):  # make sure we end feasible
-        if eta <= 1.0:
-            break
-        total *= eta * 1.001
-        out, peaks, eta = at(total)
-    else:
-        raise ValueError("the limits cannot be met from this start state by slowing down (it is at its limits "
-                         "already); start the plan from a state a little inside the limits.")
-    return out, peaks
+    return out, peaks  # the caller checks the peaks (a moving start may stay infeasible)
 
 
-def _stop_everywhere(sl: _SubLeg, limits: LegLimits) -> Trajectory:
+def _brake(p0, start, limits: LegLimits):
+    """One piece from the moving start to rest straight ahead (p0 + v0 T / 2), the shortest T in
+    a 1.25x ladder that keeps the limits: the hand-over fallback's first piece."""
+    v0, a0 = start[0], start[1]
+    T = max(0.5, 2.0 * np.linalg.norm(v0) / limits.a_horizontal)
+    for _ in range(40):
+        p1 = p0 + v0 * T / 2.0
+        if np.linalg.norm(p1 - p0) < 1e-3:  # only an acceleration to cancel: stop a few cm ahead
+            p1 = p0 + a0 / (np.linalg.norm(a0) + 1e-12) * 0.01
+        st = start.copy()
+        st[2] = 0.0
+        traj = _trajectory(np.array([p0, p1]), np.array([T]), st)
+        pk = limit_peaks(traj)
+        if time_factor(pk, limits) <= 1.0:
+            return traj, pk
+        T *= 1.25
+    raise ValueError("the vehicle cannot come to rest within the limits from this start state; "
+                     "start the plan from a state a little inside the limits.")
+
+
+def _stop_everywhere(sl: _SubLeg, limits: LegLimits):
     """Fallback: rest at every drawn waypoint, pieces on the drawn lines (zero corridor deviation;
-    a min-snap rest-to-rest polynomial through collinear points stays on their line)."""
-    trajs, peaks = [], []
-    for s in range(len(sl.W) - 1):
-        w = np.array([sl.W[s], sl.W[s + 1]])
-        # a moving start keeps its state (the hand-over must be continuous); it is the one
-        # piece that may leave the line, and the corridor check still covers it
-        start = sl.start if s == 0 else np.zeros((3, 3))
+    a min-snap rest-to-rest polynomial through collinear points stays on their line). A moving
+    start first brakes straight ahead and comes back to the start point, both inside the start
+    sphere (widened to contain the braking). Returns (trajectory, peaks, drawn segment per piece)."""
+    trajs, peaks, segs = [], [], []
+    W = sl.W
+    if sl.start[:2].any():
+        b, pk = _brake(W[0], sl.start, limits)
+        trajs.append(b)
+        peaks.append(pk)
+        W = np.vstack([b.waypoints[-1:], W])
+        segs.append(0)
+    for s in range(len(W) - 1):
+        w = W[s:s + 2]
         v, a, j = line_limits(np.diff(w, axis=0), limits)
         T = scurve_time(np.linalg.norm(w[1] - w[0]), v, a, j)
-        t, pk = _fit_limits(_trajectory(w, np.atleast_1d(T), start), limits)
+        t, pk = _fit_limits(_trajectory(w, np.atleast_1d(T), np.zeros((3, 3))), limits)
         trajs.append(t)
         peaks.append(pk)
-    return _concat(trajs), {k: max(p[k] for p in peaks) for k in LIMIT_NAMES}
+        segs.append(max(0, s - (len(W) - len(sl.W))))
+    return _concat(trajs), {k: max(p[k] for p in peaks) for k in LIMIT_NAMES}, np.array(segs)
 
 
 def _concat(trajs) -> Trajectory:
@@ -314,9 +343,18 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
     the end exactly). stops: (N,) bools, a hold: passed exactly, at rest. start_velocity /
     start_acceleration: a moving start (re-plan hand-over); the start sphere is widened to the
     braking distance so that the vehicle may turn. rho: weight of time against snap (J + rho T).
-    Returns a Trajectory with `.report` (planner.PlanReport), every figure verified exactly.
+    max_iter / tol: L-BFGS-B iterations and relative-decrease stop; samples_per_piece: K, the
+    penalty quadrature's intervals per piece. Returns a Trajectory with `.report`
+    (planner.PlanReport): total time, stop-and-go time, corridor deviation and certified bound,
+    exact peaks against the limits, iterations, solve ms, repairs made.
     """
     t_start = time.perf_counter()
+    if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 1):
+        raise ValueError(f"max_iter={max_iter!r} must be a positive integer number of L-BFGS iterations (e.g. 100).")
+    if not (isinstance(samples_per_piece, (int, np.integer)) and samples_per_piece >= 2):
+        raise ValueError(f"samples_per_piece={samples_per_piece!r} must be an integer >= 2 (e.g. 6).")
+    if not (np.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol={tol!r} must be a small positive number (e.g. 1e-9).")
     limits = LegLimits() if limits is None else limits
     if not isinstance(limits, LegLimits):
         raise ValueError(f"limits is a {type(limits).__name__}; pass a planner.LegLimits(v_horizontal=..., ...).")
@@ -339,10 +377,14 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
             raise ValueError(f"the start state's {name} {val:.3g} exceeds its limit {lim:g}; "
                              "start the plan from a state within the limits (or raise the limit).")
     r = r.copy()
-    if v0.any() or a0.any():  # room to brake and turn: the start sphere covers the stopping distance
-        sp = np.linalg.norm(v0)
-        r[0] = max(r[0], sp * sp / (2.0 * min(limits.a_horizontal, limits.a_up, limits.a_down))
-                   + np.linalg.norm(a0) ** 2 / limits.jerk + corridor)
+    if v0.any() or a0.any():
+        # room to brake and turn: the start sphere contains the straight-ahead braking manoeuvre
+        # (the fallback flies it), with a margin
+        start = np.zeros((3, 3))
+        start[0], start[1] = v0, a0
+        b, _ = _brake(w[0], start, limits)
+        reach = np.linalg.norm(b(np.linspace(0.0, b.total_time, 200)) - w[0], axis=1).max()
+        r[0] = max(r[0], reach + 0.25 + b.max_speed * b.total_time / 400.0)
     cuts = [0] + [i for i in range(1, n - 1) if st[i]] + [n - 1]
     trajs, segs, checks, nit, nev, repairs = [], [], [], 0, 0, []
     for k, (i0, i1) in enumerate(zip(cuts[:-1], cuts[1:])):
@@ -351,22 +393,30 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
             start[0], start[1] = v0, a0
         sl = _split(w[i0:i1 + 1], r[i0:i1 + 1], start, limits)
         sets = _piece_sets(sl)
-        x, margin, w_cor, ok = None, MARGIN, W_COR, False
+        x, margin, w_cor, w_kin, ok = None, MARGIN, W_COR, W_KIN, False
         for attempt in range(3):
-            x, traj, it, ev = _optimise(sl, limits, corridor, rho, W_KIN, w_cor, samples_per_piece, margin, x, max_iter, tol)
+            # a moving start cannot be repaired by one time factor (the start state is fixed):
+            # there the optimiser works to limits 5 % (then 10 %, 15 %) inside the real ones
+            lim_opt = limits.scaled(1.0 - 0.05 * (attempt + 1)) if start[:2].any() else limits
+            x, traj, it, ev = _optimise(sl, lim_opt, corridor, rho, w_kin, w_cor, samples_per_piece, margin, x,
+                                        max_iter, tol)
             nit, nev = nit + it, nev + ev
             traj, peaks = _fit_limits(traj, limits)
             bound, dev = corridor_check(traj, sets, corridor, vmax=speed_bound(peaks))
-            if bound <= 0.0:
+            feasible = time_factor(peaks, limits) <= 1.0 + 1e-9
+            if bound <= 0.0 and feasible:
                 ok = True
                 break
-            repairs.append(f"sub-leg {k}: corridor exceeded by {bound:.3f} m; re-solved with a {10 * w_cor:g} weight")
+            if not feasible:  # only a moving start can leave the limits after time scaling
+                repairs.append(f"sub-leg {k}: limits exceeded near the moving start; re-solved with 10x penalties")
+                w_kin *= 10
+            else:
+                repairs.append(f"sub-leg {k}: corridor exceeded by {bound:.3f} m; re-solved with a 10x corridor weight")
             margin, w_cor = min(0.3, margin + 0.1), w_cor * 10
         seg = sl.piece_seg
         if not ok:
-            repairs.append(f"sub-leg {k}: still outside the corridor; flown stopping at every waypoint")
-            traj, peaks = _stop_everywhere(sl, limits)
-            seg = np.arange(len(sl.W) - 1)
+            repairs.append(f"sub-leg {k}: flown stopping at every waypoint on the drawn lines")
+            traj, peaks, seg = _stop_everywhere(sl, limits)
             sl.piece_seg = seg
             bound, dev = corridor_check(traj, _piece_sets(sl), corridor, vmax=speed_bound(peaks))
         segs.append(i0 + seg)

@@ -160,6 +160,8 @@ def test_survey_is_faster_than_stop_and_go_inside_corridor_and_limits():
     assert_within_limits(traj)
     assert max_outside_deviation(traj, w, 2.0) <= 2.0
     assert rep.corridor_bound <= 0 and rep.corridor_deviation <= 2.0 and rep.within_limits
+    _, p, *_ = dense(traj, 200.0)  # every waypoint passed within its acceptance radius
+    assert np.linalg.norm(p[:, None] - w[None], axis=2).min(axis=0).max() <= 2.0
     # the reported peaks are the polynomials' (dense samples come within 1 % from below)
     _, _, v, a, j = dense(traj, 2000.0)
     assert np.hypot(v[:, 0], v[:, 1]).max() == pytest.approx(rep.peaks["v_horizontal"], rel=1e-2)
@@ -212,6 +214,20 @@ def test_moving_start_is_honoured():
     assert_within_limits(traj)
 
 
+def test_moving_start_against_the_first_segment_brakes_and_turns_inside_the_start_sphere():
+    w = np.array([[0, 0, -10], [40, 0, -10], [40, 40, -10.0]])
+    traj = plan_leg(w, start_velocity=[-4.0, 1.0, 0.0])
+    np.testing.assert_allclose(traj(0.0, 1), [-4.0, 1.0, 0.0], atol=1e-9)
+    assert_within_limits(traj)
+    assert traj.report.corridor_bound <= 0.0
+
+
+def test_start_state_that_must_overshoot_a_limit_is_refused():
+    # 4.9 m/s and still accelerating at 2.5 m/s^2: with jerk 4 the speed passes 5 m/s first
+    with pytest.raises(ValueError, match="cannot come to rest within the limits"):
+        plan_leg([[0, 0, -10], [40, 0, -10]], start_velocity=[0, 4.9, 0], start_acceleration=[0, 2.5, 0])
+
+
 def test_climb_and_descent_limits_are_separate():
     w = np.array([[0, 0, 0], [5, 0, -40], [10, 0, 0.0]])  # up 40 m, then down 40 m
     traj = plan_leg(w)
@@ -258,6 +274,8 @@ def test_stop_and_go_matches_the_s_curve_formula():
     (dict(start_velocity=[0, 0, 2.0]), "descent speed"),
     (dict(limits={"v_horizontal": 5}), "LegLimits"),
     (dict(rho=0.0), "rho"),
+    (dict(max_iter=0), "max_iter"),
+    (dict(samples_per_piece=1), "samples_per_piece"),
 ])
 def test_bad_input_gets_one_clear_sentence(kwargs, match):
     args = dict(waypoints=[[0, 0, 0], [10, 0, 0]])
