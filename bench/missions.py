@@ -258,16 +258,18 @@ def ideal_time(legs):
     """Every corner at full speed: each segment at its line speed, plus one S-curve start and stop
     per rest-to-rest leg (the start/stop overhead t_acc - d_acc / v). Not a strict bound (a cut
     corner is a little shorter) but what no planner can beat by more than that."""
-    from planner.stopandgo import _accel_phase, line_limits
+    from planner.stopandgo import _accel_phase, line_limits, scurve_time
     total = 0.0
     for leg in legs:
         d = np.diff(leg.w, axis=0)
         v, a, j = line_limits(d, leg.limits)
         L = np.linalg.norm(d, axis=1)
-        total += float((L / v).sum())
-        for k in (0, -1):
-            ta, da = _accel_phase(v[k], a[k], j[k])
-            total += float(max(0.0, ta - da / v[k])) if 2 * da <= L.sum() else float(ta)
+        ta0, da0 = _accel_phase(v[0], a[0], j[0])
+        ta1, da1 = _accel_phase(v[-1], a[-1], j[-1])
+        if da0 + da1 <= L.sum():
+            total += float((L / v).sum() + (ta0 - da0 / v[0]) + (ta1 - da1 / v[-1]))
+        else:  # too short to reach cruise: one S-curve over the whole length at the slower line limits
+            total += float(scurve_time(L.sum(), v.min(), a.min(), j.min()))
     return total
 
 
@@ -303,7 +305,8 @@ def run(missions, out_dir):
     for label, rs in (("new", new), ("old", old)):
         worst = max(max(r["ratios"].values()) for r in rs)
         print(f"{label}: mean ratio {np.mean([r['ratio'] for r in rs]):.3f}, max ratio {max(r['ratio'] for r in rs):.3f}, "
-              f"mean T / ideal {np.mean([r['T'] / r['ideal'] for r in rs]):.3f}, "
+              f"mean T / ideal {np.mean([r['T'] / r['ideal'] for r in rs]):.3f} (ideal / stop-and-go "
+              f"{np.mean([r['ideal'] / r['sg'] for r in rs]):.3f}), "
               f"max dev {max(r['dev'] for r in rs):.2f} m (corridor {CORRIDOR}), worst peak/limit {worst:.6f}, "
               f"missions within corridor {sum(r['dev'] <= CORRIDOR for r in rs)}/{len(rs)}")
     if out_dir:
