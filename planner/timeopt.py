@@ -103,8 +103,10 @@ MARGIN = 0.1  # the optimiser keeps this fraction of the corridor and sphere rad
 PIECE_LENGTH = 2.0  # in units of the distance to reach cruise speed from rest
 
 
-def _split(W, r, start, limits):
-    """Pieces per drawn segment and the initial allocation (S-curve share per piece)."""
+def _split(W, r, start, limits, seg_times=None):
+    """Pieces per drawn segment and the initial allocation (S-curve share per piece); with
+    seg_times (one per drawn segment, a warm start such as a learned allocator's), each
+    segment's pieces share that time in the S-curve's proportions instead."""
     d = np.diff(W, axis=0)
     L = np.linalg.norm(d, axis=1)
     v, a, j = line_limits(d, limits)
@@ -132,6 +134,8 @@ def _split(W, r, start, limits):
     for s, fr in enumerate(fracs):
         tq = tq_all[s, :len(fr)]
         tq[-1] = ts[s]
+        if seg_times is not None:
+            tq = tq * (seg_times[s] / ts[s])
         T0.extend(np.diff(np.concatenate([[0.0], tq])))
         for f in fr:
             pts.append(W[s] + f * d[s])
@@ -334,7 +338,7 @@ def _concat(trajs) -> Trajectory:
 
 def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.0, acceptance=2.0, stops=None,
              start_velocity=None, start_acceleration=None, rho: float = 1000.0, max_iter: int = 100,
-             tol: float = 1e-9, samples_per_piece: int = 6) -> PlannedTrajectory:
+             tol: float = 1e-9, samples_per_piece: int = 6, segment_times=None) -> PlannedTrajectory:
     """Time-optimal trajectory through `waypoints` (N, 3) NED, ending at rest at the last one.
 
     limits: planner.LegLimits (PX4 mission defaults). corridor: every point within this many
@@ -344,7 +348,8 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
     start_acceleration: a moving start (re-plan hand-over); the start sphere is widened to the
     braking distance so that the vehicle may turn. rho: weight of time against snap (J + rho T).
     max_iter / tol: L-BFGS-B iterations and relative-decrease stop; samples_per_piece: K, the
-    penalty quadrature's intervals per piece. Returns a Trajectory with `.report`
+    penalty quadrature's intervals per piece. segment_times: (N-1,) a warm start, seconds per
+    drawn segment (e.g. a learned allocator's); default: the S-curve time of each. Returns a Trajectory with `.report`
     (planner.PlanReport): total time, stop-and-go time, corridor deviation and certified bound,
     exact peaks against the limits, iterations, solve ms, repairs made.
     """
@@ -376,6 +381,12 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
         if val > lim * 1.0001:
             raise ValueError(f"the start state's {name} {val:.3g} exceeds its limit {lim:g}; "
                              "start the plan from a state within the limits (or raise the limit).")
+    seg_t = None
+    if segment_times is not None:
+        seg_t = np.asarray(segment_times, dtype=float).reshape(-1)
+        if seg_t.shape != (n - 1,) or not (np.isfinite(seg_t).all() and (seg_t > 0).all()):
+            raise ValueError(f"segment_times must be {n - 1} positive finite seconds, one per drawn segment; "
+                             f"got shape {seg_t.shape}.")
     r = r.copy()
     if v0.any() or a0.any():
         # room to brake and turn: the start sphere contains the straight-ahead braking manoeuvre
@@ -391,7 +402,7 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
         start = np.zeros((3, 3))
         if k == 0:
             start[0], start[1] = v0, a0
-        sl = _split(w[i0:i1 + 1], r[i0:i1 + 1], start, limits)
+        sl = _split(w[i0:i1 + 1], r[i0:i1 + 1], start, limits, None if seg_t is None else seg_t[i0:i1])
         sets = _piece_sets(sl)
         x, margin, w_cor, w_kin, ok = None, MARGIN, W_COR, W_KIN, False
         for attempt in range(3):

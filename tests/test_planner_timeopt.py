@@ -371,3 +371,17 @@ def test_report_maps_pieces_to_drawn_segments():
     seg = traj.report.piece_segment
     assert len(seg) == len(traj.durations) and seg[0] == 0 and seg[-1] == len(w) - 2
     assert np.all(np.diff(seg) >= 0)
+
+
+def test_a_warm_start_is_taken_and_checked():
+    """segment_times sets the optimiser's start (one value per drawn segment); the plan is still
+    verified, and a wrong-shaped or non-positive warm start is refused in one sentence."""
+    w = np.array([[0.0, 0, -10], [40, 0, -10], [40, 30, -12], [0, 30, -10]])
+    cold = planner.plan_leg(w, max_iter=3)
+    warm = planner.plan_leg(w, max_iter=3, segment_times=[30.0, 30.0, 30.0])
+    assert warm.report.within_limits and cold.report.within_limits
+    assert warm.report.total_time != pytest.approx(cold.report.total_time, rel=1e-6)  # the start mattered
+    with pytest.raises(ValueError, match="segment_times must be 3 positive"):
+        planner.plan_leg(w, segment_times=[1.0, 2.0])
+    with pytest.raises(ValueError, match="segment_times must be 3 positive"):
+        planner.plan_leg(w, segment_times=[1.0, -2.0, 1.0])
