@@ -1,0 +1,204 @@
+"""Replaying real PX4 logs through the simulated vehicle, for calibration tests and the bench.
+
+`load_px4_ulog` reads the few topics needed from a PX4 ULog (pyulog, imported only here);
+`replay_setpoints` feeds a logged trajectory_setpoint stream into Multicopter + PX4 position
+controller in simulated time and returns the simulated track at the logged estimate's times;
+`fit_airframe` grid-fits the airframe lag and drag so that the replay matches the log.
+trajectory_setpoint is logged at ~5 Hz while PX4 ran its controller on every setpoint the
+companion sent: between two logged samples the setpoint is propagated with its own velocity
+and acceleration (p + v t + a t^2/2), which is how a smooth planned trajectory continues.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from companion.sim.dynamics import G, Airframe, Multicopter
+from companion.sim.estimator import Estimator
+from companion.sim.px4_control import PX4PositionControl
+
+NAV_STATE_OFFBOARD, NAV_STATE_MISSION = 14, 3
+
+
+@dataclass
+class PX4Log:
+    params: dict
+    sp_t: np.ndarray            # trajectory_setpoint
+    sp_pos: np.ndarray
+    sp_vel: np.ndarray
+    sp_acc: np.ndarray
+    t: np.ndarray               # vehicle_local_position
+    pos: np.ndarray
+    vel: np.ndarray
+    status_t: np.ndarray
+    nav_state: np.ndarray
+    commands: list              # (t, command, [param1..7])
+    ref: tuple[float, float, float]   # local frame origin lat, lon, alt
+    hover_thrust: float         # median of PX4's in-flight hover_thrust_estimate
+
+    def airframe(self, **over) -> Airframe:
+        """The SIH airframe from the log: SIH_MASS and SIH_KDV from the parameters; the full
+        thrust from PX4's own hover-thrust estimate (m g / hover), which comes out ~3 % below
+        4 x SIH_T_MAX: what the controller really had to work with."""
+        p = self.params
+        m = p.get("SIH_MASS", 1.0)
+        a = Airframe(mass=m, thrust_max=m * G / self.hover_thrust, drag_lin=p.get("SIH_KDV", 1.0))
+        return replace(a, **over)
+
+    def nav_intervals(self, nav_state: int) -> list[tuple[float, float]]:
+        out, start = [], None
+        for t, s in zip(self.status_t, self.nav_state):
+            if s == nav_state and start is None:
+                start = t
+            elif s != nav_state and start is not None:
+                out.append((start, t))
+                start = None
+        if start is not None:
+            out.append((start, float(self.t[-1])))
+        return out
+
+
+def load_px4_ulog(path) -> PX4Log:
+    from pyulog import ULog
+    u = ULog(str(path), ["trajectory_setpoint", "vehicle_local_position", "vehicle_status", "vehicle_command",
+                         "hover_thrust_estimate"])
+    d = {x.name: x.data for x in u.data_list if x.multi_id == 0}
+    ts, lp, st = d["trajectory_setpoint"], d["vehicle_local_position"], d["vehicle_status"]
+    vec = lambda g, k: np.c_[g[f"{k}[0]"], g[f"{k}[1]"], g[f"{k}[2]"]].astype(float)
+    vc = d.get("vehicle_command")
+    cmds = []
+    if vc is not None:
+        for i in range(len(vc["timestamp"])):
+            cmds.append((vc["timestamp"][i] / 1e6, int(vc["command"][i]),
+                         [float(vc[f"param{k}"][i]) for k in range(1, 8)]))
+    return PX4Log(
+        params=dict(u.initial_parameters),
+        sp_t=ts["timestamp"] / 1e6, sp_pos=vec(ts, "position"), sp_vel=vec(ts, "velocity"), sp_acc=vec(ts, "acceleration"),
+        t=lp["timestamp"] / 1e6, pos=np.c_[lp["x"], lp["y"], lp["z"]].astype(float),
+        vel=np.c_[lp["vx"], lp["vy"], lp["vz"]].astype(float),
+        status_t=st["timestamp"] / 1e6, nav_state=st["nav_state"].astype(int), commands=cmds,
+        ref=(float(lp["ref_lat"][-1]), float(lp["ref_lon"][-1]), float(lp["ref_alt"][-1])),
+        hover_thrust=_hover_estimate(d.get("hover_thrust_estimate")),
+    )
+
+
+def _hover_estimate(h) -> float:
+    if h is None:
+        return 0.5
+    # the estimate starts at MPC_THR_HOVER and converges in flight: the last quarter of the log
+    v = h["hover_thrust"][h["valid"].astype(bool)] if "valid" in h else h["hover_thrust"]
+    return float(np.median(v[3 * len(v) // 4:])) if len(v) else 0.5
+
+
+def _setpoint_at(log: PX4Log, i: int, t: float):
+    """Logged setpoint i propagated to time t with its own velocity and acceleration."""
+    tau = t - log.sp_t[i]
+    p, v, a = log.sp_pos[i], log.sp_vel[i], log.sp_acc[i]
+    a0 = np.where(np.isfinite(a), a, 0.0)
+    v0 = np.where(np.isfinite(v), v, 0.0)
+    pos = p + v0 * tau + 0.5 * a0 * tau * tau
+    vel = v + a0 * tau
+    return tuple(pos), tuple(vel), tuple(a)
+
+
+def replay_setpoints(log: PX4Log, t0: float, t1: float, frame: Airframe, *, dt: float = 0.004,
+                     params: dict | None = None, estimator: Estimator | None = None) -> dict:
+    """Fly the logged setpoints from t0 to t1 starting from the logged state at t0."""
+    prm = dict(log.params)
+    prm.update(params or {})
+    k0 = int(np.searchsorted(log.t, t0))
+    veh = Multicopter(frame)
+    veh.set_state(log.pos[k0], log.vel[k0])
+    ctl = PX4PositionControl(prm)
+    ctl.hover_thrust = frame.hover_thrust          # hover-thrust estimator converged
+    est = estimator or Estimator()
+    est.reset(veh.position, veh.velocity)
+    lim = (prm["MPC_XY_VEL_MAX"], prm["MPC_Z_VEL_MAX_UP"], prm["MPC_Z_VEL_MAX_DN"])
+    out_t = log.t[(log.t >= log.t[k0]) & (log.t <= t1)]
+    out = np.zeros((len(out_t), 6))
+    j, t = 0, float(log.t[k0])
+    i = max(0, int(np.searchsorted(log.sp_t, t, side="right")) - 1)
+    while j < len(out_t):
+        while i + 1 < len(log.sp_t) and log.sp_t[i + 1] <= t:
+            i += 1
+        sp = _setpoint_at(log, i, t)
+        thr = ctl.update(dt, est.pos, est.vel, est.vel_dot, sp[0], sp[1], sp[2], *lim)
+        veh.step(dt, thr)
+        est.update(dt, veh.position, veh.velocity)
+        t += dt
+        while j < len(out_t) and out_t[j] <= t:
+            out[j] = (*veh.position, *veh.velocity)
+            j += 1
+    return dict(t=out_t, pos=out[:, :3], vel=out[:, 3:], log_pos=log.pos[k0:k0 + len(out_t)],
+                log_vel=log.vel[k0:k0 + len(out_t)])
+
+
+def track_metrics(r: dict, log: PX4Log, t0: float, t1: float) -> dict:
+    """Position RMS difference, top horizontal speeds, and the lag at the speed limit: the mean
+    horizontal distance behind the (propagated) setpoint while the logged speed is above 90 %
+    of its peak, i.e. where the vehicle is saturated and slowest to follow."""
+    d = np.linalg.norm(r["pos"] - r["log_pos"], axis=1)
+    vs = np.hypot(r["vel"][:, 0], r["vel"][:, 1])
+    vl = np.hypot(r["log_vel"][:, 0], r["log_vel"][:, 1])
+    fast = np.nonzero(vl >= 0.9 * vl.max())[0]
+    lag_s, lag_l = [], []
+    for k in fast:
+        tk = r["t"][k]
+        i = max(0, int(np.searchsorted(log.sp_t, tk, side="right")) - 1)
+        sp = np.array(_setpoint_at(log, i, tk)[0])
+        lag_l.append(np.hypot(*(sp - r["log_pos"][k])[:2]))
+        lag_s.append(np.hypot(*(sp - r["pos"][k])[:2]))
+    return dict(pos_rms=float(np.sqrt(np.mean(d * d))), pos_max=float(d.max()),
+                vmax_sim=float(vs.max()), vmax_log=float(vl.max()), lag_sim=float(np.mean(lag_s)),
+                lag_log=float(np.mean(lag_l)), t_fast=(float(r["t"][fast[0]]), float(r["t"][fast[-1]])))
+
+
+def offboard_window(log: PX4Log, min_alt: float = 2.0) -> tuple[float, float]:
+    """The airborne part of the first offboard interval (PX4's takeoff ramp is not replayed)."""
+    a, b = log.nav_intervals(NAV_STATE_OFFBOARD)[0]
+    up = np.nonzero((log.t >= a) & (log.t <= b) & (-log.pos[:, 2] > min_alt))[0]
+    return float(log.t[up[0]]), float(b)
+
+
+def fit_airframe(log: PX4Log, t0: float, t1: float, taus=(0.05, 0.08, 0.1, 0.12, 0.15, 0.2, 0.25, 0.3),
+                 drag_scales=(0.9, 0.95, 1.0, 1.05, 1.1)) -> tuple[Airframe, float]:
+    """Grid search of the thrust lag and a scale on the log's linear drag minimising the
+    replay's position RMS; returns the best airframe and its RMS."""
+    base = log.airframe()
+    best = (math.inf, base)
+    for tau in taus:
+        for s in drag_scales:
+            f = replace(base, tau=tau, drag_lin=base.drag_lin * s)
+            r = replay_setpoints(log, t0, t1, f, dt=0.008)
+            m = track_metrics(r, log, t0, t1)
+            if m["pos_rms"] < best[0]:
+                best = (m["pos_rms"], f)
+    return best[1], best[0]
+
+
+def saturation_speed(frame: Airframe, params: dict, *, speed_sp: float = 10.8, duration: float = 25.0,
+                     dt: float = 0.004) -> float:
+    """Top horizontal speed on a long straight leg whose setpoint runs at speed_sp (as the
+    companion planning at 0.9 x MPC_XY_VEL_MAX did)."""
+    veh = Multicopter(frame, position=(0.0, 0.0, -50.0))
+    veh.set_state((0.0, 0.0, -50.0), (0.0, 0.0, 0.0))
+    ctl = PX4PositionControl(params)
+    ctl.hover_thrust = frame.hover_thrust
+    lim = (params["MPC_XY_VEL_MAX"], params["MPC_Z_VEL_MAX_UP"], params["MPC_Z_VEL_MAX_DN"])
+    acc = params.get("MPC_ACC_HOR_MAX", 5.0) * 0.9
+    t, top = 0.0, 0.0
+    while t < duration:
+        # setpoint: accelerate at 0.9 x MPC_ACC_HOR_MAX to speed_sp, then cruise
+        ta = speed_sp / acc
+        if t < ta:
+            x, v, a = 0.5 * acc * t * t, acc * t, acc
+        else:
+            x, v, a = 0.5 * acc * ta * ta + speed_sp * (t - ta), speed_sp, 0.0
+        thr = ctl.update(dt, veh.position, veh.velocity, (veh.ax, veh.ay, veh.az), (x, 0.0, -50.0),
+                         (v, 0.0, 0.0), (a, 0.0, 0.0), *lim)
+        veh.step(dt, thr)
+        top = max(top, math.hypot(veh.vx, veh.vy))
+        t += dt
+    return top
