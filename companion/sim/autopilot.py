@@ -3,7 +3,9 @@
 It runs in its own thread with its own UDP sockets: an "onboard" link for the companion and
 a "gcs" link for QGroundControl / MAVSDK / MAVProxy, like the separate MAVLink instances of
 a SITL. Everything the companion relies on behaves as on the real autopilots (see
-DESIGN.md and personality.py); flying a mission in AUTO itself is not simulated (AUTO holds).
+DESIGN.md and personality.py). The vehicle is vehicle.VehicleModel (airframe physics, estimator,
+the autopilot's own position controller); AUTO flies the uploaded mission (auto_mission.py) and
+the camera trigger answers camera commands (camera.py).
 
     with SimAutopilot("px4") as sim:
         url = f"udpout:127.0.0.1:{sim.port('onboard')}"   # the companion connects here
@@ -31,6 +33,8 @@ from companion.sim.geo import ned_to_latlon
 from companion.sim.mission_server import MissionServer
 from companion.sim.vehicle import Limits, Target, VehicleModel
 from companion.sim.wire import SimLink, load_dialect
+from companion.sim.auto_mission import AutoConfig, AutoMission
+from companion.sim.camera import CAMERA_COMMANDS, Camera, feedback_message
 
 # MAV_RESULT
 RESULT_ACCEPTED, RESULT_TEMP_REJECTED, RESULT_DENIED, RESULT_UNSUPPORTED, RESULT_FAILED = 0, 1, 2, 3, 4
@@ -89,15 +93,21 @@ class SimAutopilot:
         # EKF origin (lat, lon, ground altitude AMSL) = where the estimator started; the vehicle may
         # start some metres away from it (start_ned), so home != origin as on a real vehicle.
         self.origin = tuple(float(v) for v in origin)
-        self.vehicle = VehicleModel(position=np.array([start_ned[0], start_ned[1], 0.0]),
-                                    wind_accel=np.asarray(wind, float))
-        self.home_ned = self.vehicle.position.copy()
         self.params: dict[str, float] = {k: float(v) for k, (v, _) in self.personality.params.items()}
         self.param_types = {k: t for k, (_, t) in self.personality.params.items()}
         for k, v in (params or {}).items():
             if k not in self.params:
                 raise ValueError(f"{self.personality.name} has no parameter {k!r}")
             self.params[k] = float(v)
+        # airframe + estimator + this autopilot's position controller, reading self.params live
+        self.vehicle = VehicleModel(position=np.array([start_ned[0], start_ned[1], 0.0]),
+                                    wind_accel=np.asarray(wind, float), autopilot=self.personality.name,
+                                    params=self.params, seed=seed)
+        self.home_ned = self.vehicle.position.copy()
+        self.camera = Camera()
+        self.camera.on_photo = self._on_photo
+        self.auto: AutoMission | None = None          # the mission being flown in AUTO
+        self.vehicle_commands: list[tuple[float, int, list]] = []   # commands AUTO issued (PX4 vehicle_command)
         self.ekf_settle_s = self.personality.ekf_settle_s if ekf_settle_s is None else ekf_settle_s
         self.links: dict[str, SimLink] = {
             "onboard": SimLink("onboard", port=onboard_port, peer=onboard_peer, sysid=sysid, dialect=self.dialect),
@@ -146,6 +156,7 @@ class SimAutopilot:
         self.now = 0.0            # sim seconds since start
         self._last_hist = -math.inf
         self._ekf_announced = False
+        self._step_dt = 0.0
 
     # ------------------------------------------------------------------ lifecycle
     def port(self, link: str = "onboard") -> int:
@@ -221,6 +232,11 @@ class SimAutopilot:
     def events_of(self, kind: str) -> list[tuple[float, str, str]]:
         with self._lock:
             return [e for e in self.events if e[1] == kind]
+
+    def photos(self) -> list[tuple[float, np.ndarray]]:
+        """Every photo the camera took: (sim time, true NED position)."""
+        with self._lock:
+            return [(t, np.array(p)) for t, p, _ in self.camera.photos]
 
     def flown_path(self) -> np.ndarray:
         with self._lock:
@@ -388,6 +404,7 @@ class SimAutopilot:
             self._takeoff_alt = self.params.get("MIS_TAKEOFF_ALT", 2.5)
         if beh == P.FOLLOW:
             self.guided_timed_out = False
+        self.auto = self._start_mission() if beh == P.MISSION else None
         self._event("mode", f"{old}->{mode} by {source}")
 
     # ------------------------------------------------------------------ commands
@@ -426,6 +443,8 @@ class SimAutopilot:
         if cmd == CMD_NAV_RTL:
             self._set_mode("AUTO.RTL" if ap.name == "px4" else "RTL", source=link.name)
             return RESULT_ACCEPTED
+        if cmd in CAMERA_COMMANDS:
+            return self.camera.command(self.now, cmd, p, tuple(self.vehicle.position))
         if cmd == CMD_REQUEST_MESSAGE:
             if not math.isfinite(p[0]):
                 return RESULT_DENIED
@@ -575,7 +594,7 @@ class SimAutopilot:
         tb = int(self.now * 1000) & 0xFFFFFFFF
         noise = (np.array([self._rng.gauss(0, self.position_noise) for _ in range(3)])
                  if self.position_noise else np.zeros(3))
-        pos = v.position + noise
+        pos = v.est_position + noise          # telemetry reports what the estimator believes
         if mid == P.HEARTBEAT:
             status = 4 if self.armed else 3      # MAV_STATE_ACTIVE / STANDBY
             return self.msg("heartbeat", P.TYPE_QUADROTOR, ap.autopilot, ap.base_mode(self.mode, self.armed),
@@ -593,13 +612,13 @@ class SimAutopilot:
             pitch = -math.atan2(a[0] * math.cos(v.yaw) + a[1] * math.sin(v.yaw), 9.81)
             return self.msg("attitude", tb, roll, pitch, v.yaw, 0.0, 0.0, 0.0)
         if mid == P.LOCAL_POSITION_NED:
-            return self.msg("local_position_ned", tb, *map(float, pos), *map(float, v.velocity))
+            return self.msg("local_position_ned", tb, *map(float, pos), *map(float, v.est_velocity))
         if mid == P.GLOBAL_POSITION_INT:
             lat, lon, alt = self._global(pos)
             rel = self.home_ned[2] - pos[2]
             hdg = int(math.degrees(v.yaw) % 360 * 100)
             return self.msg("global_position_int", tb, int(round(lat * 1e7)), int(round(lon * 1e7)),
-                            int(alt * 1000), int(rel * 1000), *[int(c * 100) for c in v.velocity], hdg)
+                            int(alt * 1000), int(rel * 1000), *[int(c * 100) for c in v.est_velocity], hdg)
         if mid == P.MISSION_CURRENT:
             total = self.mission.count if self.mission.count else (0xFFFF if ap.name == "px4" else 0)
             if ap.name != "px4":
@@ -688,6 +707,7 @@ class SimAutopilot:
             self.guided_timed_out = True
             self._hold_point = self.vehicle.stopping_point()
             self._event("guided_timeout", "")
+        self._step_dt = dt
         target = self._mode_target(beh)
         was_landed = self.vehicle.landed
         self.vehicle.step(dt, target, self._limits_for(beh), armed=self.armed)
@@ -703,6 +723,7 @@ class SimAutopilot:
             wait = lim["disarm_landed_s"] if self._flew_since_arm else lim["disarm_preflight_s"]
             if wait > 0 and self.now - max(self.landed_since, self.arm_time) > wait:
                 self._disarm("auto disarm on ground")
+        self.camera.update(self.now, self.vehicle.position)
         if self.now - self._last_hist >= 0.05:
             self._last_hist = self.now
             self.history.append(Sample(self.now, self.vehicle.position.copy(), self.vehicle.velocity.copy(),
@@ -765,6 +786,8 @@ class SimAutopilot:
                 self._hold_point = v.position.copy()
             return Target(position=np.array([self._hold_point[0], self._hold_point[1], np.nan]),
                           velocity=np.array([0.0, 0.0, 5.0]))
+        if beh == P.MISSION:
+            return self._mission_target()
         if beh == P.RTL:
             if v.landed:
                 return None
@@ -784,3 +807,64 @@ class SimAutopilot:
             return Target(position=np.array([self.home_ned[0], self.home_ned[1], np.nan]),
                           velocity=np.array([0.0, 0.0, 5.0]))
         return None
+
+    # ------------------------------------------------------------------ AUTO mission
+    def _start_mission(self) -> AutoMission | None:
+        items = [it for it in self.mission.items if it.mission_type == 0]
+        ap = self.personality
+        start = self.mission.current_seq
+        if ap.home_is_item0:
+            start = max(1, start)              # ArduPilot: item 0 is home, AUTO starts at 1
+        if start >= len(items):
+            return None
+        v = self.vehicle
+        cfg = AutoConfig.from_params(ap.name, self.params)
+        return AutoMission(items, self.origin, tuple(self.home_ned), cfg, start_index=start,
+                           vehicle_pos=tuple(v.est_position), vehicle_vel=tuple(v.est_velocity))
+
+    def _mission_target(self) -> Target | None:
+        v = self.vehicle
+        a = self.auto
+        if a is None:
+            return self._hold()
+        if v.landed and (a.landing or a.finished):
+            return None
+        pos, vel, acc = a.step(self._step_dt, tuple(v.est_position), tuple(v.est_velocity), v.landed)
+        for act in a.actions:
+            self._mission_action(act)
+        a.actions.clear()
+        if self.auto is not a:                # an action changed the mode
+            return self._mode_target(self.personality.behaviour(self.mode))
+        return Target(position=np.array(pos), velocity=np.array(vel), acceleration=np.array(acc))
+
+    def _mission_action(self, act: tuple) -> None:
+        kind = act[0]
+        if kind == "command":
+            _, cmd, p = act
+            self.vehicle_commands.append((self.now, cmd, list(p)))
+            self.camera.command(self.now, cmd, list(p), tuple(self.vehicle.position))
+        elif kind == "reached":
+            seq = act[1]
+            self.broadcast(self.msg("mission_item_reached", seq))
+            self.mission.current_seq = min(seq + 1, max(0, self.mission.count - 1))
+            self.broadcast(self.make_message(P.MISSION_CURRENT))
+        elif kind == "rtl":
+            self.statustext("Mission finished, RTL" if self.personality.name == "px4" else "Reached command #RTL")
+            self.vehicle_commands.append((self.now, 20, [0.0] * 7))
+            self._set_mode("AUTO.RTL" if self.personality.name == "px4" else "RTL", source="mission")
+        elif kind == "done":
+            self.statustext("Mission finished, loitering" if self.personality.name == "px4" else "Mission complete")
+
+    def _on_photo(self, now: float, pos, index: int) -> None:
+        lat, lon, alt = self._global(np.asarray(pos, float))
+        rel = float(self.home_ned[2] - pos[2])
+        if self.personality.name == "px4":
+            self.broadcast(self.msg("camera_trigger", int(now * 1e6), index))
+            self.broadcast(self.msg("camera_image_captured", int(now * 1000) & 0xFFFFFFFF, 0, 0,
+                                    int(round(lat * 1e7)), int(round(lon * 1e7)), int(alt * 1000), int(rel * 1000),
+                                    [1.0, 0.0, 0.0, 0.0], index, 1, b""))
+        else:
+            self.broadcast(feedback_message(self.dialect, time_usec=int(now * 1e6), lat=int(round(lat * 1e7)),
+                                            lng=int(round(lon * 1e7)), alt_msl=float(alt), alt_rel=rel, roll=0.0,
+                                            pitch=0.0, yaw=float(math.degrees(self.vehicle.yaw)), foc_len=0.0,
+                                            img_idx=index, target_system=0, cam_idx=0, flags=0))

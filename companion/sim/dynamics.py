@@ -19,6 +19,9 @@ import random
 from dataclasses import dataclass
 
 G = 9.80665           # PX4's CONSTANTS_ONE_G
+# net upward acceleration needed to leave the ground: a deliberate climb command, not estimator
+# noise around a hold on the ground (the autopilots' land detectors play this part)
+LIFTOFF_ACCEL = 0.3
 
 
 @dataclass
@@ -105,7 +108,7 @@ class Multicopter:
         ay = c * self.ty - dm * ry + ey
         az = c * self.tz + G - dm * rz + ez
         if self.landed:
-            if az >= 0.0:                      # the ground carries what thrust does not lift
+            if az >= -LIFTOFF_ACCEL:           # the ground carries what thrust does not lift
                 self.vx = self.vy = self.vz = 0.0
                 self.ax = self.ay = self.az = 0.0
                 return

@@ -33,8 +33,10 @@ class Estimator:
         self.vel_dot = (0.0, 0.0, 0.0)
         self._last_vel = None
 
-    def update(self, dt: float, pos, vel) -> None:
-        """Feed the true state after a physics step of dt."""
+    def update(self, dt: float, pos, vel, at_rest: bool = False) -> None:
+        """Feed the true state after a physics step of dt. At rest on the ground the error decays
+        instead of wandering (simplification of the filters' zero-velocity / at-rest fusion),
+        so a vehicle that has not flown reports exactly where it stands."""
         self.t += dt
         if self.latency > 0.0:
             self._buf.append((self.t, pos, vel))
@@ -45,10 +47,14 @@ class Estimator:
             phi = math.exp(-dt / self.noise_tau)
             k = math.sqrt(1.0 - phi * phi)
             n, g = self._n, self._rng.gauss
-            for i in range(3):
-                n[i] = phi * n[i] + k * self.pos_std * g(0.0, 1.0)
-            for i in range(3, 6):
-                n[i] = phi * n[i] + k * self.vel_std * g(0.0, 1.0)
+            if at_rest:
+                for i in range(6):
+                    n[i] *= phi
+            else:
+                for i in range(3):
+                    n[i] = phi * n[i] + k * self.pos_std * g(0.0, 1.0)
+                for i in range(3, 6):
+                    n[i] = phi * n[i] + k * self.vel_std * g(0.0, 1.0)
             pos = (pos[0] + n[0], pos[1] + n[1], pos[2] + n[2])
             vel = (vel[0] + n[3], vel[1] + n[4], vel[2] + n[5])
         lv = self._last_vel

@@ -10,6 +10,9 @@ import math
 import struct
 from dataclasses import dataclass, field
 
+from companion.sim.ardupilot_control import AP_CONTROL_DEFAULTS
+from companion.sim.px4_control import PX4_CONTROL_DEFAULTS
+
 # MAV_AUTOPILOT, MAV_TYPE
 AUTOPILOT_ARDUPILOTMEGA = 3
 AUTOPILOT_PX4 = 12
@@ -20,7 +23,7 @@ PARAM_INT32 = 6
 PARAM_REAL32 = 9
 
 # what a mode does to the vehicle model
-FOLLOW, HOLD, TAKEOFF, LAND, RTL = "follow", "hold", "takeoff", "land", "rtl"
+FOLLOW, HOLD, TAKEOFF, LAND, RTL, MISSION = "follow", "hold", "takeoff", "land", "rtl", "mission"
 
 # PX4: custom_mode = main_mode << 16 | sub_mode << 24 (px4_custom_mode.h)
 PX4_MODES = {
@@ -28,12 +31,13 @@ PX4_MODES = {
     "AUTO.READY": (4, 1), "AUTO.TAKEOFF": (4, 2), "AUTO.LOITER": (4, 3), "AUTO.MISSION": (4, 4),
     "AUTO.RTL": (4, 5), "AUTO.LAND": (4, 6), "ACRO": (5, 0), "OFFBOARD": (6, 0), "STABILIZED": (7, 0),
 }
-PX4_BEHAVIOUR = {"OFFBOARD": FOLLOW, "AUTO.TAKEOFF": TAKEOFF, "AUTO.LAND": LAND, "AUTO.RTL": RTL}
+PX4_BEHAVIOUR = {"OFFBOARD": FOLLOW, "AUTO.TAKEOFF": TAKEOFF, "AUTO.LAND": LAND, "AUTO.RTL": RTL,
+                 "AUTO.MISSION": MISSION}
 
 # ArduCopter custom modes (mode.h)
 AP_MODES = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6,
             "CIRCLE": 7, "LAND": 9, "POSHOLD": 16, "BRAKE": 17, "SMART_RTL": 21}
-AP_BEHAVIOUR = {"GUIDED": FOLLOW, "LAND": LAND, "RTL": RTL, "SMART_RTL": RTL}
+AP_BEHAVIOUR = {"GUIDED": FOLLOW, "LAND": LAND, "RTL": RTL, "SMART_RTL": RTL, "AUTO": MISSION}
 
 # COM_OBL_RC_ACT (PX4): what the vehicle does when offboard is lost
 PX4_OBL_ACTION = {0: "POSCTL", 1: "ALTCTL", 2: "STABILIZED", 3: "AUTO.RTL", 4: "AUTO.LAND", 5: "AUTO.LOITER"}
@@ -198,6 +202,16 @@ ARDUPILOT = Personality(
     home_is_item0=True, mission_ids=False, upload_request_int=False, upload_retry_s=1.0, upload_timeout_s=8.0,
     max_items=700, ekf_settle_s=5.0,
 )
+
+
+# the flight model's parameters (position controllers, AUTO trajectory), settable with PARAM_SET
+for _name, _value in PX4_CONTROL_DEFAULTS.items():
+    PX4.params.setdefault(_name, (float(_value), PARAM_INT32 if _name == "MPC_USE_HTE" else PARAM_REAL32))
+for _name, _value in {"MPC_ACC_HOR": 3.0, "MPC_JERK_AUTO": 4.0, "MPC_XY_TRAJ_P": 0.5, "NAV_MC_ALT_RAD": 0.8,
+                      "MPC_Z_V_AUTO_UP": 3.0, "MPC_Z_V_AUTO_DN": 1.5}.items():
+    PX4.params.setdefault(_name, (_value, PARAM_REAL32))
+for _name, _value in {**AP_CONTROL_DEFAULTS, "WPNAV_JERK": 1.0}.items():
+    ARDUPILOT.params.setdefault(_name, (float(_value), PARAM_REAL32))
 
 
 def personality(name: str) -> Personality:
