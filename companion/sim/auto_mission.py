@@ -48,6 +48,7 @@ class AutoConfig:
     acc_up: float = 4.0          # MPC_ACC_UP_MAX
     acc_dn: float = 3.0          # MPC_ACC_DOWN_MAX
     land_speed: float = 0.7      # MPC_LAND_SPEED
+    err_max: float = 2.0         # MPC_XY_ERR_MAX: the trajectory waits for a vehicle this far behind
 
     @classmethod
     def from_params(cls, autopilot: str, p: dict) -> "AutoConfig":
@@ -56,7 +57,8 @@ class AutoConfig:
             return cls(cruise=g("MPC_XY_CRUISE", 5.0), acc_xy=g("MPC_ACC_HOR", 3.0), jerk=g("MPC_JERK_AUTO", 4.0),
                        traj_p=g("MPC_XY_TRAJ_P", 0.5), accept_rad=g("NAV_ACC_RAD", 2.0), alt_rad=g("NAV_MC_ALT_RAD", 0.8),
                        z_up=g("MPC_Z_V_AUTO_UP", 3.0), z_dn=g("MPC_Z_V_AUTO_DN", 1.5), acc_up=g("MPC_ACC_UP_MAX", 4.0),
-                       acc_dn=g("MPC_ACC_DOWN_MAX", 3.0), land_speed=g("MPC_LAND_SPEED", 0.7))
+                       acc_dn=g("MPC_ACC_DOWN_MAX", 3.0), land_speed=g("MPC_LAND_SPEED", 0.7),
+                       err_max=g("MPC_XY_ERR_MAX", 2.0))
         cm = 0.01
         return cls(cruise=g("WPNAV_SPEED", 1000.0) * cm, acc_xy=g("WPNAV_ACCEL", 250.0) * cm, jerk=g("WPNAV_JERK", 1.0),
                    traj_p=1.0, accept_rad=g("WPNAV_RADIUS", 200.0) * cm, alt_rad=1.0,
@@ -135,8 +137,15 @@ class AutoTrajectory:
         vz = max(-z_speed, min(z_speed, vz))
         return vx, vy, vz
 
-    def step(self, dt: float, vel_sp, cfg: AutoConfig) -> None:
-        """Track vel_sp with |jerk| <= MPC_JERK_AUTO and the acceleration limits."""
+    def step(self, dt: float, vel_sp, cfg: AutoConfig, vehicle_pos=None) -> None:
+        """Track vel_sp with |jerk| <= MPC_JERK_AUTO and the acceleration limits. As PX4, the
+        trajectory's clock slows by 1 - e / MPC_XY_ERR_MAX while the vehicle is e metres behind."""
+        if vehicle_pos is not None and cfg.err_max > 0:
+            ex, ey = self.p[0] - vehicle_pos[0], self.p[1] - vehicle_pos[1]
+            if ex * self.v[0] + ey * self.v[1] >= 0.0:          # not when the vehicle is ahead
+                dt *= 1.0 - min(1.0, math.hypot(ex, ey) / cfg.err_max)
+            if dt <= 0.0:
+                return
         j = cfg.jerk
         a, v = self.a, self.v
         # horizontal as one vector: a straight leg stays straight
@@ -274,7 +283,7 @@ class AutoMission:
             self.traj.p[2] = est_pos[2]
             return (tgt[0], tgt[1], float("nan")), (0.0, 0.0, cfg.land_speed), (0.0, 0.0, 0.0)
         vel_sp = self.traj.desired_velocity(tgt, self._next_position(self.index), cfg)
-        self.traj.step(dt, vel_sp, cfg)
+        self.traj.step(dt, vel_sp, cfg, est_pos)
         # acceptance: the vehicle, not the setpoint, must get there
         rad = it.param2 if (it.command == NAV_WAYPOINT and it.param2 > 0) else cfg.accept_rad
         dxy = math.hypot(est_pos[0] - tgt[0], est_pos[1] - tgt[1])

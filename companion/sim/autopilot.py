@@ -108,6 +108,7 @@ class SimAutopilot:
         self.camera.on_photo = self._on_photo
         self.auto: AutoMission | None = None          # the mission being flown in AUTO
         self.vehicle_commands: list[tuple[float, int, list]] = []   # commands AUTO issued (PX4 vehicle_command)
+        self.mission_reached: list[tuple[float, int, np.ndarray]] = []  # (t, seq, true position) in AUTO
         self.ekf_settle_s = self.personality.ekf_settle_s if ekf_settle_s is None else ekf_settle_s
         self.links: dict[str, SimLink] = {
             "onboard": SimLink("onboard", port=onboard_port, peer=onboard_peer, sysid=sysid, dialect=self.dialect),
@@ -211,6 +212,19 @@ class SimAutopilot:
     def set_wind(self, accel_ned: tuple[float, float, float]) -> None:
         with self._lock:
             self.vehicle.wind_accel = np.asarray(accel_ned, float)
+
+    def set_mission(self, items) -> None:
+        """Install a mission as if it had been uploaded (companion.mission.MissionItem list)."""
+        with self._lock:
+            self.mission.items = list(items)
+            self.mission.current_seq = 0
+
+    def step_sim(self, seconds: float, dt: float = 0.005) -> None:
+        """Advance the simulation by `seconds` of simulated time without the real-time thread
+        (tests and benches: no sockets read, no streams sent, no sleeping)."""
+        with self._lock:
+            for _ in range(max(1, int(round(seconds / dt)))):
+                self._physics(dt)
 
     def snapshot(self) -> dict:
         with self._lock:
@@ -845,6 +859,7 @@ class SimAutopilot:
             self.camera.command(self.now, cmd, list(p), tuple(self.vehicle.position))
         elif kind == "reached":
             seq = act[1]
+            self.mission_reached.append((self.now, seq, self.vehicle.position.copy()))
             self.broadcast(self.msg("mission_item_reached", seq))
             self.mission.current_seq = min(seq + 1, max(0, self.mission.count - 1))
             self.broadcast(self.make_message(P.MISSION_CURRENT))

@@ -37,6 +37,7 @@ class PX4Log:
     commands: list              # (t, command, [param1..7])
     ref: tuple[float, float, float]   # local frame origin lat, lon, alt
     hover_thrust: float         # median of PX4's in-flight hover_thrust_estimate
+    reached: list               # (t, seq) from mission_result as seq_reached changes
 
     def airframe(self, **over) -> Airframe:
         """The SIH airframe from the log: SIH_MASS and SIH_KDV from the parameters; the full
@@ -63,7 +64,7 @@ class PX4Log:
 def load_px4_ulog(path) -> PX4Log:
     from pyulog import ULog
     u = ULog(str(path), ["trajectory_setpoint", "vehicle_local_position", "vehicle_status", "vehicle_command",
-                         "hover_thrust_estimate"])
+                         "hover_thrust_estimate", "mission_result"])
     d = {x.name: x.data for x in u.data_list if x.multi_id == 0}
     ts, lp, st = d["trajectory_setpoint"], d["vehicle_local_position"], d["vehicle_status"]
     vec = lambda g, k: np.c_[g[f"{k}[0]"], g[f"{k}[1]"], g[f"{k}[2]"]].astype(float)
@@ -81,7 +82,38 @@ def load_px4_ulog(path) -> PX4Log:
         status_t=st["timestamp"] / 1e6, nav_state=st["nav_state"].astype(int), commands=cmds,
         ref=(float(lp["ref_lat"][-1]), float(lp["ref_lon"][-1]), float(lp["ref_alt"][-1])),
         hover_thrust=_hover_estimate(d.get("hover_thrust_estimate")),
+        reached=_reached(d.get("mission_result")),
     )
+
+
+def _reached(mr) -> list:
+    if mr is None:
+        return []
+    out, last = [], None
+    for t, s in zip(mr["timestamp"] / 1e6, mr["seq_reached"]):
+        if s != last and s >= 0:
+            out.append((float(t), int(s)))
+        last = s
+    return out
+
+
+def entry_times(t, pos, points, radius: float) -> list:
+    """For each NED point, the first time the track comes within `radius` horizontally
+    (searching forward from the previous point's time, as a mission visits them in order)."""
+    out, k0 = [], 0
+    for p in points:
+        d = np.hypot(pos[k0:, 0] - p[0], pos[k0:, 1] - p[1])
+        inside = np.nonzero(d < radius)[0]
+        if not len(inside):
+            out.append(None)
+            continue
+        k0 += int(inside[0])
+        out.append(float(t[k0]))
+    return out
+
+
+def closest_approach(pos, points) -> list:
+    return [float(np.min(np.hypot(pos[:, 0] - p[0], pos[:, 1] - p[1]))) for p in points]
 
 
 def _hover_estimate(h) -> float:
