@@ -181,7 +181,7 @@ class AutoMission:
 
     frame: (lat0, lon0, ground_alt_amsl) of the local NED frame; home_ned: where the vehicle
     armed (relative altitudes count from it). `actions` collects what the autopilot must do:
-    ("command", cmd, [p1..p7]) for DO items executed, ("reached", seq), ("rtl",), ("done",)."""
+    ("command", cmd, [p1..p7], seq) for DO items executed, ("reached", seq), ("rtl",), ("done",)."""
 
     def __init__(self, items, frame, home_ned, cfg: AutoConfig, *, start_index: int = 0,
                  vehicle_pos=(0.0, 0.0, 0.0), vehicle_vel=(0.0, 0.0, 0.0)) -> None:
@@ -248,7 +248,8 @@ class AutoMission:
                 if it.param2 > 0:
                     self.cfg.cruise = float(it.param2)
             elif c in CAMERA_CMDS:
-                self.actions.append(("command", c, [it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z]))
+                self.actions.append(("command", c, [it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z],
+                                     it.seq))
             elif c == NAV_RTL:
                 self.actions.append(("rtl",))
                 self.finished = True

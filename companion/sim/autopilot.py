@@ -107,7 +107,7 @@ class SimAutopilot:
         self.camera = Camera()
         self.camera.on_photo = self._on_photo
         self.auto: AutoMission | None = None          # the mission being flown in AUTO
-        self.vehicle_commands: list[tuple[float, int, list]] = []   # commands AUTO issued (PX4 vehicle_command)
+        self.vehicle_commands: list[tuple[float, int, list, int]] = []  # (t, cmd, params, item seq) AUTO issued
         self.mission_reached: list[tuple[float, int, np.ndarray]] = []  # (t, seq, true position) in AUTO
         self.ekf_settle_s = self.personality.ekf_settle_s if ekf_settle_s is None else ekf_settle_s
         self.links: dict[str, SimLink] = {
@@ -854,8 +854,8 @@ class SimAutopilot:
     def _mission_action(self, act: tuple) -> None:
         kind = act[0]
         if kind == "command":
-            _, cmd, p = act
-            self.vehicle_commands.append((self.now, cmd, list(p)))
+            _, cmd, p, seq = act
+            self.vehicle_commands.append((self.now, cmd, list(p), seq))
             self.camera.command(self.now, cmd, list(p), tuple(self.vehicle.position))
         elif kind == "reached":
             seq = act[1]
@@ -865,7 +865,7 @@ class SimAutopilot:
             self.broadcast(self.make_message(P.MISSION_CURRENT))
         elif kind == "rtl":
             self.statustext("Mission finished, RTL" if self.personality.name == "px4" else "Reached command #RTL")
-            self.vehicle_commands.append((self.now, 20, [0.0] * 7))
+            self.vehicle_commands.append((self.now, 20, [0.0] * 7, self.auto.index if self.auto else -1))
             self._set_mode("AUTO.RTL" if self.personality.name == "px4" else "RTL", source="mission")
         elif kind == "done":
             self.statustext("Mission finished, loitering" if self.personality.name == "px4" else "Mission complete")

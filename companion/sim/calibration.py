@@ -15,7 +15,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from companion.mission import MissionItem
 from companion.sim.dynamics import G, Airframe, Multicopter
+from companion.sim.geo import latlon_to_ned
 from companion.sim.estimator import Estimator
 from companion.sim.px4_control import PX4PositionControl
 
@@ -38,6 +40,20 @@ class PX4Log:
     ref: tuple[float, float, float]   # local frame origin lat, lon, alt
     hover_thrust: float         # median of PX4's in-flight hover_thrust_estimate
     reached: list               # (t, seq) from mission_result as seq_reached changes
+    truth_t: np.ndarray | None = None     # vehicle_local_position_groundtruth (SIH), when logged
+    truth_pos: np.ndarray | None = None
+
+    def estimate_error_rms(self, t0: float, t1: float) -> float:
+        """RMS of the log's own estimate minus SIH ground truth over [t0, t1], less its constant
+        part (a frame/baro offset the replay shares, starting from the logged estimate): the
+        wander of the logged track that no replay can reproduce."""
+        if self.truth_t is None:
+            return 0.0
+        m = (self.truth_t >= t0) & (self.truth_t <= t1)
+        est = np.c_[[np.interp(self.truth_t[m], self.t, self.pos[:, i]) for i in range(3)]].T
+        d = est - self.truth_pos[m]
+        d -= d.mean(axis=0)
+        return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
 
     def airframe(self, **over) -> Airframe:
         """The SIH airframe from the log: SIH_MASS and SIH_KDV from the parameters; the full
@@ -64,7 +80,8 @@ class PX4Log:
 def load_px4_ulog(path) -> PX4Log:
     from pyulog import ULog
     u = ULog(str(path), ["trajectory_setpoint", "vehicle_local_position", "vehicle_status", "vehicle_command",
-                         "hover_thrust_estimate", "mission_result"])
+                         "hover_thrust_estimate", "mission_result",
+                         "vehicle_local_position_groundtruth"])
     d = {x.name: x.data for x in u.data_list if x.multi_id == 0}
     ts, lp, st = d["trajectory_setpoint"], d["vehicle_local_position"], d["vehicle_status"]
     vec = lambda g, k: np.c_[g[f"{k}[0]"], g[f"{k}[1]"], g[f"{k}[2]"]].astype(float)
@@ -83,6 +100,9 @@ def load_px4_ulog(path) -> PX4Log:
         ref=(float(lp["ref_lat"][-1]), float(lp["ref_lon"][-1]), float(lp["ref_alt"][-1])),
         hover_thrust=_hover_estimate(d.get("hover_thrust_estimate")),
         reached=_reached(d.get("mission_result")),
+        truth_t=d["vehicle_local_position_groundtruth"]["timestamp"] / 1e6 if "vehicle_local_position_groundtruth" in d else None,
+        truth_pos=(np.c_[[d["vehicle_local_position_groundtruth"][k] for k in "xyz"]].T.astype(float)
+                   if "vehicle_local_position_groundtruth" in d else None),
     )
 
 
@@ -194,20 +214,30 @@ def offboard_window(log: PX4Log, min_alt: float = 2.0) -> tuple[float, float]:
     return float(log.t[up[0]]), float(b)
 
 
-def fit_airframe(log: PX4Log, t0: float, t1: float, taus=(0.05, 0.08, 0.1, 0.12, 0.15, 0.2, 0.25, 0.3),
-                 drag_scales=(0.9, 0.95, 1.0, 1.05, 1.1)) -> tuple[Airframe, float]:
-    """Grid search of the thrust lag and a scale on the log's linear drag minimising the
-    replay's position RMS; returns the best airframe and its RMS."""
+# the saturated horizontal speed the README reports for this SIH vehicle at MPC_TILTMAX_AIR 45
+# (measured on another mission, not in these logs): the fit must keep it within 5 %
+README_SATURATION_SPEED = 10.2
+
+
+def fit_airframe(log: PX4Log, t0: float, t1: float, taus=(0.03, 0.05, 0.08, 0.12, 0.18, 0.25),
+                 drag_scales=(0.95, 1.0, 1.05, 1.1), drag_quads=(0.0, 0.005, 0.01),
+                 v_sat=README_SATURATION_SPEED, sat_tol=0.05) -> tuple[Airframe, list]:
+    """Grid search of the thrust lag, a scale on the log's linear drag and a quadratic drag,
+    minimising the replay's position RMS among the airframes whose saturation speed stays
+    within sat_tol of v_sat. Returns the best airframe and every row (tau, scale, quad, rms, v_sat)."""
     base = log.airframe()
-    best = (math.inf, base)
+    rows, best = [], (math.inf, base)
     for tau in taus:
         for s in drag_scales:
-            f = replace(base, tau=tau, drag_lin=base.drag_lin * s)
-            r = replay_setpoints(log, t0, t1, f, dt=0.008)
-            m = track_metrics(r, log, t0, t1)
-            if m["pos_rms"] < best[0]:
-                best = (m["pos_rms"], f)
-    return best[1], best[0]
+            for q in drag_quads:
+                f = replace(base, tau=tau, drag_lin=base.drag_lin * s, drag_quad=q)
+                vs = saturation_speed(f, log.params, dt=0.008)
+                r = replay_setpoints(log, t0, t1, f, dt=0.008)
+                rms = track_metrics(r, log, t0, t1)["pos_rms"]
+                rows.append((tau, s, q, rms, vs))
+                if abs(vs - v_sat) <= sat_tol * v_sat and rms < best[0]:
+                    best = (rms, f)
+    return best[1], rows
 
 
 def saturation_speed(frame: Airframe, params: dict, *, speed_sp: float = 10.8, duration: float = 25.0,
@@ -234,3 +264,48 @@ def saturation_speed(frame: Airframe, params: dict, *, speed_sp: float = 10.8, d
         top = max(top, math.hypot(veh.vx, veh.vy))
         t += dt
     return top
+
+
+def read_qgc_wpl(path) -> list[MissionItem]:
+    """A QGroundControl WPL 110 text mission (seq current frame command p1-p4 x y z autocontinue)."""
+    lines = [l for l in open(path).read().splitlines() if l.strip()]
+    if not lines or not lines[0].startswith("QGC WPL"):
+        raise ValueError(f"{path}: not a QGC WPL file")
+    items = []
+    for line in lines[1:]:
+        f = line.split("\t")
+        items.append(MissionItem(int(f[0]), int(f[2]), int(f[3]), *map(float, f[4:8]), float(f[8]), float(f[9]),
+                                 float(f[10]), autocontinue=int(f[11])))
+    return items
+
+
+def waypoints_ned(items, origin) -> list[tuple[int, tuple[float, float]]]:
+    """(seq, (north, east)) of every NAV_WAYPOINT in a mission, about origin (lat, lon)."""
+    return [(it.seq, latlon_to_ned(it.x, it.y, origin[0], origin[1])) for it in items if it.command == 16]
+
+
+def fly_mission(autopilot: str, items, origin, *, home=None, timeout: float = 200.0, dt: float = 0.005,
+                params: dict | None = None, sample: float = 0.05):
+    """Fly `items` in AUTO in simulated time with a SimAutopilot (no sockets used, no sleeping):
+    arm, AUTO, run until the mission hands over to RTL or ends, or timeout. Returns the sim and
+    its track (t, true NED position)."""
+    from companion.sim.autopilot import SimAutopilot
+    home_ne = (0.0, 0.0) if home is None else latlon_to_ned(home[0], home[1], origin[0], origin[1])
+    sim = SimAutopilot(autopilot, origin=origin, start_ned=home_ne, params=params)
+    try:
+        if sim.personality.name == "ardupilot":
+            sim.ekf_ready = True
+            sim._set_mode("GUIDED", source="test")
+        sim.set_mission(items)
+        assert sim._arm(True, False) == 0, "arming refused"
+        sim._set_mode("AUTO.MISSION" if sim.personality.name == "px4" else "AUTO", source="test")
+        auto_mode = sim.mode
+        t, track = [], []
+        while sim.now < timeout and sim.mode == auto_mode and not (sim.auto and sim.auto.finished):
+            sim.step_sim(sample, dt)
+            t.append(sim.now)
+            track.append(sim.vehicle.position.copy())
+    finally:
+        for l in sim.links.values():
+            l.close()
+    return sim, np.array(t), np.array(track)

@@ -28,7 +28,9 @@ LIFTOFF_ACCEL = 0.3
 class Airframe:
     mass: float = 1.0               # kg (SIH_MASS)
     thrust_max: float = 20.0        # N, all motors (4 x SIH_T_MAX)
-    tau: float = 0.1                # s, thrust-vector (attitude + motor) lag; fitted
+    # s, thrust-vector (attitude + motor) lag: SIH_T_TAU; the replay fit (bench/sim_calibration.py)
+    # is flat in it (position RMS within 3 % for 0.03-0.25 s), so the SIH value stands
+    tau: float = 0.05
     drag_lin: float = 1.0           # N per m/s (SIH_KDV); fitted
     drag_quad: float = 0.0          # N per (m/s)^2; fitted (SIH has none)
     delay: float = 0.0              # s, dead time from thrust command to response; fitted
