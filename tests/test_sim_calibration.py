@@ -1,0 +1,135 @@
+"""The simulated vehicle against real PX4 SITL flights (../shared/data/px4-sitl, see its README).
+
+(a) the companion's offboard flight: its logged trajectory_setpoint replayed into the sim's
+    default airframe + PX4 position controller from the logged state must give the logged track;
+(b) PX4 flying the survey in AUTO.MISSION: our AUTO mode flying the same file must take about
+    as long between the first and last survey waypoints, pass every waypoint within the
+    acceptance radius and issue the same camera commands at the same items.
+Bounds (why these numbers):
+  position RMS <= sqrt(0.5^2 + e^2), e = the logged estimate's own wander about SIH ground truth
+  (measured from the log, ~0.3 m): the replay is compared with an estimate, not with the truth;
+  top horizontal speed within 5 %; mean lag behind the setpoint at the speed limit within 20 %;
+  saturation speed within 5 % of the README's 10.2 m/s; AUTO first-to-last time within 10 %.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from shared_data import shared_file
+
+pytest.importorskip("pyulog", reason="pyulog is needed to read the reference ULogs")
+
+from companion.sim.calibration import (README_SATURATION_SPEED, closest_approach, entry_times, fly_mission,  # noqa: E402
+                                       load_px4_ulog, offboard_window, read_qgc_wpl, replay_setpoints,
+                                       saturation_speed, track_metrics, waypoints_ned)
+from companion.sim.dynamics import Airframe  # noqa: E402
+
+CAM_TRIGG_DIST = 206
+
+
+@pytest.fixture(scope="module")
+def companion_log():
+    return load_px4_ulog(shared_file("px4-sitl", "survey-companion.ulg"))
+
+
+@pytest.fixture(scope="module")
+def auto_log():
+    return load_px4_ulog(shared_file("px4-sitl", "survey-auto.ulg"))
+
+
+@pytest.fixture(scope="module")
+def replay(companion_log):
+    t0, t1 = offboard_window(companion_log)
+    r = replay_setpoints(companion_log, t0, t1, Airframe())      # the sim's default airframe
+    return r, track_metrics(r, companion_log, t0, t1), (t0, t1)
+
+
+def test_replayed_offboard_setpoints_give_the_logged_track(companion_log, replay):
+    r, m, (t0, t1) = replay
+    assert t1 - t0 > 30 and len(r["t"]) > 1000           # the whole airborne offboard part was replayed
+    floor = companion_log.estimate_error_rms(t0, t1)
+    assert 0.0 < floor < 0.6
+    assert m["pos_rms"] <= math.hypot(0.5, floor), m
+    assert abs(m["vmax_sim"] - m["vmax_log"]) <= 0.05 * m["vmax_log"], m
+    assert abs(m["lag_sim"] - m["lag_log"]) <= 0.20 * m["lag_log"], m
+    assert m["vmax_log"] > 8.0 and m["lag_log"] > 3.0    # the check is made where the vehicle is saturated
+
+
+def test_ideal_tracking_would_fail_the_same_check(companion_log, replay):
+    """The bound is discriminating: a vehicle that follows the setpoint (the old ideal model's
+    behaviour) misses the logged lag by far more than 20 %."""
+    _, m, (t0, t1) = replay
+    stiff = Airframe(thrust_max=200.0, drag_lin=0.0, tau=0.01)   # 10 g of thrust, no drag
+    mi = track_metrics(replay_setpoints(companion_log, t0, t1, stiff, params={"MPC_TILTMAX_AIR": 85.0}),
+                       companion_log, t0, t1)
+    assert abs(mi["lag_sim"] - mi["lag_log"]) > 0.20 * mi["lag_log"]
+    assert mi["pos_rms"] > m["pos_rms"]
+
+
+def test_saturation_speed_at_default_tilt_matches_the_sih_vehicle(companion_log):
+    v = saturation_speed(Airframe(), companion_log.params)
+    assert abs(v - README_SATURATION_SPEED) <= 0.05 * README_SATURATION_SPEED
+    assert v < 10.8 - 0.3                         # the 10.8 m/s setpoint is not followed
+    lower = saturation_speed(Airframe(), {**companion_log.params, "MPC_TILTMAX_AIR": 30.0})
+    assert lower < 0.75 * v                       # the tilt limit is what saturates it
+
+
+@pytest.fixture(scope="module")
+def survey(auto_log):
+    items = read_qgc_wpl(shared_file("px4-sitl", "survey-px4.txt"))
+    home = (items[0].x, items[0].y)
+    sim, t, track = fly_mission("px4", items, auto_log.ref, home=home, timeout=150.0,
+                                params={k: auto_log.params[k] for k in ("MPC_XY_CRUISE", "MPC_ACC_HOR",
+                                                                         "MPC_JERK_AUTO", "NAV_ACC_RAD")})
+    return items, sim, t, track
+
+
+def test_auto_survey_time_first_to_last_waypoint_matches_px4(auto_log, survey):
+    items, sim, t, track = survey
+    wps = waypoints_ned(items, auto_log.ref)
+    rad = auto_log.params["NAV_ACC_RAD"]
+    log_in = entry_times(auto_log.t, auto_log.pos, [p for _, p in wps], rad)
+    sim_in = entry_times(t, track, [p for _, p in wps], rad)
+    assert None not in log_in and None not in sim_in
+    log_dt, sim_dt = log_in[-1] - log_in[0], sim_in[-1] - sim_in[0]
+    assert 35.0 < log_dt < 50.0                               # README: 42.2 s measured on the GCS link
+    assert abs(sim_dt - log_dt) <= 0.10 * log_dt, (sim_dt, log_dt)
+    assert sim.mode == "AUTO.RTL"                            # the mission's last item handed over to RTL
+
+
+def test_auto_survey_passes_every_waypoint_within_acceptance(auto_log, survey):
+    items, sim, t, track = survey
+    wps = waypoints_ned(items, auto_log.ref)
+    rad = auto_log.params["NAV_ACC_RAD"]
+    assert max(closest_approach(track, [p for _, p in wps])) < rad
+    assert [s for _, s, _ in sim.mission_reached if s in {q for q, _ in wps}] == [q for q, _ in wps]
+
+
+def test_auto_survey_issues_the_logged_camera_commands_at_the_same_items(auto_log, survey):
+    items, sim, t, track = survey
+    wps = waypoints_ned(items, auto_log.ref)
+    rad = auto_log.params["NAV_ACC_RAD"]
+
+    def after_waypoint(tt, pos, cmd_times):
+        """The waypoint whose acceptance radius was entered last before each command."""
+        ins = entry_times(tt, pos, [p for _, p in wps], rad)
+        return [max((s for (s, _), ti in zip(wps, ins) if ti is not None and ti <= c + 0.05), default=None)
+                for c in cmd_times]
+
+    log_cmds = [(ct, p) for ct, c, p in auto_log.commands if c == CAM_TRIGG_DIST]
+    sim_cmds = [(ct, p) for ct, c, p, _ in sim.vehicle_commands if c == CAM_TRIGG_DIST]
+    assert [p[:4] for _, p in sim_cmds] == [p[:4] for _, p in log_cmds]
+    assert [p[0] for _, p in log_cmds] == [25.0, 25.0, 25.0, 0.0]
+    assert after_waypoint(t, track, [c for c, _ in sim_cmds]) == \
+        after_waypoint(auto_log.t, auto_log.pos, [c for c, _ in log_cmds])
+    assert [s for _, c, _, s in sim.vehicle_commands if c == CAM_TRIGG_DIST] == \
+        [it.seq for it in items if it.command == CAM_TRIGG_DIST]
+    # the camera really shot: once per command with "trigger now", and about every 25 m between
+    photos = sim.photos()
+    assert len(photos) >= 5
+    pos = np.array([p for _, p in photos])
+    gaps = np.hypot(*np.diff(pos[:, :2], axis=0).T)
+    assert gaps.max() < 25.0 + 2.0
