@@ -113,6 +113,11 @@ class AutoTrajectory:
         target). As PX4, three points [trajectory position, target, next] and a stop assumed at
         next: speed at next 0 -> speed allowed through target's corner -> speed allowed now."""
         p = self.p
+        if nxt is not None and math.hypot(target[0] - p[0], target[1] - p[1]) < cfg.accept_rad \
+                and abs(target[2] - p[2]) < cfg.alt_rad:
+            # the setpoint is through the waypoint ahead of the vehicle (which the navigator
+            # waits for): it turns onto the next leg rather than stopping on the point
+            target, nxt = nxt, None
         if nxt is None:
             at_target = 0.0
         else:

@@ -287,7 +287,7 @@ def waypoints_ned(items, origin) -> list[tuple[int, tuple[float, float]]]:
 def fly_mission(autopilot: str, items, origin, *, home=None, timeout: float = 200.0, dt: float = 0.005,
                 params: dict | None = None, sample: float = 0.05):
     """Fly `items` in AUTO in simulated time with a SimAutopilot (no sockets used, no sleeping):
-    arm, AUTO, run until the mission hands over to RTL or ends, or timeout. Returns the sim and
+    arm, AUTO, run until the mission hands over to RTL, ends, lands and disarms, or timeout. Returns the sim and
     its track (t, true NED position)."""
     from companion.sim.autopilot import SimAutopilot
     home_ne = (0.0, 0.0) if home is None else latlon_to_ned(home[0], home[1], origin[0], origin[1])
@@ -301,7 +301,8 @@ def fly_mission(autopilot: str, items, origin, *, home=None, timeout: float = 20
         sim._set_mode("AUTO.MISSION" if sim.personality.name == "px4" else "AUTO", source="test")
         auto_mode = sim.mode
         t, track = [], []
-        while sim.now < timeout and sim.mode == auto_mode and not (sim.auto and sim.auto.finished):
+        while sim.now < timeout and sim.mode == auto_mode and not (sim.auto and sim.auto.finished) \
+                and (sim.armed or sim.now < 1.0):
             sim.step_sim(sample, dt)
             t.append(sim.now)
             track.append(sim.vehicle.position.copy())

@@ -44,7 +44,7 @@ FEEDBACK_FIELDS = [("uint64_t", "time_usec"), ("int32_t", "lat"), ("int32_t", "l
                    ("float", "foc_len"), ("uint16_t", "img_idx"), ("uint8_t", "target_system"),
                    ("uint8_t", "cam_idx"), ("uint8_t", "flags")]
 FEEDBACK_CRC_EXTRA = crc_extra("CAMERA_FEEDBACK", FEEDBACK_FIELDS)
-FEEDBACK_STRUCT = struct.Struct("<QiifffffffHBBB")
+FEEDBACK_STRUCT = struct.Struct("<QiiffffffHBBB")
 
 
 def feedback_message(dialect, **f):
