@@ -23,7 +23,7 @@ The setpoints feed the same position controller and vehicle as offboard setpoint
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from companion.sim.geo import latlon_to_ned
 
@@ -49,6 +49,8 @@ class AutoConfig:
     acc_dn: float = 3.0          # MPC_ACC_DOWN_MAX
     land_speed: float = 0.7      # MPC_LAND_SPEED
     err_max: float = 2.0         # MPC_XY_ERR_MAX: the trajectory waits for a vehicle this far behind
+    tko_speed: float = 1.5       # MPC_TKO_SPEED: takeoff climb rate near the ground...
+    tko_alt: float = 10.0        # ...up to MPC_LAND_ALT1 above home (as the reference log climbs)
 
     @classmethod
     def from_params(cls, autopilot: str, p: dict) -> "AutoConfig":
@@ -58,13 +60,14 @@ class AutoConfig:
                        traj_p=g("MPC_XY_TRAJ_P", 0.5), accept_rad=g("NAV_ACC_RAD", 2.0), alt_rad=g("NAV_MC_ALT_RAD", 0.8),
                        z_up=g("MPC_Z_V_AUTO_UP", 3.0), z_dn=g("MPC_Z_V_AUTO_DN", 1.5), acc_up=g("MPC_ACC_UP_MAX", 4.0),
                        acc_dn=g("MPC_ACC_DOWN_MAX", 3.0), land_speed=g("MPC_LAND_SPEED", 0.7),
-                       err_max=g("MPC_XY_ERR_MAX", 2.0))
+                       err_max=g("MPC_XY_ERR_MAX", 2.0), tko_speed=g("MPC_TKO_SPEED", 1.5),
+                       tko_alt=g("MPC_LAND_ALT1", 10.0))
         cm = 0.01
         return cls(cruise=g("WPNAV_SPEED", 1000.0) * cm, acc_xy=g("WPNAV_ACCEL", 250.0) * cm, jerk=g("WPNAV_JERK", 1.0),
                    traj_p=1.0, accept_rad=g("WPNAV_RADIUS", 200.0) * cm, alt_rad=1.0,
                    z_up=g("WPNAV_SPEED_UP", 250.0) * cm, z_dn=g("WPNAV_SPEED_DN", 150.0) * cm,
                    acc_up=g("WPNAV_ACCEL_Z", 100.0) * cm, acc_dn=g("WPNAV_ACCEL_Z", 100.0) * cm,
-                   land_speed=g("LAND_SPEED", 50.0) * cm)
+                   land_speed=g("LAND_SPEED", 50.0) * cm, tko_speed=g("WPNAV_SPEED_UP", 250.0) * cm, tko_alt=0.0)
 
 
 def max_speed_from_distance(jerk: float, accel: float, dist: float, final_speed: float) -> float:
@@ -288,6 +291,8 @@ class AutoMission:
             self.traj.a = [0.0, 0.0, 0.0]
             self.traj.p[2] = est_pos[2]
             return (tgt[0], tgt[1], float("nan")), (0.0, 0.0, cfg.land_speed), (0.0, 0.0, 0.0)
+        if it.command == NAV_TAKEOFF and self.home[2] - est_pos[2] < cfg.tko_alt:
+            cfg = replace(cfg, z_up=min(cfg.z_up, cfg.tko_speed))
         vel_sp = self.traj.desired_velocity(tgt, self._next_position(self.index), cfg)
         self.traj.step(dt, vel_sp, cfg, est_pos)
         # acceptance: the vehicle, not the setpoint, must get there

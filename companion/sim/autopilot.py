@@ -621,9 +621,10 @@ class SimAutopilot:
             return self.msg("gps_raw_int", int(self.now * 1e6), 3 if self.ekf_ready else 1, int(lat * 1e7),
                             int(lon * 1e7), int(alt * 1000), 80, 120, 0, 0, 12)
         if mid == P.ATTITUDE:
-            a = v.acceleration
-            roll = math.atan2(a[0] * math.sin(v.yaw) * -1 + a[1] * math.cos(v.yaw), 9.81)
-            pitch = -math.atan2(a[0] * math.cos(v.yaw) + a[1] * math.sin(v.yaw), 9.81)
+            b = v.body                # the attitude is where the achieved thrust vector points
+            up = max(-b.tz, 1e-6)
+            roll = math.atan2(-b.tx * math.sin(v.yaw) + b.ty * math.cos(v.yaw), up)
+            pitch = -math.atan2(b.tx * math.cos(v.yaw) + b.ty * math.sin(v.yaw), up)
             return self.msg("attitude", tb, roll, pitch, v.yaw, 0.0, 0.0, 0.0)
         if mid == P.LOCAL_POSITION_NED:
             return self.msg("local_position_ned", tb, *map(float, pos), *map(float, v.est_velocity))
