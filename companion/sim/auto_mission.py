@@ -51,6 +51,7 @@ class AutoConfig:
     err_max: float = 2.0         # MPC_XY_ERR_MAX: the trajectory waits for a vehicle this far behind
     tko_speed: float = 1.5       # MPC_TKO_SPEED: takeoff climb rate near the ground...
     tko_alt: float = 10.0        # ...up to MPC_LAND_ALT1 above home (as the reference log climbs)
+    land_alt2: float = 5.0       # MPC_LAND_ALT2: below it a landing descends at MPC_LAND_SPEED
 
     @classmethod
     def from_params(cls, autopilot: str, p: dict) -> "AutoConfig":
@@ -61,13 +62,14 @@ class AutoConfig:
                        z_up=g("MPC_Z_V_AUTO_UP", 3.0), z_dn=g("MPC_Z_V_AUTO_DN", 1.5), acc_up=g("MPC_ACC_UP_MAX", 4.0),
                        acc_dn=g("MPC_ACC_DOWN_MAX", 3.0), land_speed=g("MPC_LAND_SPEED", 0.7),
                        err_max=g("MPC_XY_ERR_MAX", 2.0), tko_speed=g("MPC_TKO_SPEED", 1.5),
-                       tko_alt=g("MPC_LAND_ALT1", 10.0))
+                       tko_alt=g("MPC_LAND_ALT1", 10.0), land_alt2=g("MPC_LAND_ALT2", 5.0))
         cm = 0.01
         return cls(cruise=g("WPNAV_SPEED", 1000.0) * cm, acc_xy=g("WPNAV_ACCEL", 250.0) * cm, jerk=g("WPNAV_JERK", 1.0),
                    traj_p=1.0, accept_rad=g("WPNAV_RADIUS", 200.0) * cm, alt_rad=1.0,
                    z_up=g("WPNAV_SPEED_UP", 250.0) * cm, z_dn=g("WPNAV_SPEED_DN", 150.0) * cm,
                    acc_up=g("WPNAV_ACCEL_Z", 100.0) * cm, acc_dn=g("WPNAV_ACCEL_Z", 100.0) * cm,
-                   land_speed=g("LAND_SPEED", 50.0) * cm, tko_speed=g("WPNAV_SPEED_UP", 250.0) * cm, tko_alt=0.0)
+                   land_speed=g("LAND_SPEED", 50.0) * cm, tko_speed=g("WPNAV_SPEED_UP", 250.0) * cm, tko_alt=0.0,
+                   land_alt2=10.0)
 
 
 def max_speed_from_distance(jerk: float, accel: float, dist: float, final_speed: float) -> float:
@@ -206,7 +208,6 @@ class AutoMission:
         self.landing = False
         self.t = 0.0
         self._target = None
-        self._prev = tuple(vehicle_pos)          # the leg's start (where the last waypoint was)
         self._advance(start=True)
 
     # --- geometry ---------------------------------------------------------------------------
@@ -265,7 +266,9 @@ class AutoMission:
             elif c in POSITION_CMDS:
                 p = self.item_ned(it)
                 tp = self.traj.p
-                self._target = (tp[0] if p[0] is None else p[0], tp[1] if p[1] is None else p[1], p[2])
+                # NAV_LAND: first over the spot at the present altitude, then straight down
+                z = tp[2] if c == NAV_LAND else p[2]
+                self._target = (tp[0] if p[0] is None else p[0], tp[1] if p[1] is None else p[1], z)
                 self.hold_until = None
                 return
             self.index += 1
@@ -285,12 +288,11 @@ class AutoMission:
         it = self.items[self.index]
         tgt = self._target
         if self.landing:
-            # NAV_LAND: over the spot, descend at the land speed until the ground stops us
-            self.traj.p[0], self.traj.p[1] = tgt[0], tgt[1]
-            self.traj.v = [0.0, 0.0, cfg.land_speed]
-            self.traj.a = [0.0, 0.0, 0.0]
-            self.traj.p[2] = est_pos[2]
-            return (tgt[0], tgt[1], float("nan")), (0.0, 0.0, cfg.land_speed), (0.0, 0.0, 0.0)
+            # NAV_LAND: over the spot, descend (MPC_Z_V_AUTO_DN, MPC_LAND_SPEED below MPC_LAND_ALT2)
+            # until the ground stops us
+            vz = cfg.land_speed if self.home[2] - est_pos[2] < cfg.land_alt2 else max(cfg.z_dn, cfg.land_speed)
+            self.traj.reset((tgt[0], tgt[1], est_pos[2]), (0.0, 0.0, vz))
+            return (tgt[0], tgt[1], float("nan")), (0.0, 0.0, vz), (0.0, 0.0, 0.0)
         if it.command == NAV_TAKEOFF and self.home[2] - est_pos[2] < cfg.tko_alt:
             cfg = replace(cfg, z_up=min(cfg.z_up, cfg.tko_speed))
         vel_sp = self.traj.desired_velocity(tgt, self._next_position(self.index), cfg)
@@ -303,6 +305,8 @@ class AutoMission:
             arrived = dz < cfg.alt_rad
         else:
             arrived = dxy < rad and dz < cfg.alt_rad
+        if it.command == NAV_LAND:
+            arrived = dxy < rad
         if arrived and self.hold_until is None:
             if it.command == NAV_LAND:
                 self.landing = True
@@ -314,6 +318,5 @@ class AutoMission:
             hold = it.param1 if it.command in (NAV_WAYPOINT, NAV_LOITER_TIME) else 0.0
             self.hold_until = self.t + max(0.0, hold)
         if self.hold_until is not None and self.t >= self.hold_until:
-            self._prev = tgt
             self._advance()
         return self.traj.setpoint
