@@ -215,3 +215,32 @@ def test_offboard_step_is_flown_with_the_real_lag():
     assert 2.5 < t_arrive < 8.0
     assert tr[:, 3].max() < 12.0
     assert abs(tr[-1, 0] - 20.0) < 0.5 and abs(tr[-1, 2] + 20.0) < 0.3
+
+
+# ----------------------------------------------------------------------------- over MAVLink
+def test_px4_auto_mission_over_mavlink_in_the_real_time_loop():
+    """The same AUTO code in SimAutopilot's real-time thread: a GCS uploads, sets AUTO.MISSION and
+    arms; the vehicle flies, reports MISSION_ITEM_REACHED / MISSION_CURRENT, photographs, RTLs."""
+    items = [MissionItem(0, 3, 22, z=5.0), wp(1, 12, 0, 5), do(2, 206, 4.0, 0.0, 1.0), wp(3, 12, 10, 5),
+             do(4, 206, 0.0, 0.0, 0.0), MissionItem(5, 2, 20)]
+    with SimAutopilot("px4", speedup=3.0, params={"RTL_RETURN_ALT": 5.0}) as sim, \
+            Gcs(sim.url("gcs"), sysid=255, compid=190) as c:
+        c.wait_heartbeat()
+        assert c.upload(items).accepted
+        assert c.set_mode(4, 4) == ACCEPTED                      # AUTO.MISSION
+        assert c.command(400, 1) == ACCEPTED                     # arm
+        reached, triggers = set(), []
+        end = time.monotonic() + 30
+        while 3 not in reached and time.monotonic() < end:
+            m = c.conn.recv_match(type=["MISSION_ITEM_REACHED", "CAMERA_TRIGGER"], blocking=True, timeout=0.5)
+            if m is not None and m.get_type() == "MISSION_ITEM_REACHED":
+                reached.add(m.seq)
+            elif m is not None:
+                triggers.append(m.seq)
+        assert reached >= {0, 1, 3}
+        assert sim.wait_for(lambda s: s.mode == "AUTO.RTL", timeout=5)
+        n = len(sim.photos())
+        assert n >= 3                                           # at wp 1, then every 4 m of the 10 m leg
+        assert triggers == list(range(n))                       # each announced, in order
+        with sim._lock:
+            assert [cmd for _, cmd, _, _ in sim.vehicle_commands] == [206, 206, 20]
