@@ -180,6 +180,32 @@ def test_tilt_limit_parameter_caps_the_speed_live():
     assert slow == pytest.approx(9.80665 * math.tan(math.radians(20.0)), rel=0.05)
 
 
+def test_controller_reads_the_autopilots_live_parameters():
+    for ap, names in (("px4", ("MPC_TILTMAX_AIR", "MPC_XY_VEL_P_ACC", "MPC_JERK_AUTO", "MPC_XY_TRAJ_P")),
+                      ("ardupilot", ("ANGLE_MAX", "PSC_POSXY_P", "PSC_VELXY_P", "WPNAV_JERK"))):
+        sim = SimAutopilot(ap)
+        try:
+            assert sim.vehicle.control.params is sim.params          # PARAM_SET lands here
+            assert all(n in sim.params for n in names)
+        finally:
+            for l in sim.links.values():
+                l.close()
+
+
+def test_autopilot_wind_option_blows_the_hover_away_only_briefly():
+    sim = SimAutopilot("px4", wind_speed=(0.0, 5.0, 0.0), gust_std=0.5, seed=3)
+    try:
+        sim._arm(True, False)
+        sim._takeoff(math.nan)                                     # AUTO.TAKEOFF to MIS_TAKEOFF_ALT
+        sim.step_sim(30.0)
+        assert sim.mode == "AUTO.LOITER"
+        drift = np.hypot(*(sim.vehicle.position[:2] - sim.home_ned[:2]))
+        assert drift < 2.0 and sim.vehicle.body.tilt() > math.radians(10)   # leaning into 5 m/s
+    finally:
+        for l in sim.links.values():
+            l.close()
+
+
 def test_hover_holds_against_wind_and_gusts_repeat_with_the_seed():
     def run(seed):
         v = VehicleModel(position=(0, 0, -20), params=px4_params(),

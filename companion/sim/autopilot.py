@@ -35,6 +35,7 @@ from companion.sim.vehicle import Limits, Target, VehicleModel
 from companion.sim.wire import SimLink, load_dialect
 from companion.sim.auto_mission import AutoConfig, AutoMission
 from companion.sim.camera import CAMERA_COMMANDS, Camera, feedback_message
+from companion.sim.dynamics import Wind
 
 # MAV_RESULT
 RESULT_ACCEPTED, RESULT_TEMP_REJECTED, RESULT_DENIED, RESULT_UNSUPPORTED, RESULT_FAILED = 0, 1, 2, 3, 4
@@ -81,7 +82,8 @@ class SimAutopilot:
                  origin: tuple[float, float, float] = DEFAULT_ORIGIN, start_ned: tuple[float, float] = (0.0, 0.0),
                  params: dict[str, float] | None = None, speedup: float = 1.0, seed: int = 0,
                  position_noise: float = 0.0, wind: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                 ekf_settle_s: float | None = None, sysid: int = 1, tick_hz: float = 100.0) -> None:
+                 ekf_settle_s: float | None = None, sysid: int = 1, tick_hz: float = 100.0,
+                 wind_speed: tuple[float, float, float] = (0.0, 0.0, 0.0), gust_std: float = 0.0) -> None:
         self.personality = P.personality(autopilot)
         self.sysid = sysid
         self.compid = 1
@@ -102,7 +104,8 @@ class SimAutopilot:
         # airframe + estimator + this autopilot's position controller, reading self.params live
         self.vehicle = VehicleModel(position=np.array([start_ned[0], start_ned[1], 0.0]),
                                     wind_accel=np.asarray(wind, float), autopilot=self.personality.name,
-                                    params=self.params, seed=seed)
+                                    params=self.params, seed=seed,
+                                    wind=Wind(mean=wind_speed, gust_std=gust_std, seed=seed + 1))
         self.home_ned = self.vehicle.position.copy()
         self.camera = Camera()
         self.camera.on_photo = self._on_photo
@@ -158,6 +161,7 @@ class SimAutopilot:
         self._last_hist = -math.inf
         self._ekf_announced = False
         self._step_dt = 0.0
+        self._takeoff_xy: np.ndarray | None = None
 
     # ------------------------------------------------------------------ lifecycle
     def port(self, link: str = "onboard") -> int:
@@ -412,6 +416,7 @@ class SimAutopilot:
         old = self.mode
         self.mode = mode
         self._hold_point = None if self.vehicle.landed else self.vehicle.stopping_point()
+        self._takeoff_xy = None
         self._rtl_phase = 0
         beh = self.personality.behaviour(mode)
         if beh == P.TAKEOFF and self._takeoff_alt is None:
@@ -792,7 +797,10 @@ class SimAutopilot:
                 self._takeoff_alt = None
                 self._set_mode("AUTO.LOITER", source="takeoff complete")
                 return self._hold()
-            xy = v.position[:2] if not v.landed else self.home_ned[:2]
+            if v.landed or self._takeoff_xy is None:
+                # climbs over the spot it took off from (does not drift off with the wind)
+                self._takeoff_xy = (self.home_ned[:2] if v.landed else v.position[:2]).copy()
+            xy = self._takeoff_xy
             return Target(position=np.array([xy[0], xy[1], goal]))
         if beh == P.LAND:
             if v.landed:
