@@ -21,9 +21,20 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from companion.sim.calibration import (README_SATURATION_SPEED, closest_approach, entry_times, fit_airframe,  # noqa: E402
-                                       fly_mission, load_px4_ulog, offboard_window, read_qgc_wpl,
-                                       replay_setpoints, saturation_speed, track_metrics, waypoints_ned)
+from companion.sim.calibration import (  # noqa: E402
+    README_SATURATION_SPEED,
+    closest_approach,
+    entry_times,
+    fit_airframe,
+    fly_mission,
+    load_px4_ulog,
+    offboard_window,
+    read_qgc_wpl,
+    replay_setpoints,
+    saturation_speed,
+    track_metrics,
+    waypoints_ned,
+)
 from companion.sim.dynamics import Airframe  # noqa: E402
 
 
@@ -91,8 +102,8 @@ def auto(data: Path) -> None:
 
 def perf(seconds: float) -> None:
     from companion.sim.autopilot import SimAutopilot
-    from companion.sim.vehicle import Limits, Target, VehicleModel
     from companion.sim.personality import personality
+    from companion.sim.vehicle import Limits, Target, VehicleModel
     rows = []
     params = {k: v for k, (v, _) in personality("px4").params.items()}
     v = VehicleModel(position=(0, 0, -20), params=params)
@@ -102,7 +113,6 @@ def perf(seconds: float) -> None:
     for _ in range(n):
         v.step(dt, tgt, Limits(), armed=True)
     rows.append(("vehicle + PX4 controller + estimator, 200 Hz", f"{100 * (time.process_time() - c0) / seconds:.2f} %"))
-    log_dir = None
     sim = SimAutopilot("px4")
     items = _square_mission(sim.origin)
     sim.set_mission(items)
@@ -118,16 +128,16 @@ def perf(seconds: float) -> None:
         with sim._lock:
             sim._arm(True, False)
             sim._set_mode("AUTO.MISSION", source="bench")
-        c0, w0 = time.process_time(), time.monotonic()
+        c0 = time.process_time()
         time.sleep(seconds)
-        cpu, wall = time.process_time() - c0, time.monotonic() - w0
+        cpu = time.process_time() - c0
         flown = sim.now
     rows.append((f"real-time SimAutopilot thread, AUTO, PX4 streams ({flown:.1f} sim s)", f"{100 * cpu / flown:.2f} %"))
     table(f"cost of one simulated second, share of one core ({seconds:.0f} s runs)", ("what", "CPU"), rows)
 
 
 def _square_mission(origin):
-    from companion.mission import MissionItem
+    from companion.mission.model import MissionItem
     from companion.sim.geo import ned_to_latlon
     out = [MissionItem(0, 3, 22, z=20.0)]
     for i, (n, e) in enumerate([(60, 0), (60, 60), (0, 60), (0, 0)] * 3):

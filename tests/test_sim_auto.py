@@ -9,14 +9,19 @@ import time
 import numpy as np
 import pytest
 
-from companion.mission import MissionItem
+from companion.mission.model import MissionItem
 from companion.sim import SimAutopilot
 from companion.sim.calibration import fly_mission
-from companion.sim.camera import FEEDBACK_CRC_EXTRA, FEEDBACK_STRUCT, crc_extra, feedback_message
+from companion.sim.camera import (
+    FEEDBACK_CRC_EXTRA,
+    FEEDBACK_STRUCT,
+    crc_extra,
+    feedback_message,
+)
 from companion.sim.dynamics import Wind
 from companion.sim.estimator import Estimator
-from companion.sim.geo import ned_to_latlon
 from companion.sim.gcs import Gcs
+from companion.sim.geo import ned_to_latlon
 from companion.sim.personality import personality
 from companion.sim.vehicle import Limits, Target, VehicleModel
 from companion.sim.wire import load_dialect

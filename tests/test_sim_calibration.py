@@ -17,14 +17,23 @@ import math
 
 import numpy as np
 import pytest
-
 from shared_data import shared_file
 
 pytest.importorskip("pyulog", reason="pyulog is needed to read the reference ULogs")
 
-from companion.sim.calibration import (README_SATURATION_SPEED, closest_approach, entry_times, fly_mission,  # noqa: E402
-                                       load_px4_ulog, offboard_window, read_qgc_wpl, replay_setpoints,
-                                       saturation_speed, track_metrics, waypoints_ned)
+from companion.sim.calibration import (  # noqa: E402
+    README_SATURATION_SPEED,
+    closest_approach,
+    entry_times,
+    fly_mission,
+    load_px4_ulog,
+    offboard_window,
+    read_qgc_wpl,
+    replay_setpoints,
+    saturation_speed,
+    track_metrics,
+    waypoints_ned,
+)
 from companion.sim.dynamics import Airframe  # noqa: E402
 
 CAM_TRIGG_DIST = 206

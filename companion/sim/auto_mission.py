@@ -187,7 +187,7 @@ class AutoTrajectory:
 
 
 class AutoMission:
-    """Flies `items` (companion.mission.MissionItem) from `start_index`.
+    """Flies `items` (companion.mission.model.MissionItem) from `start_index`.
 
     frame: (lat0, lon0, ground_alt_amsl) of the local NED frame; home_ned: where the vehicle
     armed (relative altitudes count from it). `actions` collects what the autopilot must do:

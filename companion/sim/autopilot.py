@@ -29,13 +29,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.sim import personality as P
+from companion.sim.auto_mission import AutoConfig, AutoMission
+from companion.sim.camera import CAMERA_COMMANDS, Camera, feedback_message
+from companion.sim.dynamics import Wind
 from companion.sim.geo import ned_to_latlon
 from companion.sim.mission_server import MissionServer
 from companion.sim.vehicle import Limits, Target, VehicleModel
 from companion.sim.wire import SimLink, load_dialect
-from companion.sim.auto_mission import AutoConfig, AutoMission
-from companion.sim.camera import CAMERA_COMMANDS, Camera, feedback_message
-from companion.sim.dynamics import Wind
 
 # MAV_RESULT
 RESULT_ACCEPTED, RESULT_TEMP_REJECTED, RESULT_DENIED, RESULT_UNSUPPORTED, RESULT_FAILED = 0, 1, 2, 3, 4
@@ -218,7 +218,7 @@ class SimAutopilot:
             self.vehicle.wind_accel = np.asarray(accel_ned, float)
 
     def set_mission(self, items) -> None:
-        """Install a mission as if it had been uploaded (companion.mission.MissionItem list)."""
+        """Install a mission as if it had been uploaded (companion.mission.model.MissionItem list)."""
         with self._lock:
             self.mission.items = list(items)
             self.mission.current_seq = 0

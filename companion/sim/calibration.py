@@ -15,10 +15,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from companion.mission import MissionItem
-from companion.sim.dynamics import G, Airframe, Multicopter
-from companion.sim.geo import latlon_to_ned
+from companion.mission.model import MissionItem
+from companion.sim.dynamics import Airframe, G, Multicopter
 from companion.sim.estimator import Estimator
+from companion.sim.geo import latlon_to_ned
 from companion.sim.px4_control import PX4PositionControl
 
 NAV_STATE_OFFBOARD, NAV_STATE_MISSION = 14, 3
