@@ -105,7 +105,7 @@ class Flight:
 def start_companion(sim: SimAutopilot, **cfg) -> Flight:
     from companion.flight.app import Companion, CompanionConfig
     cfg.setdefault("connect", sim.url("onboard"))
-    cfg.setdefault("allocator", "tvp")
+    cfg.setdefault("allocator", "timeopt")  # what the product flies by default
     cfg.setdefault("arm", True)
     lines: list = []
     t0 = time.monotonic()
@@ -149,8 +149,42 @@ def truth_tracking_rms(sim: SimAutopilot) -> float:
     return float(np.sqrt(np.mean(np.sum((flown - sp) ** 2, axis=1))))
 
 
-def assert_flew(sim: SimAutopilot, items: list[MissionItem], report, *, rms_bound: float = 1.0,
-                end_modes=("AUTO.RTL", "RTL")) -> dict:
+def flown_deviation(sim: SimAutopilot, items: list[MissionItem]) -> float:
+    """Farthest the vehicle really flew (ground truth) from the drawn lines between the mission's
+    waypoints, outside their acceptance spheres, from reaching the first waypoint to the last."""
+    wps = waypoints_ned(sim, items)
+    path = sim.flown_path()
+    if len(wps) < 2 or len(path) < 2:
+        return 0.0
+    w = np.array([p for _, p, _ in wps])
+    r = np.array([rad for _, _, rad in wps])
+    p = path[:, 1:]
+    near_first = np.nonzero(np.linalg.norm(p - w[0], axis=1) <= r[0])[0]
+    near_last = np.nonzero(np.linalg.norm(p - w[-1], axis=1) <= r[-1])[0]
+    if not len(near_first) or not len(near_last):
+        return math.inf
+    p = p[near_first[0]:near_last[-1] + 1]
+    a, d = w[:-1], np.diff(w, axis=0)
+    u = np.clip(((p[:, None] - a[None]) * d[None]).sum(2) / np.maximum((d * d).sum(1), 1e-12), 0.0, 1.0)
+    dist = np.linalg.norm(p[:, None] - (a[None] + u[..., None] * d[None]), axis=2).min(axis=1)
+    inside = (np.linalg.norm(p[:, None] - w[None], axis=2) <= r[None]).any(axis=1)
+    return float(dist[~inside].max()) if (~inside).any() else 0.0
+
+
+# Bounds re-derived for the realistic vehicle (companion.sim: airframe, estimator and PX4's
+# position controller calibrated against the real SITL logs, tests/test_sim_calibration.py):
+# - TRACKING_RMS_M: PX4 lags the companion's setpoints by 1.77 m RMS on the real log (1.52 m in
+#   the sim, same setpoints); the companion slows its plan clock from 2 m of lag on, so a flight
+#   above 2 m RMS would have spent most of its time dilated rather than flying the plan.
+# - FLOWN_CORRIDOR_M: what the pilot sees. The plan stays within 2 m of the drawn lines (the
+#   corridor) and the lagging vehicle flies inside the planned corners, never outside; 1 m more
+#   for the estimator's wander (0.3 m on the log) and wind.
+TRACKING_RMS_M = 2.0
+FLOWN_CORRIDOR_M = 2.0 + 1.0
+
+
+def assert_flew(sim: SimAutopilot, items: list[MissionItem], report, *, rms_bound: float = TRACKING_RMS_M,
+                end_modes=("AUTO.RTL", "RTL"), corridor_bound: float | None = FLOWN_CORRIDOR_M) -> dict:
     assert report.completed and not report.failsafe_seen, report.summary()
     wps = waypoints_ned(sim, items)
     assert wps, "mission has no waypoints"
@@ -161,8 +195,11 @@ def assert_flew(sim: SimAutopilot, items: list[MissionItem], report, *, rms_boun
     rms = truth_tracking_rms(sim)
     assert rms <= rms_bound, f"tracking RMS {rms:.2f} m > {rms_bound} m"
     assert report.tracking_rms_m is not None and report.tracking_rms_m <= rms_bound
+    dev = flown_deviation(sim, items)
+    if corridor_bound is not None:
+        assert dev <= corridor_bound, f"flew {dev:.2f} m off the drawn lines (bound {corridor_bound} m)"
     assert sim.wait_for(lambda s: s.mode in end_modes, timeout=3), f"end mode {sim.mode}"
-    return {"rms": rms, "reported_rms": report.tracking_rms_m}
+    return {"rms": rms, "reported_rms": report.tracking_rms_m, "flown_deviation": dev}
 
 
 def assert_not_moved(sim: SimAutopilot) -> None:

@@ -53,9 +53,9 @@ def test_mavsdk_imports_real_qgc_plan_and_companion_flies_it(mavsdk_gcs):
         gcs = mavsdk_gcs(sim)
         items = gcs.upload_plan(plan)
         assert sim.mission.count == len(items) == 6
-        fl = start_companion(sim, allocator="tvp")
+        fl = start_companion(sim)
         report = fl.finish(120)
-        assert_flew(sim, items, report, rms_bound=1.5)
+        assert_flew(sim, items, report)
         alt = -min(p[3] for p in sim.flown_path())
         assert 48.0 < alt < 53.0                       # the plan's 50 m
         assert len(waypoints_ned(sim, items)) == 3

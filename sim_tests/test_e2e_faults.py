@@ -39,7 +39,7 @@ def test_loss_each_way_during_download_and_flight(loss):
         upload(sim, items)
         sim.link("onboard").set_faults(to_peer=LinkFaults(drop=loss, seed=5), from_peer=LinkFaults(drop=loss, seed=6))
         report = start_companion(sim).finish(90)
-        assert_flew(sim, items, report, rms_bound=1.0)
+        assert_flew(sim, items, report)
         assert sim.link("onboard").from_peer.dropped > 100 and sim.link("onboard").to_peer.dropped > 100
 
 
@@ -50,7 +50,7 @@ def test_corrupted_duplicated_reordered_delayed_link_ardupilot():
         upload(sim, items)
         sim.link("onboard").set_faults(to_peer=LinkFaults(seed=7, **messy), from_peer=LinkFaults(seed=8, **messy))
         report = start_companion(sim).finish(90)
-        assert_flew(sim, items, report, rms_bound=1.0)
+        assert_flew(sim, items, report)
         assert sim.link("onboard").stats.rx_bad > 0          # corrupted frames really arrived and were dropped
         assert not sim.handler_errors
 

@@ -65,6 +65,10 @@ def test_replayed_offboard_setpoints_give_the_logged_track(companion_log, replay
     assert abs(m["vmax_sim"] - m["vmax_log"]) <= 0.05 * m["vmax_log"], m
     assert abs(m["lag_sim"] - m["lag_log"]) <= 0.20 * m["lag_log"], m
     assert m["vmax_log"] > 8.0 and m["lag_log"] > 3.0    # the check is made where the vehicle is saturated
+    # the companion's own figure, distance from the setpoint, on the same setpoints: within a
+    # factor 2 of real PX4's (issue 11's target), and not trivially small
+    assert 0.5 * m["track_rms_log"] <= m["track_rms_sim"] <= 2.0 * m["track_rms_log"], m
+    assert m["track_rms_log"] > 1.0, m
 
 
 def test_ideal_tracking_would_fail_the_same_check(companion_log, replay):

@@ -31,6 +31,9 @@ def add_arguments(p) -> None:
                    help="stay within M metres of the drawn lines outside acceptance spheres (default 2)")
     p.add_argument("--mission", default=None,
                    help="a .plan or QGC WPL 110 file to fly instead of the bundled sample")
+    p.add_argument("--auto", action="store_true",
+                   help="also let the simulator's own AUTO mode fly the same mission (in simulated time) and "
+                        "print both first-to-last-waypoint times side by side")
     p.add_argument("--out", default="demo_out", help="directory for the PNG and the .tlog (default: ./demo_out)")
     p.add_argument("--timeout", type=float, default=180.0, help="give up after this many seconds (default: 180)")
     p.add_argument("--quiet", action="store_true", help="only the summary")
@@ -135,12 +138,41 @@ def main(args) -> int:
     print(f"  time dilation     {report.time_dilation_s:.1f} s (the plan clock slowed for a lagging vehicle; "
           f"slowest {report.clock_rate_min:.2f}x real time)")
     print(f"  vehicle           ends in {end_mode}{', failsafe seen' if report.failsafe_seen else ''}")
+    if args.auto:
+        print(_auto_comparison(args.autopilot, upload.items, (lat, lon, alt), params, flown))
     for n in report.notes:
         print(f"  note              {n}")
     for e in report.errors:
         print(f"  error             {e}")
     print(f"  files             {png if plot_error is None else '(no plot: ' + plot_error + ')'}, {tlog}")
     return 0 if report.completed and report.all_reached else 1
+
+
+def _auto_comparison(autopilot: str, items, origin, params, flown) -> str:
+    """The same mission flown by the simulator's AUTO mode (simulated time, no sockets): both
+    first-to-last-waypoint times, measured the same way on both ground-truth tracks (entry into
+    each waypoint's acceptance radius, in mission order)."""
+    import numpy as np
+
+    from companion.sim.calibration import entry_times, fly_mission, waypoints_ned
+    wps = [(seq, ne) for seq, ne in waypoints_ned(items, origin) if not (autopilot == "ardupilot" and seq == 0)]
+    if len(wps) < 2:
+        return "  AUTO comparison  - (the mission has fewer than two waypoints)"
+    by_seq = {it.seq: it for it in items}
+    radius = min((by_seq[s].param2 if by_seq[s].param2 > 0 else 2.0) for s, _ in wps)
+    points = [ne for _, ne in wps]
+    _, t, track = fly_mission(autopilot, items, origin, params=params)
+
+    def span(tt, pos):
+        e = entry_times(tt, pos, points, radius)
+        return None if e[0] is None or e[-1] is None else e[-1] - e[0]
+
+    auto = span(t, track) if len(t) else None
+    ours = span(flown[:, 0], flown[:, 1:]) if len(flown) else None
+    fmt = lambda v: "-" if v is None else f"{v:.1f} s"  # noqa: E731
+    ratio = f" ({ours / auto:.2f}x AUTO)" if auto and ours else ""
+    return (f"  vs AUTO           first to last waypoint ({len(points)} waypoints, within {radius:g} m): "
+            f"companion {fmt(ours)}, the autopilot's own AUTO {fmt(auto)}{ratio}")
 
 
 def _truth(sim, app) -> str:

@@ -42,6 +42,20 @@ TIMEOPT = "timeopt"
 ALLOCATORS = (TIMEOPT, "learned", "learned+refine", "optimal", "bgd", "tvp")
 DEFAULT_LIMITS = Limits(v_horizontal=5.0, v_up=2.5, v_down=1.5, a_horizontal=2.5, a_up=2.0, a_down=1.5)
 DEFAULT_CORRIDOR = 2.0  # m either side of the drawn lines (outside the acceptance spheres)
+# The plan passes each waypoint within this share of its acceptance radius: the autopilot lags
+# its setpoint (PX4: ~1.5 m RMS at cruise in the calibrated simulator, 1.77 m on the real SITL
+# log) and a lagging vehicle cuts a corner inside the planned one, so a plan that used the whole
+# sphere was flown 2.4 m past a 2 m waypoint (sim_tests, realistic vehicle).
+ACCEPTANCE_SHARE = 0.5
+# Likewise the corridor: the plan keeps this much of it in reserve for the vehicle, which
+# overshoots a braked corner by about a metre (PX4's velocity integral, built up against drag,
+# carries it on: 3.2 m off the lines for a plan 1.7 m off, sim_tests, realistic vehicle).
+CORRIDOR_RESERVE_M = 1.0
+
+
+def planning_corridor(corridor: float) -> float:
+    """The corridor the planner is given for the user's `corridor` (see CORRIDOR_RESERVE_M)."""
+    return max(0.5 * corridor, corridor - CORRIDOR_RESERVE_M)
 
 
 class PlanningError(ValueError):
@@ -328,8 +342,8 @@ def _plan_timeopt(i: int, leg: Leg, w: np.ndarray, lim: Limits, corridor: float,
     """One leg with the time-optimal planner: limits and corridor verified on the polynomials."""
     v0, a0 = moving
     try:
-        traj = planner.plan_leg(w, limits=planner_limits(lim), corridor=corridor,
-                                acceptance=[t.acceptance_radius for t in leg.targets],
+        traj = planner.plan_leg(w, limits=planner_limits(lim), corridor=planning_corridor(corridor),
+                                acceptance=[ACCEPTANCE_SHARE * t.acceptance_radius for t in leg.targets],
                                 start_velocity=v0, start_acceleration=a0)
     except ValueError as exc:
         raise PlanningError(f"leg {i} cannot be planned ({exc}).") from exc

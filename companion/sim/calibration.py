@@ -202,7 +202,14 @@ def track_metrics(r: dict, log: PX4Log, t0: float, t1: float) -> dict:
         sp = np.array(_setpoint_at(log, i, tk)[0])
         lag_l.append(np.hypot(*(sp - r["log_pos"][k])[:2]))
         lag_s.append(np.hypot(*(sp - r["pos"][k])[:2]))
+    # tracking error as the companion sees it: distance from the latest setpoint, sim and log alike
+    sp_idx = np.maximum(0, np.searchsorted(log.sp_t, r["t"], side="right") - 1)
+    sp_pos = log.sp_pos[sp_idx]
+    ok = np.isfinite(sp_pos).all(axis=1)
+    trk_s = np.linalg.norm(r["pos"][ok] - sp_pos[ok], axis=1)
+    trk_l = np.linalg.norm(r["log_pos"][ok] - sp_pos[ok], axis=1)
     return dict(pos_rms=float(np.sqrt(np.mean(d * d))), pos_max=float(d.max()),
+                track_rms_sim=float(np.sqrt(np.mean(trk_s ** 2))), track_rms_log=float(np.sqrt(np.mean(trk_l ** 2))),
                 vmax_sim=float(vs.max()), vmax_log=float(vl.max()), lag_sim=float(np.mean(lag_s)),
                 lag_log=float(np.mean(lag_l)), t_fast=(float(r["t"][fast[0]]), float(r["t"][fast[-1]])))
 

@@ -209,7 +209,7 @@ for _name, _value in PX4_CONTROL_DEFAULTS.items():
     PX4.params.setdefault(_name, (float(_value), PARAM_INT32 if _name == "MPC_USE_HTE" else PARAM_REAL32))
 for _name, _value in {"MPC_ACC_HOR": 3.0, "MPC_JERK_AUTO": 4.0, "MPC_XY_TRAJ_P": 0.5, "NAV_MC_ALT_RAD": 0.8,
                       "MPC_Z_V_AUTO_UP": 3.0, "MPC_Z_V_AUTO_DN": 1.5, "MPC_XY_ERR_MAX": 2.0,
-                      "MPC_LAND_ALT1": 10.0, "MPC_LAND_ALT2": 5.0}.items():
+                      "MPC_LAND_ALT1": 10.0, "MPC_LAND_ALT2": 5.0, "MPC_JERK_MAX": 8.0}.items():
     PX4.params.setdefault(_name, (_value, PARAM_REAL32))
 for _name, _value in {**AP_CONTROL_DEFAULTS, "WPNAV_JERK": 1.0}.items():
     ARDUPILOT.params.setdefault(_name, (float(_value), PARAM_REAL32))
