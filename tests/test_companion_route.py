@@ -127,17 +127,21 @@ def test_repeated_points_are_merged_with_a_note():
     assert any("same place" in n for n in r.notes)
 
 
-def test_non_moving_commands_are_skipped_and_said():
-    r = route([wp(0, 0, 0, 10), MissionItem(1, 2, 2000), MissionItem(2, 2, 206, param1=5), wp(3, 20, 0, 10)])
+def test_action_items_become_route_actions_placed_after_the_waypoint_before_them():
+    r = route([wp(0, 0, 0, 10), MissionItem(1, 2, 2000), MissionItem(2, 2, 206, param1=5), wp(3, 20, 0, 10),
+               MissionItem(4, 2, 179)])  # DO_SET_HOME: not an action, still skipped
     assert len(r.targets) == 2
-    assert sum("does not move" in n for n in r.notes) == 2
+    assert [(a.item.seq, a.anchor_seq, a.kind) for a in r.actions] == [(1, 0, "camera"), (2, 0, "camera")]
+    assert r.actions[0].anchor == pytest.approx(r.targets[0].position)
+    assert sum("does not move" in n for n in r.notes) == 1
 
 
 @pytest.mark.parametrize("item,match", [
-    (MissionItem(1, 2, 177, param1=0, param2=-1), "loop"),
+    (MissionItem(1, 2, 177, param1=0, param2=-1), "loop forever"),
+    (MissionItem(1, 2, 177, param1=9, param2=2), "not in the mission"),
     (wp(1, 10, 0, 10, frame=10), "terrain"),
     (wp(1, 10, 0, 10, frame=1), "frame 1"),
-    (MissionItem(1, 3, 18, x=47.4, y=8.5, z=10), "not supported"),
+    (MissionItem(1, 3, 83, x=47.4, y=8.5, z=10), "not supported"),
     (MissionItem(1, 3, 31337, x=47.4, y=8.5, z=10), "not supported"),
     (MissionItem(1, 3, 16, x=95.0, y=8.5, z=10), "outside"),
     (MissionItem(1, 3, 16, x=float("nan"), y=8.5, z=10), "no latitude"),

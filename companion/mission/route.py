@@ -24,8 +24,19 @@ used by `companion plan`). Its rules, applied in item order:
 - DO_CHANGE_SPEED (178): param1 speed type (0 air / 1 ground -> horizontal, 2 climb,
   3 descent), param2 m/s (-1: no change, -2 or 0: back to default) - applies to the legs that
   follow; a speed change starts a new leg (the speed is a per-leg limit).
-- DO_JUMP (177) is refused: a loop cannot be one finite trajectory; unroll it in the GCS.
-- Other DO_* / CONDITION_* / camera / payload commands do not move the vehicle: skipped,
+- DO_JUMP (177) param1 target seq, param2 repeat count: a finite count (>= 0) is unrolled
+  into the route (the loop body, its actions too, flown count more times, as PX4 and
+  ArduPilot do: each jump is taken `count` times, then the mission goes on past it), within
+  the waypoint cap; -1 (forever) is refused: a loop without end is not one trajectory.
+- NAV_LOITER_TURNS (18): param1 turns, param3 radius (> 0 clockwise, < 0 counter-clockwise
+  seen from above, as both autopilots read it) about x/y at z: route points on the circle
+  (LOITER_POINTS_PER_TURN a turn) from the point nearest the previous one, around param1
+  turns, back to that point; then on to the next item. Radius 0: flown as a waypoint (noted).
+- NAV_LOITER_TO_ALT (31): fly to the point at the present altitude, stop, climb/descend
+  there to z (two rest-to-rest legs, as a multicopter does it).
+- Actions (companion.mission.actions: camera, gimbal, servo, relay, ROI, CONDITION_YAW) do
+  not move the vehicle: each goes into Route.actions with its place (the navigation item
+  before it). Other DO_* / CONDITION_* commands that do not move the vehicle are skipped,
   each with a note. Any other navigation command or unknown command is refused.
 - Hold > 0, takeoff, loiter and land points end a leg: legs are rest to rest.
 - Consecutive points closer than `merge_tol` (0.1 m) are merged into one (noted; holds add).
@@ -43,6 +54,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion.mission.actions import Action, kind_of, roi_supported
 from companion.mission.geodesy import LocalProjection
 from companion.mission.model import (
     FRAME_GLOBAL,
@@ -64,6 +76,7 @@ NAV_LOITER_TIME = 19
 NAV_RETURN_TO_LAUNCH = 20
 NAV_LAND = 21
 NAV_TAKEOFF = 22
+NAV_LOITER_TO_ALT = 31
 NAV_SPLINE_WAYPOINT = 82
 CONDITION_DELAY = 112
 DO_JUMP = 177
@@ -152,6 +165,7 @@ class Route:
     autopilot: str
     notes: list[str] = field(default_factory=list)
     mission_id: int | None = None
+    actions: list[Action] = field(default_factory=list)   # in the order AUTO would run them
 
     @property
     def targets(self) -> list[Target]:
@@ -164,7 +178,8 @@ class Route:
     def without_takeoff(self) -> "Route":
         """The route after its takeoff leg (ArduPilot flies the takeoff itself, MAV_CMD_NAV_TAKEOFF)."""
         legs = self.legs[1:] if self.legs and self.legs[0].kind == "takeoff" else list(self.legs)
-        return Route(legs, self.end_action, self.origin, self.home, self.autopilot, list(self.notes), self.mission_id)
+        return Route(legs, self.end_action, self.origin, self.home, self.autopilot, list(self.notes), self.mission_id,
+                     list(self.actions))
 
     @property
     def takeoff_altitude(self) -> float | None:
@@ -177,6 +192,56 @@ class Route:
 
 def _finite(*vals) -> bool:
     return all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals)
+
+
+LOITER_POINTS_PER_TURN = 12
+NAV_COMMANDS = (NAV_WAYPOINT, NAV_SPLINE_WAYPOINT, NAV_LOITER_TIME, NAV_LOITER_TURNS, NAV_LOITER_TO_ALT)
+
+
+def unroll_jumps(items: list[MissionItem], max_waypoints: int) -> list[tuple[MissionItem, int]]:
+    """The items in the order AUTO runs them, DO_JUMPs taken: [(item, occurrence)].
+
+    Each DO_JUMP is taken param2 times (its own counter, never reset, as PX4 and ArduPilot
+    count), then the mission goes on past it; occurrence counts the earlier runs of an item.
+    """
+    index = {it.seq: i for i, it in enumerate(items)}
+    jumps_done: dict[int, int] = {}
+    seen: dict[int, int] = {}
+    out: list[tuple[MissionItem, int]] = []
+    n_nav, i = 0, 0
+    # a loop of jumps without waypoints still ends: each jump's counter only grows
+    limit = len(items) * (max_waypoints + 2)
+    while i < len(items):
+        it = items[i]
+        if it.command == DO_JUMP:
+            name = f"item {it.seq} (DO_JUMP)"
+            count = int(it.param2) if _finite(it.param2) else -1
+            target = int(it.param1) if _finite(it.param1) else -1
+            if count < 0:
+                raise RouteError(f"{name} makes the mission loop forever (repeat count {count}), which cannot be "
+                                 "flown as one trajectory; give the jump a finite repeat count or remove it.")
+            if target not in index:
+                raise RouteError(f"{name} jumps to item {target}, which is not in the mission; fix the jump target.")
+            done = jumps_done.get(it.seq, 0)
+            if done < count:
+                jumps_done[it.seq] = done + 1
+                i = index[target]
+            else:
+                i += 1
+            if len(out) > limit:
+                raise RouteError(f"{name}'s loops do not end within {limit} items; simplify the jumps.")
+            continue
+        occ = seen.get(it.seq, 0)
+        seen[it.seq] = occ + 1
+        out.append((it, occ))
+        if it.command in NAV_COMMANDS:
+            n_nav += 1
+            if n_nav > max_waypoints:
+                raise RouteError(f"with its DO_JUMP loops unrolled the mission has more than {max_waypoints} "
+                                 "waypoints, more than this app plans at once; lower the repeat counts or split "
+                                 "the mission.")
+        i += 1
+    return out
 
 
 def build_route(mission: Mission | list[MissionItem], *, origin: tuple[float, float, float],
@@ -213,10 +278,14 @@ def build_route(mission: Mission | list[MissionItem], *, origin: tuple[float, fl
         items = items[1:]
     if not items:
         raise RouteError("the mission has no items to fly; upload a mission with at least one waypoint.")
-    n_nav = sum(1 for it in items if it.command in (NAV_WAYPOINT, NAV_SPLINE_WAYPOINT, NAV_LOITER_TIME))
+    n_nav = sum(1 for it in items if it.command in NAV_COMMANDS)
     if n_nav > max_waypoints:
         raise RouteError(f"the mission has {n_nav} waypoints, more than the {max_waypoints} this app plans at once; "
                          "split it into shorter missions.")
+    flown = unroll_jumps(items, max_waypoints)
+    if any(occ for _, occ in flown):
+        laps = max(occ for _, occ in flown) + 1
+        note(f"DO_JUMP loops unrolled: {len(flown)} items flown ({laps} passes of the longest loop)")
 
     def position(it: MissionItem, *, allow_here: bool = False) -> np.ndarray | None:
         """NED of an item; None where lat/lon 0/NaN means 'where the vehicle is' (allow_here)."""
@@ -284,10 +353,59 @@ def build_route(mission: Mission | list[MissionItem], *, origin: tuple[float, fl
             return
         current.append(t)
 
+    actions: list[Action] = []
+    last_target: list[Target | None] = [None]  # where the vehicle last was (an action's place)
+
+    def add_action(it: MissionItem, occ: int) -> None:
+        anchor = last_target[0]
+        roi = None
+        if kind_of(it.command) == "roi" and it.command != 197 and not (it.command == 201 and int(it.param1) == 0):
+            roi = position(it)
+        actions.append(Action(it, occ, len(actions), anchor.seq if anchor else -1,
+                              None if anchor is None else anchor.position.copy(),
+                              anchor.acceptance_radius if anchor else default_acceptance_radius, roi))
+
+    def loiter_turns(it: MissionItem, centre: np.ndarray) -> None:
+        turns = float(it.param1) if _finite(it.param1) and it.param1 > 0 else 1.0
+        r = float(it.param3) if _finite(it.param3) else 0.0
+        if abs(r) < 0.5:
+            note(f"item {it.seq} (NAV_LOITER_TURNS) has no radius: flown as a waypoint at its centre")
+            add(Target(centre, it.seq, default_acceptance_radius, 0.0, None, "waypoint"))
+            return
+        prev = current[-1].position if current else centre + np.array([abs(r), 0.0, 0.0])
+        d = prev[:2] - centre[:2]
+        a0 = math.atan2(d[1], d[0]) if np.linalg.norm(d) > 1e-6 else 0.0
+        sign = 1.0 if r > 0 else -1.0     # NED: increasing atan2(east, north) is clockwise from above
+        n = max(3, int(math.ceil(turns * LOITER_POINTS_PER_TURN)))
+        for k in range(n + 1):
+            a = a0 + sign * 2.0 * math.pi * turns * k / n
+            p = np.array([centre[0] + abs(r) * math.cos(a), centre[1] + abs(r) * math.sin(a), centre[2]])
+            add(Target(p, it.seq, default_acceptance_radius, 0.0, None, "loiter"))
+
     finished_at = None
-    for it in items:
+    for it, occ in flown:
         cmd = it.command
         name = f"item {it.seq} ({command_name(cmd)})"
+        if cmd == NAV_LOITER_TURNS:
+            loiter_turns(it, position(it))
+            last_target[0] = current[-1]
+            continue
+        if cmd == NAV_LOITER_TO_ALT:
+            p = position(it)
+            if current:
+                add(Target(np.array([p[0], p[1], current[-1].position[2]]), it.seq, default_acceptance_radius,
+                           0.0, None, "loiter"))
+                close_leg()
+            add(Target(p, it.seq, default_acceptance_radius, 0.0, None, "loiter"))
+            close_leg()
+            last_target[0] = current[-1]
+            continue
+        if kind_of(cmd) is not None:
+            if kind_of(cmd) == "roi" and not roi_supported(it):
+                note(f"{name} uses ROI mode {int(it.param1)}; only a location ROI or none is flown: skipped")
+            else:
+                add_action(it, occ)
+            continue
         if cmd in (NAV_WAYPOINT, NAV_SPLINE_WAYPOINT, NAV_LOITER_TIME, NAV_LOITER_UNLIM):
             p = position(it)
             hold = 0.0
@@ -298,6 +416,7 @@ def build_route(mission: Mission | list[MissionItem], *, origin: tuple[float, fl
             yaw = float(it.param4) if cmd == NAV_WAYPOINT and _finite(it.param4) else None
             kind = "loiter" if cmd in (NAV_LOITER_TIME, NAV_LOITER_UNLIM) else "waypoint"
             add(Target(p, it.seq, radius(it) if cmd != NAV_LOITER_TIME else default_acceptance_radius, hold, yaw, kind))
+            last_target[0] = current[-1]
             if cmd == NAV_LOITER_UNLIM:
                 end_action = "hold"
                 finished_at = it
@@ -320,6 +439,7 @@ def build_route(mission: Mission | list[MissionItem], *, origin: tuple[float, fl
             current = [Target(np.array([p[0], p[1], ground_d]), -1, default_acceptance_radius, 0.0, None, "ground")]
             current.append(Target(p, it.seq, default_acceptance_radius, 0.0,
                                   float(it.param4) if _finite(it.param4) else None, "takeoff"))
+            last_target[0] = current[-1]
             close_leg("takeoff")
         elif cmd == NAV_LAND:
             p = position(it, allow_here=True)
@@ -356,9 +476,6 @@ def build_route(mission: Mission | list[MissionItem], *, origin: tuple[float, fl
                 close_leg()  # the new speed applies from here: this point becomes a stop
             else:
                 leg_speed = dict(speed)
-        elif cmd == DO_JUMP:
-            raise RouteError(f"{name} makes the mission loop, which cannot be flown as one trajectory; "
-                             "remove the jump or unroll the loop in the ground station.")
         elif cmd in MOVING_NON_NAV:
             raise RouteError(f"{name} changes the path or the item order while flying, which this app cannot "
                              "plan ahead; remove it from the mission.")
@@ -377,4 +494,4 @@ def build_route(mission: Mission | list[MissionItem], *, origin: tuple[float, fl
         raise RouteError("the mission has no waypoints to fly; add at least one waypoint.")
     if not legs:
         note(f"the mission has no waypoints before {end_action.upper()}: nothing to plan")
-    return Route(legs, end_action, tuple(origin), home, autopilot, notes, mission_id)
+    return Route(legs, end_action, tuple(origin), home, autopilot, notes, mission_id, actions)
