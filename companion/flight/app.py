@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion.flight.actions import ActionRunner
 from companion.flight.autopilots import adapter_for
 from companion.flight.commander import Commander, CompanionError, result_name
 from companion.flight.limits import DEFAULT_MARGIN, Limits, default_params, flight_limits, param_names
@@ -106,6 +107,7 @@ class Companion:
         self.commander: Commander | None = None
         self.streamer: Streamer | None = None
         self.monitor: StallMonitor | None = None
+        self.actions: ActionRunner | None = None   # the mission's camera/gimbal/servo/ROI items (flight/actions.py)
         self._stop_event = threading.Event()
         self._stop_why: Stop | None = None
         self._stop_lock = threading.Lock()
@@ -402,7 +404,17 @@ class Companion:
         self._note_plan(plan)
         self.streamer.set_plan(plan)
         self.streamer.guard(True)
+        self.actions = ActionRunner(self.link, self.streamer, status=self.status, results=self.report.actions).start()
+        self._schedule_actions(route, plan)
         return True
+
+    def _schedule_actions(self, route: Route, plan: FlightPlan) -> None:
+        """Give the action runner the plan's actions (after the stream has it: never delays a hand-over)."""
+        sched = self.actions.set_plan(plan, route)
+        if sched:
+            self.status(f"{len(sched)} mission action(s) on the timeline: " + ", ".join(
+                f"item {s.action.item.seq} {s.action.name} at {s.t:.1f} s" for s in sched[:8])
+                + (" ..." if len(sched) > 8 else ""))
 
     # --- 6: fly, watching for a new upload; 7: the end action --------------------------------
     def _fly(self, detector: ChangeDetector) -> None:
@@ -451,6 +463,8 @@ class Companion:
         self.report.replans += 1
         self._note_plan(plan)
         self.streamer.set_plan(plan, handover)
+        if self.actions is not None:
+            self._schedule_actions(route, plan)   # actions already sent are not sent again (by seq)
         self._last_progress = -1
         self.status(f"re-planned {plan.total_time:.1f} s in {plan.planning_time_s * 1e3:.1f} ms ({self.report.allocator_flown})")
 
@@ -467,6 +481,8 @@ class Companion:
 
     def _end_of_mission(self) -> None:
         action = self.plan.end_action if self.plan else "hold"
+        if self.actions is not None:
+            self.actions.finish()    # the items after the last waypoint, before the end action
         self._collect()
         # keep sending the final (rest) setpoint until the autopilot has switched: a stream that
         # ended before the mode change would trip PX4's offboard-loss failsafe on a lossy link
@@ -534,6 +550,8 @@ class Companion:
                                  for t, d in s.targets if t.seq >= 0]
 
     def _shutdown(self) -> None:
+        if self.actions is not None:
+            self.actions.stop()
         if self.streamer is not None:
             self.streamer.stop()
             self.streamer.join()

@@ -15,6 +15,33 @@ class WaypointResult:
 
 
 @dataclass
+class ActionResult:
+    """One mission action as carried out: when (plan time: due and sent), where the vehicle was, the answer."""
+
+    seq: int
+    name: str
+    occurrence: int                       # DO_JUMP lap (0: first pass)
+    due_t: float
+    sent_t: float
+    position: tuple[float, float, float]  # NED when sent
+    component: int | None                 # who it was sent to (None: not sent, flown by the yaw setpoint)
+    result: str                           # ACCEPTED | DENIED | UNSUPPORTED | FAILED | TEMPORARILY_REJECTED | no answer | ...
+    attempts: int
+
+    @property
+    def ok(self) -> bool:
+        return self.result == "ACCEPTED" or self.component is None
+
+    def describe(self) -> str:
+        lap = f" lap {self.occurrence + 1}" if self.occurrence else ""
+        to = "" if self.component is None else f" to component {self.component}"
+        n, e, d = self.position
+        tries = f", {self.attempts} tries" if self.attempts > 1 else ""
+        return (f"item {self.seq} {self.name}{lap} at {self.sent_t:.1f} s (due {self.due_t:.1f} s), "
+                f"N {n:.1f} E {e:.1f} alt {-d:.1f} m{to}: {self.result}{tries}")
+
+
+@dataclass
 class FlightReport:
     autopilot: str | None = None
     sysid: int | None = None
@@ -36,6 +63,7 @@ class FlightReport:
     setpoints_sent: int = 0
     notes: list[str] = field(default_factory=list)
     errors: list[str] = field(default_factory=list)
+    actions: list[ActionResult] = field(default_factory=list)   # every mission action, in the order sent
 
     @property
     def all_reached(self) -> bool:
@@ -48,4 +76,5 @@ class FlightReport:
         return (f"{'completed' if self.completed else 'stopped'}: {self.stop_reason} | waypoints reached "
                 f"{n_ok}/{len(self.waypoints)} | tracking RMS {rms} | planning {pt} with {self.allocator_flown or '-'}"
                 f"{f' | time dilation {self.time_dilation_s:.1f} s' if self.time_dilation_s >= 0.05 else ''}"
+                f"{f' | actions {sum(a.ok for a in self.actions)}/{len(self.actions)} done' if self.actions else ''}"
                 f"{' | failsafe seen' if self.failsafe_seen else ''}")

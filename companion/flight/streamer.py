@@ -11,7 +11,12 @@ a given time (`set_plan(plan, start_at)`): until then the old plan (or the hold)
 so the new plan starts from the state the vehicle is in at that moment.
 
 Yaw: along the track while moving faster than 0.5 m/s horizontally, the item's yaw while
-holding at a point that sets one, otherwise the last yaw.
+holding at a point that sets one, otherwise the last yaw. A mission action may set
+`yaw_goal` (companion.flight.actions): ("roi", ned) points the vehicle at a region of
+interest, ("heading", rad, rate or None) holds a CONDITION_YAW heading. Then, and until the
+yaw is back on the normal rule, the yaw is slewed (_steer_yaw): feed-forward of the goal's
+own turn rate plus a correction, within `yaw_rate_max` (PX4 MPC_YAWRAUTO_MAX's default) and
+`yaw_acc_max`, braking in time so it does not overshoot.
 
 Time dilation: the plan is read on its own clock tau, which runs at a rate r <= 1 of real
 time. While the vehicle follows, r = 1 (tau is the plan's time exactly). When it falls behind
@@ -45,6 +50,9 @@ INTERVALS_KEPT = 30_000
 MIN_RATE = 0.2          # the plan clock never runs slower than this
 RATE_ACCEL = 1.0        # m/s^2: the most acceleration feed-forward a change of rate may add
 RATE_RECOVER = 0.5      # 1/s: the plan clock returns to real time at most this fast
+YAW_RATE_MAX = math.radians(45.0)   # rad/s: PX4 MPC_YAWRAUTO_MAX default
+YAW_ACC_MAX = math.radians(90.0)    # rad/s^2
+YAW_GAIN = 2.0                      # 1/s: how fast a yaw error is taken out
 
 
 @dataclass
@@ -101,6 +109,10 @@ class Streamer:
         self._pending = None   # (plan, start_at)
         self._hold_pos: np.ndarray | None = None
         self._yaw = 0.0
+        self.yaw_goal = None                    # set by the mission's actions (see the module docstring)
+        self.yaw_rate_max, self.yaw_acc_max = YAW_RATE_MAX, YAW_ACC_MAX
+        self._yaw_rate, self._yaw_slewing = 0.0, False
+        self._yaw_prev: tuple[float, float] | None = None   # (time, goal heading) of the last tick
         self._last_sp = None
         self._last_rate_time: float | None = None
         self._done_event = threading.Event()
@@ -292,12 +304,50 @@ class Streamer:
         acc = rate * rate * s.acceleration + rate_dot * s.velocity
         return s.position, rate * s.velocity, acc, s.yaw_deg, moving
 
+    @property
+    def current_yaw(self) -> float:
+        return self._yaw
+
+    def _steer_yaw(self, yaw: float, pos, now: float) -> float:
+        """The yaw to send: `yaw` (the normal rule) unless a goal is set or we are still slewing back."""
+        goal = self.yaw_goal
+        if goal is None and not self._yaw_slewing:
+            self._yaw_rate, self._yaw_prev = 0.0, None
+            return yaw
+        rate_max = self.yaw_rate_max
+        target = yaw
+        if goal is not None and goal[0] == "roi":
+            d = np.asarray(goal[1], float)[:2] - np.asarray(pos, float)[:2]
+            target = math.atan2(d[1], d[0]) if math.hypot(d[0], d[1]) > 1.0 else self._yaw
+        elif goal is not None and goal[0] == "heading":
+            target = goal[1]
+            if len(goal) > 2 and goal[2]:
+                rate_max = min(rate_max, goal[2])
+        dt = 0.0 if self._yaw_prev is None else min(0.1, max(0.0, now - self._yaw_prev[0]))
+        ff = 0.0
+        if dt > 0:
+            ff = max(-rate_max, min(rate_max, _wrap_pi(target - self._yaw_prev[1]) / dt))
+        self._yaw_prev = (now, target)
+        err = _wrap_pi(target - self._yaw)
+        if goal is None and abs(err) < math.radians(1.0):
+            self._yaw_slewing, self._yaw_rate = False, 0.0
+            return target
+        self._yaw_slewing = True
+        # the most rate that can still be braked to the goal's own rate within the error left
+        fix = min(YAW_GAIN * abs(err), math.sqrt(2.0 * self.yaw_acc_max * abs(err)))
+        want = max(-rate_max, min(rate_max, ff + math.copysign(fix, err)))
+        step = self.yaw_acc_max * dt
+        self._yaw_rate += max(-step, min(step, want - self._yaw_rate))
+        return _wrap_pi(self._yaw + self._yaw_rate * dt)
+
     def _send(self, sp, now: float) -> None:
         pos, vel, acc, yaw_deg, moving = sp
+        yaw = self._yaw
         if moving and math.hypot(vel[0], vel[1]) > YAW_ALONG_TRACK_MIN_SPEED:
-            self._yaw = math.atan2(vel[1], vel[0])
+            yaw = math.atan2(vel[1], vel[0])
         elif yaw_deg is not None:
-            self._yaw = math.radians(yaw_deg)
+            yaw = math.radians(yaw_deg)
+        self._yaw = self._steer_yaw(yaw, pos, now)
         st = self.link.state
         msg = self.link.mav.set_position_target_local_ned_encode(
             int((now - self._t_boot) * 1000) & 0xFFFFFFFF, st.sysid or 1, st.compid or 1,
@@ -324,3 +374,7 @@ class Streamer:
             d = float(np.linalg.norm(p - entry[0].position))
             if d < entry[1]:
                 entry[1] = d
+
+
+def _wrap_pi(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi

@@ -61,6 +61,8 @@ class Action:
     anchor: np.ndarray | None
     anchor_radius: float = 2.0
     roi: np.ndarray | None = None    # NED of the ROI location (roi kind with a location)
+    anchor_id: int = -1              # which route target (in flying order) the anchor is
+    next_anchor: np.ndarray | None = None   # the target after it (CONDITION_YAW holds until it is passed)
 
     @property
     def key(self) -> tuple[int, int]:

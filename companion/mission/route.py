@@ -50,7 +50,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -166,6 +166,9 @@ class Route:
     notes: list[str] = field(default_factory=list)
     mission_id: int | None = None
     actions: list[Action] = field(default_factory=list)   # in the order AUTO would run them
+    # every target (NED position, acceptance radius) in flying order, loops unrolled: an action's
+    # anchor_id indexes it; its pass times place the actions on a plan's timeline
+    visits: list[tuple[np.ndarray, float]] = field(default_factory=list)
 
     @property
     def targets(self) -> list[Target]:
@@ -179,7 +182,7 @@ class Route:
         """The route after its takeoff leg (ArduPilot flies the takeoff itself, MAV_CMD_NAV_TAKEOFF)."""
         legs = self.legs[1:] if self.legs and self.legs[0].kind == "takeoff" else list(self.legs)
         return Route(legs, self.end_action, self.origin, self.home, self.autopilot, list(self.notes), self.mission_id,
-                     list(self.actions))
+                     list(self.actions), list(self.visits))
 
     @property
     def takeoff_altitude(self) -> float | None:
@@ -355,6 +358,13 @@ def build_route(mission: Mission | list[MissionItem], *, origin: tuple[float, fl
 
     actions: list[Action] = []
     last_target: list[Target | None] = [None]  # where the vehicle last was (an action's place)
+    visited: list[tuple[np.ndarray, float]] = []   # every target (position, radius), in flying order
+
+    def visit() -> None:
+        """The last target added is where the vehicle now is (merged points are one visit)."""
+        t = last_target[0] = current[-1]
+        if not visited or np.linalg.norm(visited[-1][0] - t.position) > merge_tol:
+            visited.append((t.position.copy(), t.acceptance_radius))
 
     def add_action(it: MissionItem, occ: int) -> None:
         anchor = last_target[0]
@@ -363,7 +373,8 @@ def build_route(mission: Mission | list[MissionItem], *, origin: tuple[float, fl
             roi = position(it)
         actions.append(Action(it, occ, len(actions), anchor.seq if anchor else -1,
                               None if anchor is None else anchor.position.copy(),
-                              anchor.acceptance_radius if anchor else default_acceptance_radius, roi))
+                              anchor.acceptance_radius if anchor else default_acceptance_radius, roi,
+                              len(visited) - 1))
 
     def loiter_turns(it: MissionItem, centre: np.ndarray) -> None:
         turns = float(it.param1) if _finite(it.param1) and it.param1 > 0 else 1.0
@@ -381,6 +392,7 @@ def build_route(mission: Mission | list[MissionItem], *, origin: tuple[float, fl
             a = a0 + sign * 2.0 * math.pi * turns * k / n
             p = np.array([centre[0] + abs(r) * math.cos(a), centre[1] + abs(r) * math.sin(a), centre[2]])
             add(Target(p, it.seq, default_acceptance_radius, 0.0, None, "loiter"))
+            visit()   # every point on the circle: an action after the turns waits for the last one
 
     finished_at = None
     for it, occ in flown:
@@ -388,7 +400,7 @@ def build_route(mission: Mission | list[MissionItem], *, origin: tuple[float, fl
         name = f"item {it.seq} ({command_name(cmd)})"
         if cmd == NAV_LOITER_TURNS:
             loiter_turns(it, position(it))
-            last_target[0] = current[-1]
+            visit()
             continue
         if cmd == NAV_LOITER_TO_ALT:
             p = position(it)
@@ -398,7 +410,7 @@ def build_route(mission: Mission | list[MissionItem], *, origin: tuple[float, fl
                 close_leg()
             add(Target(p, it.seq, default_acceptance_radius, 0.0, None, "loiter"))
             close_leg()
-            last_target[0] = current[-1]
+            visit()
             continue
         if kind_of(cmd) is not None:
             if kind_of(cmd) == "roi" and not roi_supported(it):
@@ -416,7 +428,7 @@ def build_route(mission: Mission | list[MissionItem], *, origin: tuple[float, fl
             yaw = float(it.param4) if cmd == NAV_WAYPOINT and _finite(it.param4) else None
             kind = "loiter" if cmd in (NAV_LOITER_TIME, NAV_LOITER_UNLIM) else "waypoint"
             add(Target(p, it.seq, radius(it) if cmd != NAV_LOITER_TIME else default_acceptance_radius, hold, yaw, kind))
-            last_target[0] = current[-1]
+            visit()
             if cmd == NAV_LOITER_UNLIM:
                 end_action = "hold"
                 finished_at = it
@@ -439,7 +451,7 @@ def build_route(mission: Mission | list[MissionItem], *, origin: tuple[float, fl
             current = [Target(np.array([p[0], p[1], ground_d]), -1, default_acceptance_radius, 0.0, None, "ground")]
             current.append(Target(p, it.seq, default_acceptance_radius, 0.0,
                                   float(it.param4) if _finite(it.param4) else None, "takeoff"))
-            last_target[0] = current[-1]
+            visit()
             close_leg("takeoff")
         elif cmd == NAV_LAND:
             p = position(it, allow_here=True)
@@ -494,4 +506,6 @@ def build_route(mission: Mission | list[MissionItem], *, origin: tuple[float, fl
         raise RouteError("the mission has no waypoints to fly; add at least one waypoint.")
     if not legs:
         note(f"the mission has no waypoints before {end_action.upper()}: nothing to plan")
-    return Route(legs, end_action, tuple(origin), home, autopilot, notes, mission_id, actions)
+    actions = [replace(a, next_anchor=visited[a.anchor_id + 1][0] if a.anchor_id + 1 < len(visited) else None)
+               for a in actions]
+    return Route(legs, end_action, tuple(origin), home, autopilot, notes, mission_id, actions, visited)
