@@ -83,7 +83,7 @@ def pass_times(samples: PlanSamples, points: list, radii: list[float], ids: list
             after = np.flatnonzero(~inside[a:])
             b = a + (int(after[0]) if len(after) else len(inside) - a)
             seg = d[a:b]
-            j = a + int(np.flatnonzero(seg <= seg.min() + 1e-4)[-1])
+            j = a + int(np.flatnonzero(seg <= seg.min() + 1e-9)[-1])
         else:
             j = start + int(np.argmin(d[start:])) if start < len(d) else len(d) - 1
         j = max(j, 0)
