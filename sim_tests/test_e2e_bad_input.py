@@ -78,7 +78,9 @@ def test_real_looping_mission_is_refused_without_moving():
             assert g.upload(mission.items).accepted
         report = start_companion(sim, mission_wait_s=6.0).finish(40)
         assert_not_moved(sim)
-        assert any("loop" in e for e in report.errors), report.errors
+        # its DO_JUMP repeats forever (-1): still refused; a finite repeat count is unrolled and flown
+        # (tests/test_mission_loops.py, sim_tests/test_e2e_actions.py)
+        assert any("loop forever" in e and "finite repeat count" in e for e in report.errors), report.errors
 
 
 def test_random_bytes_and_absurd_messages_no_crash_no_setpoint():

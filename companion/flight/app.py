@@ -44,17 +44,19 @@ import numpy as np
 from companion.flight.actions import ActionRunner
 from companion.flight.autopilots import adapter_for
 from companion.flight.commander import Commander, CompanionError, result_name
+from companion.flight.fence import fence_violation
 from companion.flight.limits import DEFAULT_MARGIN, Limits, default_params, flight_limits, param_names
 from companion.flight.planning import ALLOCATORS, FlightPlan, PlanningError, plan_route
 from companion.flight.report import FlightReport, WaypointResult
 from companion.flight.streamer import Streamer
 from companion.flight.watchdog import StallMonitor, Stop
 from companion.mavlink import mission_transfer
-from companion.mavlink.change_detect import ChangeDetector, changed
+from companion.mavlink.change_detect import ChangeDetector, FenceWatch, changed, fence_changed
 from companion.mavlink.dialect import mavlink
 from companion.mavlink.link import Link, LinkError
 from companion.mavlink.mission_transfer import DownloadConfig, DownloadError
 from companion.mavlink.signing import load_key
+from companion.mission.geofence import Fence, FenceError, fence_from_items
 from companion.mission.model import Mission
 from companion.mission.route import Route, RouteError, build_route
 
@@ -93,6 +95,7 @@ class CompanionConfig:
     planning_timeout_s: float = 5.0
     handover_s: float = 0.02            # least lead of a re-plan's hand-over (one tick at 50 Hz)
     poll_s: float = 1.0                 # ArduPilot mission re-download period
+    fence_margin_m: float = 2.0         # how far inside the geofence every plan must stay (the corridor)
     download: DownloadConfig = field(default_factory=DownloadConfig)
     once: bool = True                   # end after the first mission is flown
 
@@ -121,6 +124,11 @@ class Companion:
         self._allocator = config.allocator   # what we plan with (tvp if the learned one cannot load)
         self._unavailable: str | None = None
         self.timing: dict = {}  # monotonic times: last_item (of the latest download), for the benchmark
+        self.fence: Fence | None = None          # the vehicle's geofence (every plan is checked against it)
+        self.fence_items: list | None = None
+        self.rally_items: list | None = None     # downloaded for the record
+        self._fence_version = 0                  # bumped on every new fence (a refused mission may now fit)
+        self._fence_watch: FenceWatch | None = None
 
     # --- public ----------------------------------------------------------------------------
     def status(self, line: str) -> None:
@@ -141,6 +149,7 @@ class Companion:
             self.limits = self._read_limits()                 # 2
             self.status(f"limits: {self.limits.describe()}")
             detector = ChangeDetector(self.link, self.adapter.key, poll_s=self.cfg.poll_s)
+            self._fence_watch = FenceWatch(self.link, poll_s=self.cfg.poll_s)
             try:
                 if self._first_plan(detector) and not self._stopped():       # 3
                     took_off = self._prepare_vehicle()                           # 4
@@ -148,6 +157,7 @@ class Companion:
                         self._fly(detector)                                      # 6, 7
             finally:
                 detector.close()
+                self._fence_watch.close()
         except (CompanionError, LinkError) as exc:
             self._finish_reason(str(exc))
             self.report.errors.append(str(exc))
@@ -301,7 +311,64 @@ class Companion:
         finally:
             if self.monitor is not None:
                 self.monitor.planning(False)
+        why = fence_violation(plan, self.fence, margin=self.cfg.fence_margin_m, autopilot=st.autopilot)
+        if why:
+            raise PlanningError(why)
         return route, plan
+
+    # --- the geofence (downloaded with the mission, watched like it) --------------------------
+    def _update_fence(self) -> bool:
+        """Download the fence when it may have changed; True if a new fence is now in force."""
+        watch = self._fence_watch
+        reason = watch.reason_to_download() if watch is not None else None
+        if reason is None:
+            return False
+        quick = DownloadConfig(list_timeout=0.5, item_timeout=0.25, retries=2, attempts=1)
+        try:
+            fm = mission_transfer.download_mission(self.link, quick, mission_type=mavlink.MAV_MISSION_TYPE_FENCE)
+        except DownloadError as exc:
+            if watch.known is None and not watch.failed:
+                self.status(f"note: the geofence could not be downloaded ({exc}); plans are not checked "
+                            "against it (the autopilot still enforces its own)")
+            watch.downloaded(None)
+            return False
+        watch.downloaded(fm.items)
+        if self.rally_items is None:
+            try:
+                self.rally_items = mission_transfer.download_mission(
+                    self.link, quick, mission_type=mavlink.MAV_MISSION_TYPE_RALLY).items
+            except DownloadError:
+                self.rally_items = []
+        if not fence_changed(self.fence_items, fm.items):
+            return False
+        first = self.fence_items is None
+        self.fence_items = list(fm.items)
+        try:
+            fence = fence_from_items(fm.items, self.link.state.origin)
+        except FenceError as exc:
+            msg = f"geofence not usable: {exc}"
+            self.report.errors.append(msg)
+            self.status(msg + " Plans are checked against the last good fence.")
+            return False
+        if not first or fence:
+            self.status(f"geofence{'' if first else ' changed'} ({reason}): {fence.describe()}")
+        self.fence = fence
+        self._fence_version += 1
+        return not first
+
+    def _recheck_fence(self) -> None:
+        """A new fence while flying: what is left of the plan must keep to it, else hold."""
+        pp = self.streamer.plan_progress() if self.streamer is not None else None
+        if pp is None:
+            return
+        plan, tau = pp
+        why = fence_violation(plan, self.fence, margin=self.cfg.fence_margin_m, autopilot=self.link.state.autopilot,
+                              t_from=tau)
+        if why:
+            self.report.errors.append(f"the new geofence is broken by the plan: {why}")
+            self._halt(Stop(f"the new geofence is broken by the plan ({why}): hold requested.", hold=True))
+        else:
+            self.status("the rest of the plan keeps to the new geofence")
 
     def _first_plan(self, detector: ChangeDetector) -> bool:
         """Download and plan until a mission can be flown; False if we gave up (stop reason set)."""
@@ -315,12 +382,19 @@ class Companion:
                                     "the vehicle was not moved.")
                 return False
             reason = detector.reason_to_download()
-            if reason is None:
+            retry = None
+            if refused is not None and self._update_fence():
+                retry, refused = refused, None   # a new fence: the refused mission may fit it now
+            if reason is None and retry is None:
                 time.sleep(0.05)
                 continue
-            m = self._download(detector)
+            m = retry if reason is None else self._download(detector)
             if m is None:
                 continue
+            version = self._fence_version
+            self._update_fence()
+            if version != self._fence_version:
+                refused = None
             if not m.items:
                 if not said_waiting:
                     self.status("the vehicle has no mission: waiting for an upload")
@@ -425,6 +499,10 @@ class Companion:
                 self._end_of_mission()
                 return
             self._progress()
+            if self._update_fence():
+                self._recheck_fence()
+                if self._stopped():
+                    return
             reason = detector.reason_to_download()
             if reason is None:
                 continue

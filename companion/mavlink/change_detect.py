@@ -80,3 +80,59 @@ def changed(old: Mission | None, new: Mission) -> bool:
     if old.mission_id and new.mission_id:
         return old.mission_id != new.mission_id
     return not old.same_items(new)
+
+
+class FenceWatch:
+    """Noticing a new geofence (MISSION_TYPE_FENCE), as ChangeDetector does for the mission.
+
+    PX4 streams MISSION_CURRENT.fence_id (a CRC of the fence) on current firmware: a change of
+    it, or a fence upload's MISSION_ACK seen on a shared link, means a new fence at once;
+    otherwise (ArduPilot, older PX4) the fence is re-downloaded every `poll_s` seconds and the
+    caller compares items (`fence_changed`). A vehicle that never answers a fence download is
+    asked again only every `give_up_s`.
+    """
+
+    def __init__(self, link, *, poll_s: float = 1.0, give_up_s: float = 30.0):
+        self.link = link
+        self.poll_s, self.give_up_s = poll_s, give_up_s
+        self.known: list | None = None
+        self.known_id: int | None = None
+        self._last = -float("inf")
+        self.failed = False
+        self._acked = False
+        self._sub = link.subscribe("MISSION_ACK", lambda m: getattr(m, "mission_type", 0) == 1)
+
+    def close(self) -> None:
+        self._sub.close()
+
+    def downloaded(self, items: list | None) -> None:
+        """After a download attempt: its items, or None when it failed."""
+        self._last = time.monotonic()
+        self.failed = items is None
+        if items is not None:
+            self.known = list(items)
+            self.known_id = self.link.state.fence_id
+
+    def reason_to_download(self, now: float | None = None) -> str | None:
+        now = time.monotonic() if now is None else now
+        while self._sub.get(0) is not None:
+            self._acked = True
+        if self.failed:
+            return "retrying the fence download" if now - self._last >= self.give_up_s else None
+        if self.known is None:
+            return "no fence downloaded yet"
+        if self._acked:
+            self._acked = False
+            return "a fence upload was acknowledged"
+        fid = self.link.state.fence_id
+        if fid and self.known_id and fid != self.known_id:
+            return f"the fence id changed ({self.known_id:#010x} -> {fid:#010x})"
+        if not fid and now - self._last >= self.poll_s:
+            return "periodic fence check"
+        return None
+
+
+def fence_changed(old: list | None, new: list) -> bool:
+    if old is None:
+        return True
+    return len(old) != len(new) or not all(a.same_as(b) for a, b in zip(old, new))

@@ -91,6 +91,7 @@ class VehicleState:
     mission_seq: int | None = None
     mission_total: int | None = None
     mission_id: int | None = None
+    fence_id: int | None = None                         # MISSION_CURRENT.fence_id (PX4: CRC of the fence)
     mission_current_time: float | None = None
     landed_state: int | None = None
     yaw: float | None = None                            # ATTITUDE yaw, rad
@@ -364,6 +365,7 @@ class Link:
         elif mtype == "MISSION_CURRENT":
             st.mission_seq, st.mission_total = int(msg.seq), int(msg.total)
             st.mission_id = int(getattr(msg, "mission_id", 0) or 0) or None
+            st.fence_id = int(getattr(msg, "fence_id", 0) or 0) or None
             st.mission_current_time = now
         elif mtype == "ATTITUDE":
             st.yaw = float(msg.yaw)

@@ -1,7 +1,7 @@
 """Mission download (the client side of the MAVLink mission protocol).
 
 MISSION_REQUEST_LIST -> MISSION_COUNT -> MISSION_REQUEST_INT(i) -> MISSION_ITEM_INT(i) ...
--> MISSION_ACK(ACCEPTED), mission_type 0. Items are requested one at a time, in order:
+-> MISSION_ACK(ACCEPTED), mission_type 0 (or 1 fence, 2 rally: `mission_type=`). Items are requested one at a time, in order:
 
 - a request that gets no answer within its timeout is sent again (list: 1.5 s, the spec's
   default; item: 0.25 s, as PX4 retries), at most `retries` times in a row (5, the spec's
@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from companion.mavlink.dialect import mavlink
 from companion.mission.model import Mission, MissionItem
@@ -50,10 +50,15 @@ def _for_us(link, msg) -> bool:
     return ts in (0, link.sysid) and tc in (0, link.source_component)
 
 
-def download_mission(link, config: DownloadConfig | None = None, *, progress=None, timing: dict | None = None) -> Mission:
+def download_mission(link, config: DownloadConfig | None = None, *, progress=None, timing: dict | None = None,
+                     mission_type: int | None = None) -> Mission:
     """Download the vehicle's mission. `progress(received, total)` is called as items arrive;
-    `timing["last_item"]` gets the time.monotonic() at which the last item was taken."""
+    `timing["last_item"]` gets the time.monotonic() at which the last item was taken.
+    mission_type: MAV_MISSION_TYPE_FENCE (1) / _RALLY (2) download those items instead (same
+    protocol; the config's mission_type otherwise)."""
     cfg = config or DownloadConfig()
+    if mission_type is not None and mission_type != cfg.mission_type:
+        cfg = replace(cfg, mission_type=mission_type)
     st = link.state
     ts, tc = st.sysid or 1, st.compid or 1
     t0 = time.monotonic()

@@ -101,6 +101,8 @@ class Mission:
     home: tuple[float, float, float] | None = None
     source: str = ""
     mission_id: int | None = None  # PX4's CRC32 (opaque id) when the autopilot gave one
+    fence: list[MissionItem] = field(default_factory=list)   # MISSION_TYPE_FENCE items (a .plan's geoFence)
+    rally: list[MissionItem] = field(default_factory=list)   # MISSION_TYPE_RALLY items, kept for the record
 
     def __len__(self) -> int:
         return len(self.items)
