@@ -151,7 +151,55 @@ def parse_plan(text: str, *, source: str = "<plan>") -> Mission:
             raise MissionFileError(f"{where} has type {kind!r}, expected 'SimpleItem' or 'ComplexItem'; "
                                    "save the plan again from QGroundControl.")
     items = [replace(it, seq=n, current=1 if n == 0 else 0) for n, it in enumerate(items)]
-    return Mission(items=items, home=_planned_home(mission.get("plannedHomePosition"), source), source=source)
+    return Mission(items=items, home=_planned_home(mission.get("plannedHomePosition"), source), source=source,
+                   fence=_geofence(root.get("geoFence"), source), rally=_rally(root.get("rallyPoints"), source))
+
+
+def _latlon(v, where: str) -> tuple[float, float]:
+    if not (isinstance(v, list) and len(v) >= 2 and all(isinstance(c, (int, float)) for c in v[:2])
+            and -90 <= v[0] <= 90 and -180 <= v[1] <= 180):
+        raise MissionFileError(f"{where} has no valid [latitude, longitude]; fix the geofence in QGroundControl.")
+    return float(v[0]), float(v[1])
+
+
+def _geofence(fence, source: str) -> list[MissionItem]:
+    """QGC's geoFence (polygons, circles) as MISSION_TYPE_FENCE items, as QGC uploads them."""
+    if fence is None:
+        return []
+    if not isinstance(fence, dict):
+        raise MissionFileError(f"{source}: 'geoFence' is not an object; save the plan again from QGroundControl.")
+    items: list[MissionItem] = []
+    for k, poly in enumerate(fence.get("polygons") or []):
+        where = f"{source}: geofence polygon {k + 1}"
+        pts = poly.get("polygon") if isinstance(poly, dict) else None
+        if not isinstance(pts, list) or len(pts) < 3:
+            raise MissionFileError(f"{where} has fewer than 3 vertices; fix the geofence in QGroundControl.")
+        cmd = 5001 if poly.get("inclusion", True) else 5002
+        for v in pts:
+            lat, lon = _latlon(v, where)
+            items.append(MissionItem(len(items), FRAME_GLOBAL, cmd, param1=float(len(pts)), x=lat, y=lon,
+                                     mission_type=1))
+    for k, circ in enumerate(fence.get("circles") or []):
+        where = f"{source}: geofence circle {k + 1}"
+        c = circ.get("circle") if isinstance(circ, dict) else None
+        r = c.get("radius") if isinstance(c, dict) else None
+        if not isinstance(r, (int, float)) or not r > 0:
+            raise MissionFileError(f"{where} has no radius > 0; fix the geofence in QGroundControl.")
+        lat, lon = _latlon(c.get("center"), where)
+        items.append(MissionItem(len(items), FRAME_GLOBAL, 5003 if circ.get("inclusion", True) else 5004,
+                                 param1=float(r), x=lat, y=lon, mission_type=1))
+    return items
+
+
+def _rally(rally, source: str) -> list[MissionItem]:
+    if not isinstance(rally, dict):
+        return []
+    out = []
+    for k, v in enumerate(rally.get("points") or []):
+        lat, lon = _latlon(v, f"{source}: rally point {k + 1}")
+        alt = float(v[2]) if len(v) > 2 and isinstance(v[2], (int, float)) else 0.0
+        out.append(MissionItem(len(out), 3, 5100, x=lat, y=lon, z=alt, mission_type=2))
+    return out
 
 
 def _simple_item(entry: dict, where: str) -> MissionItem:

@@ -11,6 +11,9 @@ then every MISSION_REQUEST_INT / MISSION_REQUEST answered with MISSION_ITEM_INT 
 for as long as the client asks (the downloader owns retries). Items read back the way the
 autopilot stores them (PX4: frame 3 -> 6 in INT, parameters re-formatted, yaw wrapped to
 [0, 360); ArduPilot: item 0 is home, frames 5/6/11 -> 0/3/10).
+Fence (mission_type 1) and rally (2) items are uploaded and downloaded the same way, kept
+beside the mission (checked as both autopilots check them: fence/rally commands in a global
+frame, a polygon of >= 3 vertices, a circle of radius > 0), stored as sent.
 Simplification: ArduPilot writes uploaded items in place as they arrive; here both
 personalities swap the whole mission in at the end of a successful upload.
 """
@@ -37,6 +40,8 @@ AP_CMDS = {16, 17, 18, 19, 20, 21, 22, 30, 31, 82, 83, 92, 93, 94, 112, 113, 114
            183, 184, 189, 195, 196, 197, 200, 201, 202, 203, 205, 206, 207, 208, 209, 210, 211, 212, 213,
            214, 215, 216, 217, 218, 219, 220, 221, 222, 223, 2000, 2001, 2500, 2501, 3000, 42600, 42701, 42702}
 AP_LOCATION_CMDS = {16, 17, 18, 19, 21, 22, 30, 31, 82, 94, 195, 201}
+FENCE_CMDS = {5000, 5001, 5002, 5003, 5004}   # MISSION_TYPE_FENCE items
+RALLY_CMDS = {5100}                           # MISSION_TYPE_RALLY items
 
 
 def _deg_wrap360(v: float) -> float:
@@ -119,8 +124,10 @@ class MissionServer:
         return replace(it, frame=frame, param1=p[0], param2=p[1], param3=p[2], param4=p[3])
 
     # --- item checks as the autopilots do them ---------------------------------------------
-    def check_item(self, m, is_int: bool) -> tuple[int, str | None]:
+    def check_item(self, m, is_int: bool, mission_type: int = 0) -> tuple[int, str | None]:
         frame, cmd = int(m.frame), int(m.command)
+        if mission_type != 0:
+            return self._check_fence_rally(m, is_int, mission_type)
         if self.p.name == "px4":
             glob = frame in (0, 3) or (is_int and frame in (5, 6))
             if glob:
@@ -146,6 +153,27 @@ class MissionServer:
                 return INVALID_PARAM5_X, None
             if not (math.isfinite(lon) and -180.0 <= lon <= 180.0):
                 return INVALID_PARAM6_Y, None
+        return ACCEPTED, None
+
+    @staticmethod
+    def _check_fence_rally(m, is_int: bool, mission_type: int) -> tuple[int, str | None]:
+        """Fence (1): return point, polygon vertices (param1 >= 3 vertices), circles (param1 > 0);
+        rally (2): rally points; both in a global frame with a valid lat/lon (PX4 and ArduPilot alike)."""
+        frame, cmd = int(m.frame), int(m.command)
+        allowed = FENCE_CMDS if mission_type == 1 else RALLY_CMDS
+        if cmd not in allowed:
+            return UNSUPPORTED, "IGN MISSION_ITEM: Invalid item"
+        if frame not in (0, 3, 5, 6):
+            return UNSUPPORTED_FRAME, "IGN MISSION_ITEM: Invalid item"
+        lat, lon = (m.x / 1e7, m.y / 1e7) if is_int else (m.x, m.y)
+        if not (math.isfinite(lat) and -90.0 <= lat <= 90.0):
+            return INVALID_PARAM5_X, None
+        if not (math.isfinite(lon) and -180.0 <= lon <= 180.0):
+            return INVALID_PARAM6_Y, None
+        if cmd in (5001, 5002) and not (math.isfinite(m.param1) and m.param1 >= 3):
+            return INVALID_PARAM1, None
+        if cmd in (5003, 5004) and not (math.isfinite(m.param1) and m.param1 > 0):
+            return INVALID_PARAM1, None
         return ACCEPTED, None
 
     # --- message handlers (called by the autopilot thread) -------------------------------
@@ -210,7 +238,7 @@ class MissionServer:
         if seq != up.expected:
             self._request(up, self.ap.now)       # duplicate or out of order: ask for what we need
             return
-        result, text = self.check_item(m, is_int)
+        result, text = self.check_item(m, is_int, up.mission_type)
         if result != ACCEPTED:
             if text:
                 self.ap.statustext(text, severity=2)
