@@ -56,6 +56,13 @@ def main(args) -> int:
           f"{len(result.route.legs)} leg(s), ends with {result.route.end_action}")
     print(f"limits: {result.limits.describe()}")
     print(result.table())
+    if result.fence:
+        print(f"geofence: {result.fence.describe()} (every plan checked with a 2 m margin)")
+    acts = result.actions_lines()
+    if acts:
+        print(f"mission actions ({len(acts)}), when the plan passes the waypoint before each:")
+        for line in acts:
+            print(f"  {line}")
     for n in result.notes:
         print(f"note: {n}")
     try:

@@ -55,6 +55,12 @@ def main(args) -> int:
                                    limits=limits_from_params(log.autopilot or "px4", log.params),
                                    origin=log.origin or log.home)  # LOCAL_NED's zero when logged
             print(offline.table())
+            from companion.logs.replay import actions_lines, compare_actions
+            matches, extra = compare_actions(log, offline)
+            if matches or extra:
+                print("mission actions against the commands in the log:")
+                for line in actions_lines(matches, extra, log):
+                    print(f"  {line}")
         except OfflinePlanError as e:
             print(f"note: the logged mission cannot be re-planned: {e}", file=sys.stderr)
     out = args.report or f"replay-{Path(args.log).stem}"

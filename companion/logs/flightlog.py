@@ -80,6 +80,19 @@ class MissionTransfer:
 
 
 @dataclass
+class LoggedCommand:
+    """A COMMAND_LONG / COMMAND_INT in the log (both directions) and the COMMAND_ACK that answered it."""
+
+    t: float                          # epoch seconds
+    sender: tuple[int, int]
+    target: tuple[int, int]
+    command: int
+    params: tuple[float, ...]         # param1..param7 (COMMAND_INT: x, y as sent, ints)
+    kind: str = "COMMAND_LONG"
+    result: int | None = None         # MAV_RESULT of the ack, None if none was logged
+
+
+@dataclass
 class FlightLog:
     path: str
     kind: str = "tlog"                       # "tlog" or "ulog"
@@ -99,6 +112,7 @@ class FlightLog:
     setpoints: Track | None = None           # SET_POSITION_TARGET_LOCAL_NED sent to the vehicle
     targets: Track | None = None             # POSITION_TARGET_LOCAL_NED the vehicle reported
     statustext: list[tuple[float, int, str]] = field(default_factory=list)
+    commands: list[LoggedCommand] = field(default_factory=list)   # COMMAND_LONG/INT, in log order
     params: dict[str, float] = field(default_factory=dict)  # the vehicle's PARAM_VALUEs (last value wins)
     warnings: list[str] = field(default_factory=list)
     segments: list[tuple[float, float, int]] = field(default_factory=list)  # (start, end, messages) per recording

@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion.flight.actions import Scheduled, schedule
+from companion.flight.fence import fence_violation
 from companion.flight.limits import DEFAULT_MARGIN, Limits, default_params, flight_limits
 from companion.flight.planning import (
     ALLOCATORS,
@@ -26,6 +28,7 @@ from companion.flight.planning import (
     plan_route,
 )
 from companion.mission.files import is_home_item
+from companion.mission.geofence import Fence, FenceError, fence_from_items
 from companion.mission.model import Mission
 from companion.mission.route import Route, RouteError, build_route
 
@@ -40,6 +43,7 @@ class AllocatorResult:
     plan: FlightPlan | None = None
     error: str | None = None
     wall_time_s: float = math.nan  # route + plan, as measured here
+    actions: list[Scheduled] = field(default_factory=list)   # the mission's actions on this plan's timeline
 
     @property
     def ok(self) -> bool:
@@ -77,7 +81,13 @@ class AllocatorResult:
                 "segments": self.segments, "total_time_s": _num(self.total_time), "cost": _num(self.cost),
                 "peak_speed_mps": _num(self.peak_speed), "peak_accel_mps2": _num(self.peak_acceleration),
                 "plan_time_ms": _num(self.plan.planning_time_s * 1e3) if self.plan else None,
-                "error": self.error}
+                "error": self.error,
+                "actions": [{"seq": s.action.item.seq, "lap": s.action.occurrence, "command": s.action.item.command,
+                             "name": s.action.name, "after_item": s.action.anchor_seq, "t_s": _num(s.t),
+                             "ned": [float(v) for v in s.position],
+                             "params": [_num(float(v)) for v in (s.action.item.param1, s.action.item.param2,
+                                                                 s.action.item.param3, s.action.item.param4)]}
+                            for s in self.actions]}
 
 
 @dataclass
@@ -89,6 +99,23 @@ class OfflinePlan:
     limits: Limits
     results: list[AllocatorResult] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    fence: Fence | None = None
+
+    def actions_lines(self, allocator: str | None = None) -> list[str]:
+        """One line per mission action: planned time and position on the first (or the named) good plan."""
+        r = next((r for r in self.results if r.ok and (allocator is None or r.allocator == allocator)), None)
+        if r is None:
+            return []
+        out = []
+        for s in r.actions:
+            it, a = s.action.item, s.action
+            params = ", ".join(f"{v:g}" for v in (it.param1, it.param2, it.param3, it.param4))
+            lap = f" lap {a.occurrence + 1}" if a.occurrence else ""
+            where = "at the start" if a.anchor_seq < 0 else f"after item {a.anchor_seq}"
+            n, e, d = s.position
+            out.append(f"item {it.seq:>3} {a.name}{lap} ({params}) at {s.t:7.2f} s, N {n:7.1f} E {e:7.1f} "
+                       f"alt {-d:5.1f} m ({where}; {r.allocator})")
+        return out
 
     def result(self, allocator: str) -> AllocatorResult:
         return next(r for r in self.results if r.allocator == allocator)
@@ -110,6 +137,7 @@ class OfflinePlan:
     def to_json(self) -> dict:
         return {"source": self.mission.source, "items": len(self.mission), "autopilot": self.autopilot,
                 "origin": list(self.origin), "limits": self.limits.describe(),
+                "fence": self.fence.describe() if self.fence else None,
                 "legs": len(self.route.legs), "end_action": self.route.end_action, "notes": self.notes,
                 "results": [r.row() | {"durations_s": [float(x) for x in r.durations]} for r in self.results]}
 
@@ -176,14 +204,23 @@ def plan_offline(mission: Mission, allocators=ALLOCATORS, *, autopilot: str | No
         raise OfflinePlanError(f"{mission.source or 'the mission'} gives nothing to plan ({'; '.join(route.notes)}); "
                                "add waypoints before the land/RTL item.")
     limits = limits or DEFAULT_LIMITS
+    fence = None
+    if mission.fence:
+        try:
+            fence = fence_from_items(mission.fence, origin)
+        except FenceError as e:
+            raise OfflinePlanError(f"{mission.source or 'the mission'}: {e}") from None
     out = OfflinePlan(mission=mission, route=route, autopilot=autopilot, origin=tuple(origin), limits=limits,
-                      notes=notes)
+                      notes=notes, fence=fence)
     for name in allocators:
         _warm_up(name)
         t0 = time.perf_counter()
         try:
             plan = plan_route(route, name, limits)
-            res = AllocatorResult(name, plan=plan)
+            why = fence_violation(plan, fence, autopilot=autopilot)
+            if why:
+                raise PlanningError(why)   # refused as the companion would refuse it
+            res = AllocatorResult(name, plan=plan, actions=schedule(plan, route))
             for n in plan.notes:
                 if n not in out.notes:
                     out.notes.append(n)

@@ -14,6 +14,7 @@ global (backend, open figures) changes in a process that imports this module.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,6 +43,74 @@ class FlownData:
     source: str
     t0: float              # epoch seconds of t = 0
     phase: str             # what t = 0 is
+
+
+@dataclass
+class ActionMatch:
+    """A mission action and the logged command that carried it out (None: the vehicle never got it)."""
+
+    seq: int
+    name: str
+    occurrence: int
+    planned_t: float           # on the re-plan's timeline
+    received_t: float | None   # log time, seconds from the log's start
+    result: str | None         # the ack's MAV_RESULT name, if logged
+
+
+def _same_params(a, b) -> bool:
+    for x, y in zip(a, b):
+        if math.isnan(x) or math.isnan(y):
+            if not (math.isnan(x) and math.isnan(y)):
+                return False
+        elif abs(x - y) > 1e-3 * max(1.0, abs(x)):
+            return False
+    return True
+
+
+def compare_actions(log: FlightLog, offline: OfflinePlan | None) -> tuple[list[ActionMatch], list]:
+    """(each mission action with the command that carried it out, commands of action kinds the mission
+    does not explain). A command matches an action with the same command id and param1..4, in order."""
+    from companion.mavlink.dialect import mavlink
+    from companion.mission.actions import kind_of
+    res = next((r for r in offline.results if r.ok), None) if offline is not None else None
+    cmds = [c for c in log.commands if kind_of(c.command) is not None]
+    used: set[int] = set()
+    out: list[ActionMatch] = []
+    cursor = -math.inf
+    for s in (res.actions if res is not None else []):
+        a, it = s.action, s.action.item
+        if not a.sent_to_vehicle:
+            continue
+        want = (it.param1, it.param2, it.param3, it.param4)
+        k = next((k for k, c in enumerate(cmds) if k not in used and c.command == it.command and c.t >= cursor
+                  and _same_params(want, c.params[:4])), None)
+        if k is None:
+            out.append(ActionMatch(it.seq, a.name, a.occurrence, s.t, None, None))
+            continue
+        used.add(k)
+        c = cmds[k]
+        cursor = c.t
+        name = None
+        if c.result is not None:
+            entry = mavlink.enums["MAV_RESULT"].get(c.result)
+            name = entry.name.removeprefix("MAV_RESULT_") if entry is not None else str(c.result)
+        out.append(ActionMatch(it.seq, a.name, a.occurrence, s.t, c.t - log.start_time, name))
+    extra = [c for k, c in enumerate(cmds) if k not in used]
+    return out, extra
+
+
+def actions_lines(matches: list[ActionMatch], extra: list, log: FlightLog) -> list[str]:
+    lines = []
+    for m in matches:
+        lap = f" lap {m.occurrence + 1}" if m.occurrence else ""
+        got = ("NOT received" if m.received_t is None else
+               f"received {m.received_t:.1f} s into the log" + (f" ({m.result})" if m.result else ""))
+        lines.append(f"item {m.seq} {m.name}{lap}, planned at {m.planned_t:.1f} s: {got}")
+    for c in extra:
+        from companion.mission.actions import ACTION_NAMES
+        lines.append(f"{ACTION_NAMES.get(c.command, c.command)} ({', '.join(f'{v:g}' for v in c.params[:4])}) "
+                     f"received {c.t - log.start_time:.1f} s into the log: not in the mission")
+    return lines
 
 
 def flown_data(log: FlightLog, origin: tuple[float, float, float] | None) -> FlownData:
@@ -202,6 +271,11 @@ def write_report(out_dir: str | Path, *, log: FlightLog | None = None, offline: 
         lines += _md_table(offline) + [""]
         if offline.notes:
             lines += ["Notes:", ""] + [f"- {n}" for n in offline.notes] + [""]
+        matches, extra = compare_actions(log, offline) if log is not None else ([], [])
+        if matches or extra:
+            lines += ["## Mission actions", "", "Each action of the mission (camera, gimbal, servo, ROI) and the "
+                      "COMMAND_LONG/INT (or PX4 vehicle_command) in the log that carried it out:", ""]
+            lines += [f"- {line}" for line in actions_lines(matches, extra, log)] + [""]
         if flown is not None:
             misses = waypoint_misses(offline, flown)
             if misses:

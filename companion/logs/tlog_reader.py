@@ -33,6 +33,7 @@ from companion.logs.flightlog import (
     MAV_MISSION_TYPE_MISSION,
     FlightLog,
     LogError,
+    LoggedCommand,
     MissionTransfer,
     ModeChange,
     Track,
@@ -137,7 +138,8 @@ def read_tlog(path: str | os.PathLike, *, segment: int | None = None) -> FlightL
 
 _TRACKED = {"HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
             "MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_ACK", "MISSION_CLEAR_ALL",
-            "SET_POSITION_TARGET_LOCAL_NED", "POSITION_TARGET_LOCAL_NED", "STATUSTEXT", "PARAM_VALUE"}
+            "SET_POSITION_TARGET_LOCAL_NED", "POSITION_TARGET_LOCAL_NED", "STATUSTEXT", "PARAM_VALUE",
+            "COMMAND_LONG", "COMMAND_INT", "COMMAND_ACK"}
 _SETPOINT_FIELDS = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate", "type_mask",
                     "coordinate_frame")
 
@@ -160,6 +162,7 @@ class _TlogBuilder:
         self.statustext: list = []
         self.lone_items: list = []           # (t, src, MissionItem) outside any transfer
         self.params: list = []               # (src, name, value) from PARAM_VALUE
+        self.commands: list = []             # LoggedCommand, acks filled in as they come
 
     def add(self, msg, t: float) -> None:
         self.good += 1
@@ -196,6 +199,17 @@ class _TlogBuilder:
             self.rows["target"].append((t, src, tuple(float(getattr(msg, f)) for f in _SETPOINT_FIELDS)))
         elif mtype == "STATUSTEXT":
             self.statustext.append((t, int(msg.severity), str(msg.text)))
+        elif mtype in ("COMMAND_LONG", "COMMAND_INT"):
+            p = (msg.param1, msg.param2, msg.param3, msg.param4) + (
+                (msg.param5, msg.param6, msg.param7) if mtype == "COMMAND_LONG" else (msg.x, msg.y, msg.z))
+            self.commands.append(LoggedCommand(t, src, (int(msg.target_system), int(msg.target_component)),
+                                               int(msg.command), tuple(float(v) for v in p), mtype))
+        elif mtype == "COMMAND_ACK":
+            # the ack answers the latest unanswered command of that id sent to its sender
+            for c in reversed(self.commands):
+                if c.command == msg.command and c.result is None and c.target[0] in (0, src[0]):
+                    c.result = int(msg.result)
+                    break
         elif mtype == "PARAM_VALUE":
             name = msg.param_id.decode(errors="replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
             self.params.append((src, name.rstrip("\x00"), float(msg.param_value)))
@@ -248,7 +262,7 @@ class _TlogBuilder:
     def finish(self) -> FlightLog:
         log = FlightLog(path=self.path, start_time=self.t_first, end_time=self.t_last,
                         mavlink_versions=self.versions, message_counts=self.counts, home=self.home,
-                        origin=self.origin, statustext=self.statustext)
+                        origin=self.origin, statustext=self.statustext, commands=self.commands)
         self._vehicle(log)
         vsys = log.vehicle[0] if log.vehicle else None
         log.local = self._track("local", ("x", "y", "z", "vx", "vy", "vz"), vsys)

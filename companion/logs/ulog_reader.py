@@ -19,7 +19,7 @@ from collections import Counter
 
 import numpy as np
 
-from companion.logs.flightlog import FlightLog, LogError, ModeChange, Track
+from companion.logs.flightlog import FlightLog, LoggedCommand, LogError, ModeChange, Track
 from companion.mission.model import (
     FRAME_GLOBAL_INT,
     FRAME_GLOBAL_RELATIVE_ALT_INT,
@@ -28,7 +28,8 @@ from companion.mission.model import (
 )
 
 TOPICS = ["vehicle_local_position", "vehicle_global_position", "vehicle_status", "navigator_mission_item",
-          "vehicle_gps_position", "sensor_gps", "trajectory_setpoint", "home_position"]
+          "vehicle_gps_position", "sensor_gps", "trajectory_setpoint", "home_position", "vehicle_command",
+          "vehicle_command_ack"]
 NAV_STATE_NAMES = {0: "MANUAL", 1: "ALTCTL", 2: "POSCTL", 3: "MISSION", 4: "LOITER", 5: "RTL", 10: "ACRO",
                    12: "DESCEND", 13: "TERMINATION", 14: "OFFBOARD", 15: "STABILIZED", 17: "TAKEOFF", 18: "LAND",
                    19: "FOLLOW_TARGET", 20: "PRECLAND", 21: "ORBIT"}
@@ -96,6 +97,20 @@ def read_ulog(path) -> FlightLog:
             if col is not None:
                 data[name] = col.astype(float)
         log.setpoints = Track(t=t(d), data=data) if data else None
+    if "vehicle_command" in topics:   # what the vehicle executed: the navigator's own and those received
+        d = topics["vehicle_command"]
+        ts = t(d)
+        acks = topics.get("vehicle_command_ack")
+        for k in range(len(ts)):
+            c = LoggedCommand(float(ts[k]), (int(d.data["source_system"][k]), int(d.data["source_component"][k])),
+                              (int(d.data["target_system"][k]), int(d.data["target_component"][k])),
+                              int(d.data["command"][k]), tuple(float(d.data[f"param{i}"][k]) for i in range(1, 8)),
+                              "vehicle_command")
+            if acks is not None:
+                later = np.flatnonzero((acks.data["command"] == c.command) & (acks.data["timestamp"] >= d.data["timestamp"][k]))
+                if len(later):
+                    c.result = int(acks.data["result"][later[0]])
+            log.commands.append(c)
     if "navigator_mission_item" in topics:
         log.mission = _mission_from_navigator(topics["navigator_mission_item"], path)
         if log.mission is not None:
