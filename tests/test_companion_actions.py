@@ -77,6 +77,7 @@ class ClockStreamer:
     def __init__(self, plan):
         self.plan, self.tau = plan, 0.0
         self.yaw_goal, self.current_yaw = None, 0.0
+        self.stopped = None
 
     def plan_progress(self):
         return (self.plan, self.tau) if self.plan is not None else None
@@ -251,6 +252,23 @@ def test_a_replan_does_not_send_again_what_was_sent():
     finally:
         runner.stop()
     assert [m.command for m in link.commands()] == [2000, 2001]
+
+
+def test_nothing_is_sent_once_the_stream_stopped_on_a_watchdog_rule():
+    items = [wp(0, 0, 0), wp(1, 20, 0), MissionItem(2, 2, 2000, param3=1), wp(3, 40, 0)]
+    route = build_route(Mission(items), origin=ORIGIN, home=ORIGIN)
+    plan = plan_route(route, "tvp")
+    link = AckLink()
+    st = ClockStreamer(plan)
+    runner = ActionRunner(link, st, timeout_s=0.05).start()
+    runner.set_plan(plan, route)
+    try:
+        st.stopped = "left offboard"
+        st.tau = plan.total_time + 1      # the plan clock would go on; the vehicle is the pilot's now
+        time.sleep(0.3)
+    finally:
+        runner.stop()
+    assert link.commands() == [] and runner.results == []
 
 
 # --- yaw at a region of interest ----------------------------------------------------------------

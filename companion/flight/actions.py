@@ -138,7 +138,13 @@ class ActionRunner:
             self.camera = comp
         return False   # nothing is queued: the predicate did the work
 
+    def halt(self) -> None:
+        """Send nothing more (a watchdog stop); callable from any thread, does not wait."""
+        self._quit.set()
+
     def _current(self):
+        if getattr(self.streamer, "stopped", None) is not None:
+            return None, None, None     # the stream ended on a stop: the plan is no longer being flown
         pp = self.streamer.plan_progress()
         if pp is None:
             return None, None, None

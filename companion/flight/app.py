@@ -589,6 +589,8 @@ class Companion:
                 return
             self._stop_why = why
         self._stop_event.set()
+        if self.actions is not None:
+            self.actions.halt()
         if self.streamer is not None:
             self.streamer.stop(why)
         if self.monitor is not None:
