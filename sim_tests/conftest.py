@@ -183,7 +183,16 @@ class MavsdkGcs:
         self.mavsdk.add_any_connection(f"udpout://127.0.0.1:{sim.port('gcs')}")
         system = self.mavsdk.first_autopilot(10.0)
         assert system is not None, "MAVSDK found no autopilot"
+        self.system = system
         self.mission = MissionRaw(system)
+
+    def upload_geofence(self, polygons: list[list[tuple[float, float]]], fence_type: str = "INCLUSION"):
+        """MAVSDK's geofence plugin: each polygon a list of (lat, lon)."""
+        from mavsdk.plugins.geofence import FenceType, Geofence, GeofenceData, Point, Polygon
+        kind = getattr(FenceType, fence_type)
+        data = GeofenceData(polygons=[Polygon(points=[Point(latitude_deg=la, longitude_deg=lo) for la, lo in poly],
+                                              fence_type=kind) for poly in polygons], circles=[])
+        return Geofence(self.system).upload_geofence(data)
 
     def upload(self, items: list[MissionItem]):
         from mavsdk.plugins.mission_raw import MissionItem as RawItem

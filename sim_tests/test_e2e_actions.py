@@ -1,0 +1,159 @@
+"""The mission's actions, loops and geofence end to end, against the simulated autopilot and real
+GCS clients (MAVSDK's geofence plugin, MAVProxy's `fence load`).
+
+The photo positions (CAMERA_FEEDBACK) are checked once the simulator has a camera; here the
+checks are on what the autopilot received: which command, when, and where the vehicle was then
+(ground truth from the simulator's own history), and that its COMMAND_ACK ends the retries.
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import (
+    assert_flew,
+    assert_not_moved,
+    offset,
+    shared_file,
+    short_mission,
+    sim_for,
+    start_companion,
+    waypoints_ned,
+)
+
+from companion.mission.model import MissionItem
+from companion.sim.gcs import Gcs
+
+
+def _upload(sim, items, mission_type=0):
+    with Gcs(sim.url("gcs")) as g:
+        g.wait_heartbeat()
+        res = g.upload(items, mission_type=mission_type)
+    assert res.accepted, res.result
+
+
+def test_camera_items_reach_the_autopilot_when_their_waypoint_is_passed(autopilot):
+    base = short_mission(autopilot, legs=((12.0, 0.0), (12.0, 10.0), (0.0, 10.0)))
+    k = 2 if autopilot == "ardupilot" else 1          # first waypoint after the takeoff
+    frame = 2 if autopilot == "px4" else 3            # PX4 wants DO items in MAV_FRAME_MISSION
+    items = base[:k + 1] + [MissionItem(0, frame, 206, param1=25.0, param3=1.0)] + base[k + 1:k + 3] \
+        + [MissionItem(0, frame, 206, param1=0.0, param3=1.0)] + base[k + 3:]
+    items = [it.with_seq(i) for i, it in enumerate(items)]
+    with sim_for(autopilot) as sim:
+        _upload(sim, items)
+        report = start_companion(sim).finish(90)
+        assert_flew(sim, items, report)
+        acks = [(t, r) for t, c, r in sim.command_acks if c == 206]
+        path = sim.flown_path()
+    wps = {seq: p for seq, p, _ in waypoints_ned(sim, items)}
+    # one command each (the sim's answer, even a refusal, ends the retries), in order, at the places
+    assert len(acks) == 2, sim.command_acks
+    for (t, _), before in zip(acks, (k, k + 3)):
+        where = path[np.argmin(np.abs(path[:, 0] - t)), 1:]
+        assert np.linalg.norm(where - wps[before]) < 3.0, (before, where, wps[before])
+    got = [a for a in report.actions if a.name == "DO_SET_CAM_TRIGG_DIST"]
+    assert [a.seq for a in got] == [k + 1, k + 4] and all(a.attempts == 1 for a in got)
+    assert all(a.result in ("ACCEPTED", "UNSUPPORTED", "DENIED") for a in got)
+
+
+def _cmac_scaled(repeat: int, scale: float = 0.12):
+    """The shared CMAC circuit shrunk about its takeoff point (a lap of ~60 m) with a finite DO_JUMP."""
+    from companion.mission.files import read_mission
+    m = read_mission(shared_file("missions/ardupilot_cmac_copter_circuit.txt"))
+    lat0, lon0 = m.items[1].x, m.items[1].y
+    out = []
+    for it in m.items:
+        if it.command == 177:
+            out.append(replace(it, param2=float(repeat)))
+        elif it.seq > 0 and it.frame == 3:
+            out.append(replace(it, x=lat0 + (it.x - lat0) * scale, y=lon0 + (it.y - lon0) * scale, z=6.0))
+        else:
+            out.append(it)
+    return m, out
+
+
+def test_cmac_circuit_with_a_finite_jump_flies_every_lap():
+    m, items = _cmac_scaled(repeat=1)
+    home = m.items[0]
+    with sim_for("ardupilot", origin=(home.x, home.y, home.z)) as sim:
+        _upload(sim, items)
+        report = start_companion(sim).finish(150)
+        assert report.completed, report.summary()
+        path = sim.flown_path()
+    lap = [2, 3, 4, 5]
+    got = [w.seq for w in report.waypoints]
+    assert got == [1] + lap * 2, got                 # two laps of the circuit, in order
+    assert report.all_reached
+    # ground truth: each corner passed twice, the passes a lap apart
+    for seq, p, r in waypoints_ned(sim, items):
+        if seq not in (3, 4):
+            continue
+        d = np.linalg.norm(path[:, 1:] - p, axis=1)
+        near = path[d < r, 0]
+        assert len(near) and near.max() - near.min() > 10.0, (seq, "passed only once")
+
+
+def test_mavsdk_geofence_that_cuts_the_mission_is_refused_and_the_vehicle_not_moved(mavsdk_gcs):
+    items = short_mission("px4", legs=((12.0, 0.0), (12.0, 10.0)))
+    with sim_for("px4") as sim:
+        gcs = mavsdk_gcs(sim)
+        # an inclusion polygon that stops 4 m short of the waypoint at 12 m north
+        corners = [offset(-6, -6), offset(8, -6), offset(8, 16), offset(-6, 16)]
+        gcs.upload_geofence([corners])
+        assert len(sim.mission.other_types[1]) == 4
+        gcs.upload(items)
+        fl = start_companion(sim, mission_wait_s=6.0)
+        report = fl.finish(40)
+        assert_not_moved(sim)
+    err = next((e for e in report.errors if "geofence" in e), None)
+    assert err and "inclusion polygon (fence items 0-3)" in err, (report.errors, fl.transcript())
+    assert "not moved" in report.stop_reason
+
+
+def _mavproxy(sim, cmd: str, workdir: Path, timeout: float = 40.0) -> int:
+    exe = Path(sys.executable).with_name("mavproxy.py")
+    if not exe.exists():
+        pytest.skip("mavproxy.py is not installed in this environment (pip install MAVProxy)")
+    before = len(sim.mission.upload_results)
+    proc = subprocess.Popen([sys.executable, str(exe), f"--master=udpout:127.0.0.1:{sim.port('gcs')}",
+                             "--target-system=1", "--non-interactive", f"--state-basedir={workdir}",
+                             f"--cmd={cmd}"], cwd=workdir, stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        ok = sim.wait_for(lambda s: len(s.mission.upload_results) > before, timeout=timeout)
+        time.sleep(0.3)
+    finally:
+        proc.terminate()
+        try:
+            out = proc.communicate(timeout=10)[0].decode(errors="replace")
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out = proc.communicate()[0].decode(errors="replace")
+    assert ok, f"MAVProxy did not finish `{cmd}` within {timeout:.0f} s:\n{out[-2000:]}"
+    return sim.mission.upload_results[before]
+
+
+def test_mavproxy_fence_load_mid_flight_is_rechecked_within_2_s_and_holds(tmp_path):
+    items = short_mission("ardupilot", alt=6.0, legs=((25.0, 0.0), (25.0, 25.0), (0.0, 25.0)))
+    with sim_for("ardupilot") as sim:
+        _upload(sim, items)
+        fl = start_companion(sim)
+        assert sim.wait_for(lambda s: s.mode == "GUIDED" and s.vehicle.position[2] < -4.0
+                            and np.hypot(*s.vehicle.position[:2]) > 3.0, timeout=60), fl.transcript()
+        # MAVProxy's legacy fence file: return point, the polygon, the closing point; it cuts off (25, 25)
+        pts = [offset(0, 0), offset(-8, -8), offset(32, -8), offset(32, 12), offset(-8, 12), offset(-8, -8)]
+        fence = tmp_path / "fence.txt"
+        fence.write_text("".join(f"{la:.7f} {lo:.7f}\n" for la, lo in pts))
+        assert _mavproxy(sim, f"fence load {fence}", tmp_path) == 0
+        t_up = sim.now
+        assert sim.wait_for(lambda s: s.mode == "LOITER", timeout=6), fl.transcript()
+        t_hold = sim.now
+        report = fl.finish(20)
+    assert [it.command for it in sim.mission.other_types[1]][:2] == [5000, 5001]
+    assert t_hold - t_up < 2.0, (t_hold - t_up, fl.transcript())
+    assert "new geofence" in report.stop_reason and not report.completed
