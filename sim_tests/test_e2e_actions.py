@@ -157,3 +157,37 @@ def test_mavproxy_fence_load_mid_flight_is_rechecked_within_2_s_and_holds(tmp_pa
     assert [it.command for it in sim.mission.other_types[1]][:2] == [5000, 5001]
     assert t_hold - t_up < 2.0, (t_hold - t_up, fl.transcript())
     assert "new geofence" in report.stop_reason and not report.completed
+
+
+def test_roi_turns_the_vehicle_to_face_it_while_the_path_stays():
+    import threading
+    base = short_mission("px4", legs=((15.0, 0.0), (15.0, 15.0), (0.0, 15.0)))
+    roi_lat, roi_lon = offset(30.0, -10.0)
+    items = base[:1] + [MissionItem(0, 3, 195, x=roi_lat, y=roi_lon, z=0.0)] + base[1:4] \
+        + [MissionItem(0, 2, 197)] + base[4:]
+    items = [it.with_seq(i) for i, it in enumerate(items)]
+    samples = []
+    with sim_for("px4") as sim:
+        _upload(sim, items)
+        done = threading.Event()
+
+        def watch():
+            while not done.is_set():
+                samples.append((sim.now, sim.vehicle.position.copy(), float(sim.vehicle.yaw)))
+                time.sleep(0.05)
+        th = threading.Thread(target=watch, daemon=True)
+        th.start()
+        report = start_companion(sim).finish(90)
+        done.set()
+        th.join(2)
+        assert_flew(sim, items, report)
+        acks = {c: t for t, c, r in sim.command_acks if c in (195, 197)}
+    assert set(acks) == {195, 197}, sim.command_acks
+    roi = np.array(waypoints_ned(sim, [MissionItem(0, 3, 16, x=roi_lat, y=roi_lon, z=0.0)])[0][1][:2])
+    errs = []
+    for t, p, yaw in samples:
+        if acks[195] + 3.0 <= t <= acks[197]:
+            want = np.arctan2(roi[1] - p[1], roi[0] - p[0])
+            errs.append(abs((yaw - want + np.pi) % (2 * np.pi) - np.pi))
+    assert len(errs) > 40
+    assert np.degrees(max(errs)) < 5.0, np.degrees(max(errs))
