@@ -129,6 +129,7 @@ class Companion:
         self.rally_items: list | None = None     # downloaded for the record
         self._fence_version = 0                  # bumped on every new fence (a refused mission may now fit)
         self._fence_watch: FenceWatch | None = None
+        self._fence_check_s = 0.0
 
     # --- public ----------------------------------------------------------------------------
     def status(self, line: str) -> None:
@@ -311,7 +312,9 @@ class Companion:
         finally:
             if self.monitor is not None:
                 self.monitor.planning(False)
+        t0 = time.perf_counter()
         why = fence_violation(plan, self.fence, margin=self.cfg.fence_margin_m, autopilot=st.autopilot)
+        self._fence_check_s = time.perf_counter() - t0   # part of what a hand-over has to wait for
         if why:
             raise PlanningError(why)
         return route, plan
@@ -514,7 +517,7 @@ class Companion:
 
     def _replan(self, m: Mission) -> None:
         # take over as soon as a plan can be ready: two ticks, or twice the last planning time
-        last = self.plan.planning_time_s if self.plan is not None else 0.05
+        last = (self.plan.planning_time_s if self.plan is not None else 0.05) + self._fence_check_s
         lead = max(self.cfg.handover_s, min(0.5, 2.0 * last + 0.005))
         handover = time.monotonic() + lead
         pos, vel, acc = self.streamer.state_at(handover)

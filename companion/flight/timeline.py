@@ -56,7 +56,8 @@ def pass_times(samples: PlanSamples, points: list, radii: list[float], ids: list
     matched lap by lap: the pass is the first time the path comes within the point's
     radius, at its closest in that visit (the end of the visit if it holds there, as AUTO
     moves on once a hold is over); a point never come within reach of is passed at its
-    overall closest after the previous one. ids[k] tells points apart: a point with a new
+    overall closest after the previous one, and the search for the next point does not move
+    on (one skipped point must not push every later action to the end). ids[k] tells points apart: a point with a new
     id at the same place as the previous point (a loop's next lap) is looked for after the
     present visit.
     """
@@ -84,9 +85,11 @@ def pass_times(samples: PlanSamples, points: list, radii: list[float], ids: list
             b = a + (int(after[0]) if len(after) else len(inside) - a)
             seg = d[a:b]
             j = a + int(np.flatnonzero(seg <= seg.min() + 1e-9)[-1])
-        else:
+        else:   # never within reach (a point the plan skips): its closest, without moving the search on
             j = start + int(np.argmin(d[start:])) if start < len(d) else len(d) - 1
-        j = max(j, 0)
+            out.append((float(t[cursor + j]), float(d[j])))
+            prev_id = pid
+            continue
         out.append((float(t[cursor + j]), float(d[j])))
         cursor += j
         prev_id = pid
