@@ -271,6 +271,30 @@ def test_nothing_is_sent_once_the_stream_stopped_on_a_watchdog_rule():
     assert link.commands() == [] and runner.results == []
 
 
+def test_condition_yaw_is_flown_by_the_yaw_setpoint_until_the_next_waypoint_and_not_sent():
+    items = [wp(0, 0, 0), wp(1, 20, 0), MissionItem(2, 2, 115, param1=90.0, param2=20.0, param4=0.0),
+             wp(3, 40, 0), wp(4, 40, 20)]
+    route = build_route(Mission(items), origin=ORIGIN, home=ORIGIN)
+    plan = plan_route(route, "tvp")
+    link = AckLink()
+    st = ClockStreamer(plan)
+    runner = ActionRunner(link, st, timeout_s=0.05).start()
+    (s,) = runner.set_plan(plan, route)
+    passed3 = next(t for tg, t in plan.target_times() if tg.seq == 3)
+    assert s.until_t == pytest.approx(passed3, abs=0.05)
+    try:
+        st.tau = s.t + 0.01
+        assert wait_until(lambda: st.yaw_goal is not None)
+        kind, heading, rate = st.yaw_goal
+        assert kind == "heading" and heading == pytest.approx(math.pi / 2) and rate == pytest.approx(math.radians(20))
+        st.tau = passed3 + 0.01
+        assert wait_until(lambda: st.yaw_goal is None)
+    finally:
+        runner.stop()
+    assert link.commands() == []
+    assert runner.results[0].result == "flown by the yaw setpoint" and runner.results[0].ok
+
+
 # --- yaw at a region of interest ----------------------------------------------------------------
 
 class _NullLink:

@@ -112,7 +112,7 @@ class Streamer:
         self.yaw_goal = None                    # set by the mission's actions (see the module docstring)
         self.yaw_rate_max, self.yaw_acc_max = YAW_RATE_MAX, YAW_ACC_MAX
         self._yaw_rate, self._yaw_slewing = 0.0, False
-        self._yaw_prev: tuple[float, float] | None = None   # (time, goal heading) of the last tick
+        self._yaw_prev: tuple | None = None     # (time, goal heading, goal) of the last tick
         self._last_sp = None
         self._last_rate_time: float | None = None
         self._done_event = threading.Event()
@@ -325,9 +325,9 @@ class Streamer:
                 rate_max = min(rate_max, goal[2])
         dt = 0.0 if self._yaw_prev is None else min(0.1, max(0.0, now - self._yaw_prev[0]))
         ff = 0.0
-        if dt > 0:
+        if dt > 0 and self._yaw_prev[2] is goal:   # a new goal is a step, not a turn rate to follow
             ff = max(-rate_max, min(rate_max, _wrap_pi(target - self._yaw_prev[1]) / dt))
-        self._yaw_prev = (now, target)
+        self._yaw_prev = (now, target, goal)
         err = _wrap_pi(target - self._yaw)
         if goal is None and abs(err) < math.radians(1.0):
             self._yaw_slewing, self._yaw_rate = False, 0.0
