@@ -191,3 +191,24 @@ def test_roi_turns_the_vehicle_to_face_it_while_the_path_stays():
             errs.append(abs((yaw - want + np.pi) % (2 * np.pi) - np.pi))
     assert len(errs) > 40
     assert np.degrees(max(errs)) < 5.0, np.degrees(max(errs))
+
+
+def test_a_new_upload_mid_flight_does_not_send_done_actions_again():
+    base = short_mission("px4", legs=((15.0, 0.0), (15.0, 15.0), (0.0, 15.0)))
+    items = base[:2] + [MissionItem(0, 2, 206, param1=25.0, param3=1.0)] + base[2:4] \
+        + [MissionItem(0, 2, 206, param1=0.0, param3=1.0)] + base[4:]
+    items = [it.with_seq(i) for i, it in enumerate(items)]
+    with sim_for("px4") as sim:
+        _upload(sim, items)
+        fl = start_companion(sim)
+        assert sim.wait_for(lambda s: any(c == 206 for _, c, _ in s.command_acks), timeout=60), fl.transcript()
+        # the pilot moves the last waypoint: same items otherwise, a new plan from where the vehicle is
+        la, lo = offset(0.0, 20.0)
+        moved = [replace(it, x=la, y=lo) if it.seq == 4 else it for it in items]
+        _upload(sim, moved)
+        report = fl.finish(90)
+        assert_flew(sim, moved, report)
+        sent = [(t, r) for t, c, r in sim.command_acks if c == 206]
+    assert report.replans >= 1, fl.transcript()
+    assert len(sent) == 2, sent                 # item 2 once (before the re-plan), item 5 once (after it)
+    assert [a.seq for a in report.actions] == [2, 5]
