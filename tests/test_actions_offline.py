@@ -10,7 +10,7 @@ from companion.logs.offline import plan_offline
 from companion.logs.reader import read_log
 from companion.logs.replay import compare_actions
 from companion.mission.files import read_mission
-from tests.shared_data import shared_file
+from shared_data import shared_file
 
 
 def test_plan_offline_places_the_survey_actions_with_time_and_position():

@@ -14,7 +14,7 @@ from companion.mavlink.dialect import mavlink
 from companion.mavlink.link import Subscription, VehicleState
 from companion.mission.model import Mission, MissionItem
 from companion.mission.route import build_route
-from tests.shared_data import shared_file
+from shared_data import shared_file
 
 ORIGIN = (47.397742, 8.545594, 488.0)
 DEG_N = 1 / 111195.0

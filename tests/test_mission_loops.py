@@ -10,7 +10,7 @@ from companion.flight.planning import plan_route
 from companion.mission.files import read_mission
 from companion.mission.model import Mission, MissionItem
 from companion.mission.route import RouteError, build_route
-from tests.shared_data import shared_file
+from shared_data import shared_file
 
 ORIGIN = (47.397742, 8.545594, 488.0)
 DEG_N = 1 / 111195.0
