@@ -152,7 +152,6 @@ def _auto_comparison(autopilot: str, items, origin, params, flown) -> str:
     """The same mission flown by the simulator's AUTO mode (simulated time, no sockets): both
     first-to-last-waypoint times, measured the same way on both ground-truth tracks (entry into
     each waypoint's acceptance radius, in mission order)."""
-    import numpy as np
 
     from companion.sim.calibration import entry_times, fly_mission, waypoints_ned
     wps = [(seq, ne) for seq, ne in waypoints_ned(items, origin) if not (autopilot == "ardupilot" and seq == 0)]

@@ -41,19 +41,22 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion.flight.actions import ActionRunner
 from companion.flight.autopilots import adapter_for
 from companion.flight.commander import Commander, CompanionError, result_name
+from companion.flight.fence import fence_violation
 from companion.flight.limits import DEFAULT_MARGIN, Limits, default_params, flight_limits, param_names
 from companion.flight.planning import ALLOCATORS, DEFAULT_CORRIDOR, TIMEOPT, FlightPlan, PlanningError, plan_route
 from companion.flight.report import FlightReport, WaypointResult
 from companion.flight.streamer import Streamer
 from companion.flight.watchdog import StallMonitor, Stop
 from companion.mavlink import mission_transfer
-from companion.mavlink.change_detect import ChangeDetector, changed
+from companion.mavlink.change_detect import ChangeDetector, FenceWatch, changed, fence_changed
 from companion.mavlink.dialect import mavlink
 from companion.mavlink.link import Link, LinkError
 from companion.mavlink.mission_transfer import DownloadConfig, DownloadError
 from companion.mavlink.signing import load_key
+from companion.mission.geofence import Fence, FenceError, fence_from_items
 from companion.mission.model import Mission
 from companion.mission.route import Route, RouteError, build_route
 
@@ -93,6 +96,7 @@ class CompanionConfig:
     planning_timeout_s: float = 5.0
     handover_s: float = 0.02            # least lead of a re-plan's hand-over (one tick at 50 Hz)
     poll_s: float = 1.0                 # ArduPilot mission re-download period
+    fence_margin_m: float = 2.0         # how far inside the geofence every plan must stay (the corridor)
     download: DownloadConfig = field(default_factory=DownloadConfig)
     once: bool = True                   # end after the first mission is flown
 
@@ -107,6 +111,7 @@ class Companion:
         self.commander: Commander | None = None
         self.streamer: Streamer | None = None
         self.monitor: StallMonitor | None = None
+        self.actions: ActionRunner | None = None   # the mission's camera/gimbal/servo/ROI items (flight/actions.py)
         self._stop_event = threading.Event()
         self._stop_why: Stop | None = None
         self._stop_lock = threading.Lock()
@@ -120,6 +125,12 @@ class Companion:
         self._allocator = config.allocator   # what we plan with (tvp if the learned one cannot load)
         self._unavailable: str | None = None
         self.timing: dict = {}  # monotonic times: last_item (of the latest download), for the benchmark
+        self.fence: Fence | None = None          # the vehicle's geofence (every plan is checked against it)
+        self.fence_items: list | None = None
+        self.rally_items: list | None = None     # downloaded for the record
+        self._fence_version = 0                  # bumped on every new fence (a refused mission may now fit)
+        self._fence_watch: FenceWatch | None = None
+        self._fence_check_s = 0.0
 
     # --- public ----------------------------------------------------------------------------
     def status(self, line: str) -> None:
@@ -140,6 +151,7 @@ class Companion:
             self.limits = self._read_limits()                 # 2
             self.status(f"limits: {self.limits.describe()}")
             detector = ChangeDetector(self.link, self.adapter.key, poll_s=self.cfg.poll_s)
+            self._fence_watch = FenceWatch(self.link, poll_s=self.cfg.poll_s)
             try:
                 if self._first_plan(detector) and not self._stopped():       # 3
                     took_off = self._prepare_vehicle()                           # 4
@@ -147,6 +159,7 @@ class Companion:
                         self._fly(detector)                                      # 6, 7
             finally:
                 detector.close()
+                self._fence_watch.close()
         except (CompanionError, LinkError) as exc:
             self._finish_reason(str(exc))
             self.report.errors.append(str(exc))
@@ -303,7 +316,66 @@ class Companion:
         finally:
             if self.monitor is not None:
                 self.monitor.planning(False)
+        t0 = time.perf_counter()
+        why = fence_violation(plan, self.fence, margin=self.cfg.fence_margin_m, autopilot=st.autopilot)
+        self._fence_check_s = time.perf_counter() - t0   # part of what a hand-over has to wait for
+        if why:
+            raise PlanningError(why)
         return route, plan
+
+    # --- the geofence (downloaded with the mission, watched like it) --------------------------
+    def _update_fence(self) -> bool:
+        """Download the fence when it may have changed; True if a new fence is now in force."""
+        watch = self._fence_watch
+        reason = watch.reason_to_download() if watch is not None else None
+        if reason is None:
+            return False
+        quick = DownloadConfig(list_timeout=0.5, item_timeout=0.25, retries=2, attempts=1)
+        try:
+            fm = mission_transfer.download_mission(self.link, quick, mission_type=mavlink.MAV_MISSION_TYPE_FENCE)
+        except DownloadError as exc:
+            if watch.known is None and not watch.failed:
+                self.status(f"note: the geofence could not be downloaded ({exc}); plans are not checked "
+                            "against it (the autopilot still enforces its own)")
+            watch.downloaded(None)
+            return False
+        watch.downloaded(fm.items)
+        if self.rally_items is None:
+            try:
+                self.rally_items = mission_transfer.download_mission(
+                    self.link, quick, mission_type=mavlink.MAV_MISSION_TYPE_RALLY).items
+            except DownloadError:
+                self.rally_items = []
+        if not fence_changed(self.fence_items, fm.items):
+            return False
+        first = self.fence_items is None
+        self.fence_items = list(fm.items)
+        try:
+            fence = fence_from_items(fm.items, self.link.state.origin)
+        except FenceError as exc:
+            msg = f"geofence not usable: {exc}"
+            self.report.errors.append(msg)
+            self.status(msg + " Plans are checked against the last good fence.")
+            return False
+        if not first or fence:
+            self.status(f"geofence{'' if first else ' changed'} ({reason}): {fence.describe()}")
+        self.fence = fence
+        self._fence_version += 1
+        return not first
+
+    def _recheck_fence(self) -> None:
+        """A new fence while flying: what is left of the plan must keep to it, else hold."""
+        pp = self.streamer.plan_progress() if self.streamer is not None else None
+        if pp is None:
+            return
+        plan, tau = pp
+        why = fence_violation(plan, self.fence, margin=self.cfg.fence_margin_m, autopilot=self.link.state.autopilot,
+                              t_from=tau)
+        if why:
+            self.report.errors.append(f"the new geofence is broken by the plan: {why}")
+            self._halt(Stop(f"the new geofence is broken by the plan ({why}): hold requested.", hold=True))
+        else:
+            self.status("the rest of the plan keeps to the new geofence")
 
     def _first_plan(self, detector: ChangeDetector) -> bool:
         """Download and plan until a mission can be flown; False if we gave up (stop reason set)."""
@@ -317,12 +389,19 @@ class Companion:
                                     "the vehicle was not moved.")
                 return False
             reason = detector.reason_to_download()
-            if reason is None:
+            retry = None
+            if refused is not None and self._update_fence():
+                retry, refused = refused, None   # a new fence: the refused mission may fit it now
+            if reason is None and retry is None:
                 time.sleep(0.05)
                 continue
-            m = self._download(detector)
+            m = retry if reason is None else self._download(detector)
             if m is None:
                 continue
+            version = self._fence_version
+            self._update_fence()
+            if version != self._fence_version:
+                refused = None
             if not m.items:
                 if not said_waiting:
                     self.status("the vehicle has no mission: waiting for an upload")
@@ -408,7 +487,17 @@ class Companion:
         self._note_plan(plan)
         self.streamer.set_plan(plan)
         self.streamer.guard(True)
+        self.actions = ActionRunner(self.link, self.streamer, status=self.status, results=self.report.actions).start()
+        self._schedule_actions(route, plan)
         return True
+
+    def _schedule_actions(self, route: Route, plan: FlightPlan) -> None:
+        """Give the action runner the plan's actions (after the stream has it: never delays a hand-over)."""
+        sched = self.actions.set_plan(plan, route)
+        if sched:
+            self.status(f"{len(sched)} mission action(s) on the timeline: " + ", ".join(
+                f"item {s.action.item.seq} {s.action.name} at {s.t:.1f} s" for s in sched[:8])
+                + (" ..." if len(sched) > 8 else ""))
 
     # --- 6: fly, watching for a new upload; 7: the end action --------------------------------
     def _fly(self, detector: ChangeDetector) -> None:
@@ -419,6 +508,10 @@ class Companion:
                 self._end_of_mission()
                 return
             self._progress()
+            if self._update_fence():
+                self._recheck_fence()
+                if self._stopped():
+                    return
             reason = detector.reason_to_download()
             if reason is None:
                 continue
@@ -430,7 +523,7 @@ class Companion:
 
     def _replan(self, m: Mission) -> None:
         # take over as soon as a plan can be ready: two ticks, or twice the last planning time
-        last = self.plan.planning_time_s if self.plan is not None else 0.05
+        last = (self.plan.planning_time_s if self.plan is not None else 0.05) + self._fence_check_s
         lead = max(self.cfg.handover_s, min(0.5, 2.0 * last + 0.005))
         handover = time.monotonic() + lead
         pos, vel, acc = self.streamer.state_at(handover)
@@ -457,6 +550,8 @@ class Companion:
         self.report.replans += 1
         self._note_plan(plan)
         self.streamer.set_plan(plan, handover)
+        if self.actions is not None:
+            self._schedule_actions(route, plan)   # actions already sent are not sent again (by seq)
         self._last_progress = -1
         self.status(f"re-planned {plan.total_time:.1f} s in {plan.planning_time_s * 1e3:.1f} ms ({self.report.allocator_flown})")
 
@@ -473,6 +568,8 @@ class Companion:
 
     def _end_of_mission(self) -> None:
         action = self.plan.end_action if self.plan else "hold"
+        if self.actions is not None:
+            self.actions.finish()    # the items after the last waypoint, before the end action
         self._collect()
         # keep sending the final (rest) setpoint until the autopilot has switched: a stream that
         # ended before the mode change would trip PX4's offboard-loss failsafe on a lossy link
@@ -501,6 +598,8 @@ class Companion:
                 return
             self._stop_why = why
         self._stop_event.set()
+        if self.actions is not None:
+            self.actions.halt()
         if self.streamer is not None:
             self.streamer.stop(why)
         if self.monitor is not None:
@@ -540,6 +639,8 @@ class Companion:
                                  for t, d in s.targets if t.seq >= 0]
 
     def _shutdown(self) -> None:
+        if self.actions is not None:
+            self.actions.stop()
         if self.streamer is not None:
             self.streamer.stop()
             self.streamer.join()
