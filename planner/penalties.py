@@ -147,3 +147,16 @@ def sampled_peaks(a: np.ndarray, T: np.ndarray, K: int = 6) -> dict[str, float]:
                 v_down=float(max(0.0, v[2].max())), a_horizontal=float(np.sqrt(ac[0] ** 2 + ac[1] ** 2).max()),
                 a_up=float(max(0.0, -ac[2].min())), a_down=float(max(0.0, ac[2].max())),
                 jerk=float(np.sqrt((jk * jk).sum(0)).max()))
+
+
+def piece_factors(a: np.ndarray, T: np.ndarray, limits, K: int = 6) -> np.ndarray:
+    """Per piece, the time factor (as planner.verify.time_factor) from its sampled peaks."""
+    q = _derivatives(a, K)
+    iT = (1.0 / T)[:, None]
+    v, ac, jk = q[1] * iT, q[2] * iT ** 2, q[3] * iT ** 3
+    f = np.sqrt(v[0] ** 2 + v[1] ** 2).max(1) / limits.v_horizontal
+    f = np.maximum(f, np.maximum((-v[2]).max(1) / limits.v_up, v[2].max(1) / limits.v_down))
+    f2 = np.maximum(np.sqrt(ac[0] ** 2 + ac[1] ** 2).max(1) / limits.a_horizontal,
+                    np.maximum((-ac[2]).max(1) / limits.a_up, ac[2].max(1) / limits.a_down))
+    f3 = np.sqrt((jk * jk).sum(0)).max(1) / limits.jerk
+    return np.maximum(f, np.maximum(np.sqrt(np.maximum(f2, 0.0)), np.cbrt(np.maximum(f3, 0.0))))

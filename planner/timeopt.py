@@ -33,7 +33,8 @@ from scipy.optimize import minimize
 
 from . import minsnap
 from .adjoint import chain, snap_cost_terms
-from .penalties import PenaltySpec, penalty_terms, sampled_peaks
+from . import warmstart
+from .penalties import PenaltySpec, penalty_terms, piece_factors, sampled_peaks
 from .leginput import LegLimits, as_waypoints3, per_point, vector3
 from .stopandgo import _accel_phase, line_limits, scurve_time, scurve_times_at, stop_and_go_time
 from .trajectory import Trajectory
@@ -95,12 +96,15 @@ class _SubLeg:
     wp_idx: np.ndarray       # piece-point indices that are interior waypoints (free in their sphere)
     wp_of: np.ndarray        # their drawn waypoint index
     in_idx: np.ndarray       # piece-point indices that are intermediate points
+    xi0: np.ndarray | None = None  # initial sphere coordinates of the interior waypoints
 
 
 MAXCOR = 20
 W_KIN, W_COR = 1e3, 1e4  # penalty weights, in units of rho
 MARGIN = 0.1  # the optimiser keeps this fraction of the corridor and sphere radii in reserve
 PIECE_LENGTH = 2.0  # in units of the distance to reach cruise speed from rest
+WARM = True  # initial allocation from planner.warmstart's corner speeds (else the S-curves, stop-and-go)
+STRETCH_ROUNDS = 4
 
 
 def _split(W, r, start, limits, seg_times=None):
@@ -131,11 +135,16 @@ def _split(W, r, start, limits, seg_times=None):
     n_max = max(len(f) for f in fracs)
     X = np.array([np.pad(f, (0, n_max - len(f)), constant_values=1.0) for f in fracs]) * L[:, None]
     tq_all = scurve_times_at(L, v, a, j, X)
+    if seg_times is None and WARM:
+        vc, vl, a_r, _, off = warmstart.corner_profile(W, r * (1.0 - MARGIN), float(np.linalg.norm(start[0])), limits)
+        t_warm = warmstart.segment_times_at(vc, vl, a_r, L, fracs)
     for s, fr in enumerate(fracs):
         tq = tq_all[s, :len(fr)]
         tq[-1] = ts[s]
         if seg_times is not None:
             tq = tq * (seg_times[s] / ts[s])
+        elif WARM:
+            tq = t_warm[s]
         T0.extend(np.diff(np.concatenate([[0.0], tq])))
         for f in fr:
             pts.append(W[s] + f * d[s])
@@ -148,10 +157,32 @@ def _split(W, r, start, limits, seg_times=None):
     T0, Q0 = np.maximum(np.array(T0), 1e-2), np.array(pts)
     # start the optimiser within the limits: the polynomial through these points with the
     # S-curve's times overshoots them (much in jerk); one time factor from sampled peaks
-    a = minsnap.solve_coefficients(Q0, T0, start, np.zeros((3, 3)))
-    T0 = T0 * max(1.0, time_factor(sampled_peaks(a, T0), limits))
-    return _SubLeg(W, r, start, np.array(seg), Q0, T0, wp_idx, np.array(wp_of[:-1], int),
-                   1 + np.flatnonzero(kinds[:-1] == "in"))
+    wp_of = np.array(wp_of[:-1], int)
+    xi0 = None
+    if seg_times is None and WARM:
+        Qw = Q0.copy()
+        Qw[wp_idx] = W[wp_of] + (r[wp_of] * (1.0 - MARGIN))[:, None] * off[wp_of]
+        T0 = _local_stretch(Qw, T0, start, limits)
+        xi0 = warmstart.sphere_coordinates(off[wp_of])
+    else:
+        a = minsnap.solve_coefficients(Q0, T0, start, np.zeros((3, 3)))
+        T0 = T0 * max(1.0, time_factor(sampled_peaks(a, T0), limits))
+    return _SubLeg(W, r, start, np.array(seg), Q0, T0, wp_idx, wp_of,
+                   1 + np.flatnonzero(kinds[:-1] == "in"), xi0)
+
+
+def _local_stretch(Q, T, start, limits, rounds=STRETCH_ROUNDS):
+    """Stretch the pieces whose sampled peaks exceed the limits (each by its own factor, spread
+    to its neighbours), a few rounds, then one global factor for what is left."""
+    for _ in range(rounds):
+        a = minsnap.solve_coefficients(Q, T, start, np.zeros((3, 3)))
+        f = piece_factors(a, T, limits)
+        f = np.maximum(f, np.maximum(np.r_[f[1:], 1.0], np.r_[1.0, f[:-1]]) ** 0.5)
+        if f.max() <= 1.0:
+            return T
+        T = T * np.maximum(f, 1.0)
+    a = minsnap.solve_coefficients(Q, T, start, np.zeros((3, 3)))
+    return T * max(1.0, time_factor(sampled_peaks(a, T), limits))
 
 
 def _piece_sets(sl: _SubLeg, radius_scale=1.0):
@@ -405,6 +436,10 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
         sl = _split(w[i0:i1 + 1], r[i0:i1 + 1], start, limits, None if seg_t is None else seg_t[i0:i1])
         sets = _piece_sets(sl)
         x, margin, w_cor, w_kin, ok = None, MARGIN, W_COR, W_KIN, False
+        if sl.xi0 is not None:
+            m, nw = len(sl.T0), len(sl.wp_idx)
+            x = np.zeros(m + 3 * (nw + len(sl.in_idx)) + 6)
+            x[m:m + 3 * nw] = sl.xi0.ravel()
         for attempt in range(3):
             # a moving start cannot be repaired by one time factor (the start state is fixed):
             # there the optimiser works to limits 5 % (then 10 %, 15 %) inside the real ones
