@@ -72,70 +72,123 @@ def _derivatives(a: np.ndarray, K: int) -> np.ndarray:
     return np.ascontiguousarray(q.transpose(0, 3, 2, 1))
 
 
+@lru_cache(maxsize=16)
+def _basis_flat(K: int):
+    """basis(K) as one contiguous (4 (K+1), 8) matrix and its transpose."""
+    B, _ = basis(K)
+    Bf = np.ascontiguousarray(B.reshape(-1, ORDER))
+    return Bf, np.ascontiguousarray(Bf.T)
+
+
 def penalty_terms(a: np.ndarray, T: np.ndarray, spec: PenaltySpec):
     """(P, dP/da (m, 8, 3), dP/dT at fixed a (m,)) for normalised coefficients a (m, 8, 3).
 
-    Arrays are laid out component first, (derivative, axis, piece, sample), so that every norm
-    is a few elementwise operations on (m, K+1) arrays rather than reductions over an axis of 3;
-    the maps from and to the coefficients are one matrix product each."""
-    B, wq = basis(spec.K)
-    m, L = a.shape[0], spec.K + 1
-    x = _derivatives(a, spec.K)                                    # then p, v, acc, jerk in real time
-    iT = (1.0 / T)[:, None]
-    x[1] *= iT
-    x[2] *= iT ** 2
-    x[3] *= iT ** 3
-    G = np.zeros_like(x)                                           # dphi/d(p, v, acc, jerk)
-    phi = np.zeros((m, L))
+    Arrays are laid out (derivative, sample, axis, piece), so that every norm is a few
+    elementwise operations on contiguous (K+1, m) rows rather than reductions over an axis of 3,
+    and the maps from and to the coefficients are one matrix product each with no transposes of
+    the sample arrays; the seven kinematic constraints are stacked and cubed at once."""
+    m = a.shape[0]
+    P, g_a, g_T = penalty_terms_flat(a.transpose(1, 2, 0).reshape(ORDER, 3 * m), T, spec)
+    return P, g_a.reshape(ORDER, 3, m).transpose(2, 0, 1), g_T
+
+
+def penalty_terms_flat(A: np.ndarray, T: np.ndarray, spec: PenaltySpec):
+    """penalty_terms for coefficients laid out (8, 3 m): A[k, d m + i] = a[i, k, d]; the
+    partial in the coefficients comes back in the same layout."""
+    _, wq = basis(spec.K)
+    Bf, BfT = _basis_flat(spec.K)
+    m, L = T.shape[0], spec.K + 1
+    X = (Bf @ A).reshape(4, L, 3, m)
+    iT = 1.0 / T
+    iT2 = iT * iT
+    iT3 = iT2 * iT
+    p = X[0]
+    v = X[1] * iT                                                  # (L, 3, m) in real time
+    ac = X[2] * iT2
+    jk = X[3] * iT3
+    H, DN, UP = spec.v_h, spec.v_down, spec.v_up
+    AH, ADN, AUP, JL = spec.a_h, spec.a_down, spec.a_up, spec.jerk
+    g = np.empty((7, L, m))
+    vx, vy, vz = v[:, 0], v[:, 1], v[:, 2]
+    ax, ay, az = ac[:, 0], ac[:, 1], ac[:, 2]
+    np.multiply(vx * vx + vy * vy, 1.0 / H ** 2, out=g[0])
+    np.multiply(vz, 1.0 / DN, out=g[1])
+    np.multiply(vz, -1.0 / UP, out=g[2])
+    np.multiply(ax * ax + ay * ay, 1.0 / AH ** 2, out=g[3])
+    np.multiply(az, 1.0 / ADN, out=g[4])
+    np.multiply(az, -1.0 / AUP, out=g[5])
+    np.multiply((jk * jk).sum(1), 1.0 / JL ** 2, out=g[6])
+    g -= 1.0
+    np.maximum(g, 0.0, out=g)
     wk = spec.w_kin
-
-    def cubic(g, w):
-        gp = np.maximum(g, 0.0)
-        phi[...] += w * gp ** 3
-        return 3.0 * w * gp * gp
-
-    for k, H, UP, DN in ((1, spec.v_h, spec.v_up, spec.v_down), (2, spec.a_h, spec.a_up, spec.a_down)):
-        X = x[k]
-        d = cubic((X[0] * X[0] + X[1] * X[1]) * (1.0 / H ** 2) - 1.0, wk) * (2.0 / H ** 2)
-        G[k, 0] += d * X[0]
-        G[k, 1] += d * X[1]
-        G[k, 2] += cubic(X[2] * (1.0 / DN) - 1.0, wk) * (1.0 / DN) - cubic(X[2] * (-1.0 / UP) - 1.0, wk) * (1.0 / UP)
-    X = x[3]
-    G[3] += cubic((X[0] * X[0] + X[1] * X[1] + X[2] * X[2]) * (1.0 / spec.jerk ** 2) - 1.0, wk) \
-        * (2.0 / spec.jerk ** 2) * X
+    gg = g * g
+    phi = (gg * g).sum(0) * wk                                     # (L, m)
+    dt = wq[:, None] * T                                           # quadrature weights in seconds
+    Gf = np.zeros((4, L, 3, m))                                    # dP/d(p, v, acc, jerk), then in s
+    gg *= 3.0 * wk
+    if gg.any():
+        dh = gg[0] * (2.0 / H ** 2)
+        Gf[1, :, 0] = dh * vx
+        Gf[1, :, 1] = dh * vy
+        Gf[1, :, 2] = gg[1] * (1.0 / DN) - gg[2] * (1.0 / UP)
+        dh = gg[3] * (2.0 / AH ** 2)
+        Gf[2, :, 0] = dh * ax
+        Gf[2, :, 1] = dh * ay
+        Gf[2, :, 2] = gg[4] * (1.0 / ADN) - gg[5] * (1.0 / AUP)
+        np.multiply((gg[6] * (2.0 / JL ** 2))[:, None], jk, out=Gf[3])
+        chainT = ((Gf[1] * v).sum(1) + 2.0 * (Gf[2] * ac).sum(1) + 3.0 * (Gf[3] * jk).sum(1)) * iT
+        g_T = -(chainT * dt).sum(0)
+    else:
+        g_T = np.zeros(m)
 
     # corridor: g = min(capsule distance - c, distance to either sphere centre - r), in units of
     # c; the gradient only where g > 0 (few samples once the path is inside)
-    U, Ls = spec.unit
-    ap = x[0] - spec.seg_a.T[:, :, None]                             # (3, m, L)
-    t = np.clip(ap[0] * U[:, 0, None] + ap[1] * U[:, 1, None] + ap[2] * U[:, 2, None], 0.0, Ls[:, None])
-    dv = ap - t * U.T[:, :, None]
-    bv = x[0] - spec.seg_b.T[:, :, None]
-    nd, na, nb = (np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) for v in (dv, ap, bv))
-    gc, ga_, gb = nd - spec.corridor, na - spec.ball_r[:, :1], nb - spec.ball_r[:, 1:]
-    g = np.minimum(gc, np.minimum(ga_, gb))
-    act = np.nonzero(g > 0.0)
-    if act[0].size:
-        ga, gs = g[act] / spec.corridor, 3.0 * spec.w_cor * (g[act] / spec.corridor) ** 2 / spec.corridor
-        phi[act] += spec.w_cor * ga ** 3
-        which = np.where(gc[act] == g[act], 0, np.where(ga_[act] == g[act], 1, 2))
-        vec = np.where(which == 0, dv[:, act[0], act[1]] / np.maximum(nd[act], 1e-12),
-                       np.where(which == 1, ap[:, act[0], act[1]] / np.maximum(na[act], 1e-12),
-                                bv[:, act[0], act[1]] / np.maximum(nb[act], 1e-12)))
-        G[0][:, act[0], act[1]] += gs * vec
+    U, Ls, sa, sb, ra, rb = _geometry(spec)
+    ap = p - sa                                                    # (L, 3, m)
+    t = (ap * U).sum(1)
+    np.clip(t, 0.0, Ls, out=t)
+    dv = ap - t[:, None] * U
+    bv = p - sb
+    nd = np.sqrt((dv * dv).sum(1))
+    na = np.sqrt((ap * ap).sum(1))
+    nb = np.sqrt((bv * bv).sum(1))
+    gc = nd - spec.corridor
+    ga_ = na - ra
+    gb = nb - rb
+    gm = np.minimum(gc, np.minimum(ga_, gb))
+    act = np.flatnonzero(gm > 0.0)
+    if act.size:
+        li, pi = np.divmod(act, m)
+        gmv = gm.ravel()[act]
+        ga = gmv / spec.corridor
+        gs = 3.0 * spec.w_cor * ga * ga / spec.corridor
+        phi.ravel()[act] += spec.w_cor * ga ** 3
+        which = np.where(gc.ravel()[act] == gmv, 0, np.where(ga_.ravel()[act] == gmv, 1, 2))
+        w0, w1 = (which == 0)[:, None], (which == 1)[:, None]
+        vec = np.where(w0, dv[li, :, pi] / np.maximum(nd.ravel()[act], 1e-12)[:, None],
+                       np.where(w1, ap[li, :, pi] / np.maximum(na.ravel()[act], 1e-12)[:, None],
+                                bv[li, :, pi] / np.maximum(nb.ravel()[act], 1e-12)[:, None]))
+        Gf[0, li, :, pi] = gs[:, None] * vec
 
-    dt = T[:, None] * wq[None, :]                        # quadrature weights in seconds
     P = float((phi * dt).sum())
+    g_T += (phi * wq[:, None]).sum(0)
     # back to the normalised coefficients: v = q1 / T, acc = q2 / T^2, jerk = q3 / T^3
-    chainT = -((G[1] * x[1]).sum(0) + 2.0 * (G[2] * x[2]).sum(0) + 3.0 * (G[3] * x[3]).sum(0)) * iT
-    g_T = (phi * wq[None, :]).sum(1) + (chainT * dt).sum(1)
-    G[0] *= dt
-    G[1] *= dt * iT
-    G[2] *= dt * iT ** 2
-    G[3] *= dt * iT ** 3
-    Gf = G.transpose(0, 3, 2, 1).reshape(4 * L, m * 3)              # rows (k, sample), columns (piece, axis)
-    g_a = (B.reshape(-1, 8).T @ Gf).reshape(8, m, 3).transpose(1, 0, 2)
-    return P, g_a, g_T
+    Gf[0] *= dt[:, None]
+    Gf[1] *= (dt * iT)[:, None]
+    Gf[2] *= (dt * iT2)[:, None]
+    Gf[3] *= (dt * iT3)[:, None]
+    return P, BfT @ Gf.reshape(4 * L, 3 * m), g_T
+
+
+def _geometry(spec: PenaltySpec):
+    """Per-piece segment geometry in the (axis, piece) layout, computed once per spec."""
+    geo = spec.__dict__.get("_geo")
+    if geo is None:
+        U, Ls = spec.unit
+        geo = (np.ascontiguousarray(U.T), Ls, np.ascontiguousarray(spec.seg_a.T), np.ascontiguousarray(spec.seg_b.T),
+               np.ascontiguousarray(spec.ball_r[:, 0]), np.ascontiguousarray(spec.ball_r[:, 1]))
+        object.__setattr__(spec, "_geo", geo)
+    return geo
 
 
 def sampled_peaks(a: np.ndarray, T: np.ndarray, K: int = 6) -> dict[str, float]:

@@ -34,6 +34,7 @@ from scipy.optimize import minimize
 from . import minsnap
 from .adjoint import chain, snap_cost_terms
 from . import warmstart
+from .fasteval import Evaluator
 from .penalties import PenaltySpec, penalty_terms, piece_factors, sampled_peaks
 from .leginput import LegLimits, as_waypoints3, per_point, vector3
 from .stopandgo import _accel_phase, line_limits, scurve_time, scurve_times_at, stop_and_go_time
@@ -224,6 +225,7 @@ class _Objective:
         self.c = corridor
         self.jl = limits.jerk
         self.scale = rho * sl.T0.sum()
+        self.fast = Evaluator(self.m, self.spec, rho)
         self.evaluations = 0
 
     def unpack(self, x):
@@ -248,11 +250,7 @@ class _Objective:
     def _evaluate(self, x):
         self.evaluations += 1
         T, Q, Jm, start, end = self.unpack(x)
-        a = minsnap.solve_coefficients(Q, T, start, end)
-        J, gJa, gJT = snap_cost_terms(a, T)
-        P, gPa, gPT = penalty_terms(a, T, self.spec)
-        F = self.rho * T.sum() + J + P
-        dQ, dT, ds, de = chain(a, T, gJa + gPa, gJT + gPT + self.rho)
+        F, dQ, dT, ds, de, _ = self.fast(Q, T, start, end)
         g = np.concatenate([dT * T, (self.r_wp[:, None, None] * Jm @ dQ[self.sl.wp_idx][..., None])[..., 0].ravel(),
                             self.c * dQ[self.sl.in_idx].ravel(), self.jl * ds[2], self.jl * de[2]])
         if not np.isfinite(F):
