@@ -11,7 +11,8 @@ MPC_Z_V_AUTO_DN 1.5, MPC_ACC_UP_MAX 4, MPC_ACC_DOWN_MAX 3), NAV_ACC_RAD 2 m, cor
 Both methods are measured the same way: exact peaks on the polynomials (planner.verify), the
 corridor deviation outside the acceptance spheres with the Lipschitz-bounded sampling of
 planner.verify.corridor_check (each piece against its own drawn segment and the neighbours).
---scaling times plan_leg on surveys of 30/100/300/1000 points (p50 of repeated runs).
+--scaling times plan_leg on surveys of 30/100/300/1000 points (p50 of repeated runs), interleaved
+with the planner at git revision --ref (default: before the issue-13 speed work) in the same run.
 """
 from __future__ import annotations
 
@@ -352,19 +353,62 @@ def plot_worst(plots, rows, out_dir, k=3):
         print(f"plot: {fn}")
 
 
-def scaling(sizes=(30, 100, 300, 1000)):
-    print(f"{'points':>6s} {'pieces':>6s} {'p50 ms':>8s} {'us/point':>9s} {'iters':>6s} {'ratio':>6s}")
+REF_REV = "c2b84f1"  # the planner before the issue-13 speed work (timings are compared in the same run)
+
+
+def reference_plan_leg(rev=REF_REV):
+    """plan_leg (called with PX4 limits) of the planner package at git revision `rev`, imported
+    beside the current one (as package planner_ref from a temporary folder), or None when git
+    cannot provide it."""
+    import importlib
+    import subprocess
+    import tempfile
+    root = os.path.dirname(_here)
+    tmp = tempfile.mkdtemp(prefix="planner_ref_")
+    try:
+        tar = subprocess.run(["git", "-C", root, "archive", rev, "planner"], check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", tmp], input=tar, check=True, capture_output=True)
+    except (OSError, subprocess.CalledProcessError) as e:
+        print(f"reference {rev}: not available ({e})")
+        return None
+    os.rename(os.path.join(tmp, "planner"), os.path.join(tmp, "planner_ref"))
+    sys.path.insert(0, tmp)
+    try:
+        ref = importlib.import_module("planner_ref")
+    finally:
+        sys.path.remove(tmp)
+    from dataclasses import asdict
+    lim = ref.LegLimits(**asdict(PX4))  # its own LegLimits class (plan_leg checks the type)
+
+    def plan(w, limits):
+        return ref.plan_leg(w, limits=lim)
+    return plan
+
+
+def scaling(sizes=(30, 100, 300, 1000), ref=REF_REV):
+    """p50 of plan_leg on 60 m survey lines; with `ref`, the reference revision's plan_leg is
+    timed in the same run, interleaved (one call each, alternately), on the same machine load."""
+    ref_fn = reference_plan_leg(ref) if ref else None
+    methods = [("new", plan_leg)] + ([(f"ref {ref}", ref_fn)] if ref_fn is not None else [])
+    print(f"{'points':>6s} {'method':>12s} {'pieces':>6s} {'p50 ms':>8s} {'us/point':>9s} {'iters':>6s} {'evals':>6s} "
+          f"{'ratio':>6s} {'dev m':>6s} {'speed-up':>8s}")
     for n in sizes:
         w = survey(n, length=60.0)
         reps = 7 if n <= 100 else 3
-        times, rep = [], None
+        times = {name: [] for name, _ in methods}
+        reps_out = {}
         for _ in range(reps):
-            t0 = time.perf_counter()
-            tr = plan_leg(w, limits=PX4)
-            times.append(time.perf_counter() - t0)
-            rep = tr.report
-        p50 = float(np.median(times)) * 1e3
-        print(f"{n:6d} {rep.pieces:6d} {p50:8.1f} {p50 * 1e3 / n:9.0f} {rep.iterations:6d} {rep.ratio:6.3f}", flush=True)
+            for name, fn in methods:
+                t0 = time.perf_counter()
+                tr = fn(w, limits=PX4)
+                times[name].append(time.perf_counter() - t0)
+                reps_out[name] = tr.report
+        p50 = {name: float(np.median(t)) * 1e3 for name, t in times.items()}
+        for name, _ in methods:
+            rep = reps_out[name]
+            up = f"{p50[methods[-1][0]] / p50[name]:7.2f}x" if name == "new" and len(methods) > 1 else ""
+            print(f"{n:6d} {name:>12s} {rep.pieces:6d} {p50[name]:8.1f} {p50[name] * 1e3 / n:9.0f} {rep.iterations:6d} "
+                  f"{rep.evaluations:6d} {rep.ratio:6.3f} {rep.corridor_deviation:6.2f} {up:>8s}", flush=True)
 
 
 def main(argv=None):
@@ -372,9 +416,11 @@ def main(argv=None):
     ap.add_argument("--out", help="folder for plots of the worst cases (PNG)")
     ap.add_argument("--quick", action="store_true", help="smaller generated set")
     ap.add_argument("--scaling", action="store_true", help="only the plan_leg timing at 30/100/300/1000 points")
+    ap.add_argument("--ref", default=REF_REV, help="git revision whose planner --scaling times alongside "
+                    f"(default {REF_REV}, before the speed work; '' for none)")
     args = ap.parse_args(argv)
     if args.scaling:
-        scaling()
+        scaling(ref=args.ref)
         return
     missions, skipped = file_missions()
     missions.update(generated_missions(args.quick))
