@@ -21,7 +21,12 @@ from scipy.linalg.lapack import dpbtrf, dpbtrs
 
 from .hessian import _FREE, _K, _KT, _layout
 from .minsnap import _HERMITE, _Q
-from .penalties import penalty_terms_flat
+from .penalties import basis, penalty_terms_flat
+
+try:  # the compiled loop when numba is installed (optional: the numpy path below is the same maths)
+    from . import _nbkernel
+except ImportError:  # pragma: no cover - depends on the environment
+    _nbkernel = None
 
 _KFF = np.ascontiguousarray(_K[np.ix_(_FREE, _FREE)])
 _KF0 = np.ascontiguousarray(_K[_FREE, 0])
@@ -39,11 +44,22 @@ _E = np.array([0, 1, 2, 3, 0, 1, 2, 3])
 class Evaluator:
     """F = rho sum T + J + P (P from planner.penalties with `spec`) and dF/d(p, T, start, end)."""
 
-    def __init__(self, m: int, spec, rho: float):
+    def __init__(self, m: int, spec, rho: float, compiled: bool | None = None):
         self.m, self.spec, self.rho = m, spec, rho
+        self.compiled = (_nbkernel is not None) if compiled is None else (compiled and _nbkernel is not None)
+        if self.compiled:
+            B, wq = basis(spec.K)
+            self._B, self._wq = np.ascontiguousarray(B), np.ascontiguousarray(wq)
+            self._lim = np.array([spec.v_h, spec.v_up, spec.v_down, spec.a_h, spec.a_up, spec.a_down, spec.jerk])
         if m > 1:
             self.n = 3 * (m - 1)
             self.band_idx, self.band_src = _layout(m)[:2]
+
+    def gradient(self, p, T, start, end):
+        """(F, dp (m+1, 3), dT (m,), dstart (3, 3), dend (3, 3)): the compiled loop if available."""
+        if self.compiled:
+            return _nbkernel.evaluate(p, T, start, end, self.spec, self._lim, self._B, self._wq, self.rho)
+        return self(p, T, start, end)[:5]
 
     def solve(self, p, T, start, end):
         """Hermite data U (8, 3, m) of the min-snap solution and the Cholesky factor (or None)."""

@@ -250,7 +250,7 @@ class _Objective:
     def _evaluate(self, x):
         self.evaluations += 1
         T, Q, Jm, start, end = self.unpack(x)
-        F, dQ, dT, ds, de, _ = self.fast(Q, T, start, end)
+        F, dQ, dT, ds, de = self.fast.gradient(Q, T, start, end)
         g = np.concatenate([dT * T, (self.r_wp[:, None, None] * Jm @ dQ[self.sl.wp_idx][..., None])[..., 0].ravel(),
                             self.c * dQ[self.sl.in_idx].ravel(), self.jl * ds[2], self.jl * de[2]])
         if not np.isfinite(F):

@@ -385,3 +385,79 @@ def test_a_warm_start_is_taken_and_checked():
         planner.plan_leg(w, segment_times=[1.0, 2.0])
     with pytest.raises(ValueError, match="segment_times must be 3 positive"):
         planner.plan_leg(w, segment_times=[1.0, -2.0, 1.0])
+
+
+# ---------------------------------------------------------------- fast paths (issue 13: scale)
+
+
+def _random_problem(m, seed, moving=True):
+    from planner.penalties import PenaltySpec as Spec
+    rng = np.random.default_rng(seed)
+    p = np.cumsum(rng.normal(size=(m + 1, 3)) * 4, 0)
+    T = rng.uniform(0.4, 2.5, m)
+    st, en = np.zeros((3, 3)), np.zeros((3, 3))
+    if moving:
+        st[0], st[1], st[2] = [2, -1, 0.5], [0.3, 0.2, -0.1], [0.1, 0, 0.2]
+        en[2] = [0.2, -0.1, 0.05]
+    # tight limits and a narrow corridor: every penalty term is active somewhere
+    spec = Spec(1.0, 0.5, 0.4, 0.8, 0.6, 0.5, 0.7, p[:-1] + 0.3, p[1:] - 0.2, np.full((m, 2), 0.5), 0.3, 10.0, 20.0, 6)
+    return p, T, st, en, spec
+
+
+@pytest.mark.parametrize("m", [1, 2, 5, 40])
+def test_fused_objective_equals_the_public_building_blocks(m):
+    from planner.fasteval import Evaluator
+    p, T, st, en, spec = _random_problem(m, 10 + m)
+    a = minsnap.solve_coefficients(p, T, st, en)
+    J, gJa, gJT = snap_cost_terms(a, T)
+    P, gPa, gPT = penalty_terms(a, T, spec)
+    assert P > 0
+    ref = (100.0 * T.sum() + J + P,) + chain(a, T, gJa + gPa, gJT + gPT + 100.0)
+    for compiled in (False, True):
+        ev = Evaluator(m, spec, 100.0, compiled=compiled)
+        got = ev.gradient(p, T, st, en)
+        assert got[0] == pytest.approx(ref[0], rel=1e-9)
+        for g, r in zip(got[1:], ref[1:]):
+            np.testing.assert_allclose(g, r, rtol=1e-7, atol=1e-9 * np.abs(r).max())
+    A = Evaluator(m, spec, 100.0, compiled=False)(p, T, st, en)[5]
+    np.testing.assert_allclose(A.reshape(8, 3, m).transpose(2, 0, 1), a, rtol=1e-8, atol=1e-10 * np.abs(a).max())
+
+
+def test_compiled_objective_is_used_when_numba_is_installed():
+    pytest.importorskip("numba")
+    from planner.fasteval import Evaluator
+    p, T, st, en, spec = _random_problem(6, 3)
+    assert Evaluator(6, spec, 1.0).compiled
+
+
+def test_objective_gradient_matches_finite_differences_on_the_numpy_path():
+    obj = _objective()
+    obj.fast.compiled = False
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=obj.n_vars()) * 0.1
+    f, g = obj(x)
+    h = 1e-5
+    fd = np.array([(obj(x + h * e)[0] - obj(x - h * e)[0]) / (2 * h) for e in np.eye(len(x))])
+    assert np.max(np.abs(g - fd) / (np.abs(g) + 1e-3 * np.abs(g).max())) < 1e-3
+
+
+def test_warm_start_sphere_coordinates_invert_the_sphere_map():
+    from planner.timeopt import _sphere_map
+    from planner.warmstart import sphere_coordinates
+    rng = np.random.default_rng(5)
+    f = rng.normal(size=(20, 3))
+    f *= (rng.uniform(0, 0.95, 20) / np.linalg.norm(f, axis=1))[:, None]
+    f[0] = 0.0
+    np.testing.assert_allclose(_sphere_map(sphere_coordinates(f))[0], f, atol=1e-12)
+
+
+def test_warm_start_begins_faster_than_stop_and_go_and_within_the_sampled_limits():
+    from planner.penalties import piece_factors
+    w = survey(4)
+    sl = _split(w, np.full(len(w), 2.0), np.zeros((3, 3)), LIM)
+    assert sl.T0.sum() < stop_and_go_time(w, LIM)
+    q = sl.Q0.copy()
+    q[sl.wp_idx] = _Objective(sl, LIM, 2.0, 1000.0, 1e3, 1e4, 6, 0.1).unpack(
+        np.r_[np.zeros(len(sl.T0)), sl.xi0.ravel(), np.zeros(3 * len(sl.in_idx) + 6)])[1][sl.wp_idx]
+    a = minsnap.solve_coefficients(q, sl.T0, np.zeros((3, 3)), np.zeros((3, 3)))
+    assert piece_factors(a, sl.T0, LIM).max() <= 1.0 + 1e-9

@@ -1,0 +1,344 @@
+"""planner.fasteval's objective as one compiled loop (numba), when numba is installed.
+
+The same arithmetic as fasteval.Evaluator (Hermite data, Jacobi-scaled banded Cholesky of
+f_xx shared by the solve and the adjoint, trapezoid penalties), written piece by piece so that
+one evaluation is a single call with no temporaries: the per-call overhead of some hundred
+numpy operations is what dominates the time of short legs. Importing this module raises
+ImportError without numba; fasteval then keeps its numpy path (tests compare the two).
+"""
+from __future__ import annotations
+
+import numpy as np
+import numba as nb
+
+from .hessian import _FREE, _K, _KT
+from .minsnap import _HERMITE, _Q
+
+_KFF = np.ascontiguousarray(_K[np.ix_(_FREE, _FREE)])
+_HM = np.ascontiguousarray(_HERMITE)
+_QC = np.ascontiguousarray(_Q)
+_KC = np.ascontiguousarray(_K)
+_KTC = np.ascontiguousarray(_KT)
+
+
+@nb.njit(cache=True, fastmath=False)
+def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_cor, B, wq, rho,
+              KFF, KC, KTC, HM, QC, dp, dT, ds, de):
+    m = T.shape[0]
+    L = wq.shape[0]
+    n = 3 * (m - 1)
+    Tp = np.empty((8, m))
+    iT7 = np.empty(m)
+    for i in range(m):
+        t = T[i]
+        Tp[0, i] = 1.0
+        Tp[1, i] = t
+        Tp[2, i] = t * t
+        Tp[3, i] = t * t * t
+        for j in range(4):
+            Tp[4 + j, i] = Tp[j, i]
+        iT7[i] = 1.0 / (Tp[3, i] * Tp[3, i] * t)
+    U = np.zeros((8, 3, m))
+    for i in range(m):
+        for d in range(3):
+            U[0, d, i] = p[i, d]
+            U[4, d, i] = p[i + 1, d]
+    for c in range(3):
+        for d in range(3):
+            U[1 + c, d, 0] = start[c, d] * Tp[1 + c, 0]
+            U[5 + c, d, m - 1] = end[c, d] * Tp[5 + c, m - 1]
+    Lb = np.zeros((max(n, 1), 6))       # lower band of the scaled f_xx: Lb[r, k] = A[r, r - k]
+    sc = np.ones(max(n, 1))
+    if m > 1:
+        # f_xx in lower band storage, from each segment's 6 x 6 block on its free states
+        for i in range(m):
+            h = np.sqrt(iT7[i])
+            for a in range(6):
+                ga = 3 * (i - 1) + a if a < 3 else 3 * i + a - 3
+                if ga < 0 or ga >= n:
+                    continue
+                ta = Tp[1 + a % 3, i] * h
+                for b in range(6):
+                    gb = 3 * (i - 1) + b if b < 3 else 3 * i + b - 3
+                    if gb < 0 or gb > ga:
+                        continue
+                    tb = Tp[1 + b % 3, i] * h
+                    Lb[ga, ga - gb] += 2.0 * KFF[a, b] * ta * tb
+        for r in range(n):
+            sc[r] = 1.0 / np.sqrt(Lb[r, 0])
+        for r in range(n):
+            for k in range(6):
+                if r - k >= 0:
+                    Lb[r, k] *= sc[r] * sc[r - k]
+        # banded Cholesky, in place: Lb becomes the factor's lower band
+        for r in range(n):
+            for k in range(5, -1, -1):
+                c = r - k
+                if c < 0:
+                    continue
+                acc = Lb[r, k]
+                for q in range(max(0, r - 5), c):
+                    acc -= Lb[r, r - q] * Lb[c, c - q]
+                if k == 0:
+                    if acc <= 0.0:
+                        return np.nan
+                    Lb[r, 0] = np.sqrt(acc)
+                else:
+                    Lb[r, k] = acc / Lb[c, 0]
+        # right-hand side -f_x(0): positions and the fixed end states
+        rhs = np.zeros((n, 3))
+        for i in range(m):
+            for a in range(6):
+                ga = 3 * (i - 1) + a if a < 3 else 3 * i + a - 3
+                if ga < 0 or ga >= n:
+                    continue
+                w = -2.0 * Tp[1 + a % 3, i] * iT7[i]
+                fa = 1 + a if a < 3 else 2 + a
+                for d in range(3):
+                    acc = KC[fa, 0] * U[0, d, i] + KC[fa, 4] * U[4, d, i]
+                    if i == 0:
+                        for c in range(3):
+                            acc += KC[fa, 1 + c] * U[1 + c, d, 0]
+                    if i == m - 1:
+                        for c in range(3):
+                            acc += KC[fa, 5 + c] * U[5 + c, d, m - 1]
+                    rhs[ga, d] += w * acc
+        _solve(Lb, sc, rhs, n)
+        for k in range(m - 1):
+            for c in range(3):
+                for d in range(3):
+                    x = rhs[3 * k + c, d]
+                    U[1 + c, d, k + 1] = x * Tp[1 + c, k + 1]
+                    U[5 + c, d, k] = x * Tp[5 + c, k]
+    # coefficients, snap cost and its partials
+    A = np.zeros((8, 3, m))
+    ga_ = np.zeros((8, 3, m))
+    gT = np.empty(m)
+    J = 0.0
+    for i in range(m):
+        per = 0.0
+        for d in range(3):
+            for j in range(8):
+                acc = 0.0
+                for k in range(8):
+                    acc += HM[j, k] * U[k, d, i]
+                A[j, d, i] = acc
+            for j in range(8):
+                acc = 0.0
+                for k in range(8):
+                    acc += QC[j, k] * A[k, d, i]
+                per += A[j, d, i] * acc
+                ga_[j, d, i] = 2.0 * acc * iT7[i]
+        J += per * iT7[i]
+        gT[i] = rho - 7.0 * per * iT7[i] / T[i]
+    # penalties (planner.penalties.penalty_terms), sample by sample
+    vh, vup, vdn, ah, aup, adn, jl = lim[0], lim[1], lim[2], lim[3], lim[4], lim[5], lim[6]
+    P = 0.0
+    q = np.empty((4, 3))
+    G = np.empty((4, 3))
+    scale = np.empty(4)
+    Bl = np.zeros((L, 4, 8))
+    for l in range(L):
+        for k in range(4):
+            for j in range(8):
+                Bl[l, k, j] = B[k, l, j]
+    al = np.empty((8, 3))
+    for i in range(m):
+        t = T[i]
+        iT = 1.0 / t
+        ux = seg_b[i, 0] - seg_a[i, 0]
+        uy = seg_b[i, 1] - seg_a[i, 1]
+        uz = seg_b[i, 2] - seg_a[i, 2]
+        Ls = np.sqrt(ux * ux + uy * uy + uz * uz)
+        ux /= Ls
+        uy /= Ls
+        uz /= Ls
+        scale[0] = 1.0
+        scale[1] = iT
+        scale[2] = iT * iT
+        scale[3] = iT * iT * iT
+        for j in range(8):
+            for d in range(3):
+                al[j, d] = A[j, d, i]
+        for l in range(L):
+            for k in range(4):
+                sk = scale[k]
+                for d in range(3):
+                    acc = 0.0
+                    for j in range(k, 8):
+                        acc += Bl[l, k, j] * al[j, d]
+                    q[k, d] = acc * sk
+                    G[k, d] = 0.0
+            phi = 0.0
+            # speed and acceleration: horizontal norm, descent (z down) and climb
+            phi += _kin(q, G, 1, vh, vdn, vup, w_kin)
+            phi += _kin(q, G, 2, ah, adn, aup, w_kin)
+            g = (q[3, 0] * q[3, 0] + q[3, 1] * q[3, 1] + q[3, 2] * q[3, 2]) / (jl * jl) - 1.0
+            if g > 0.0:
+                phi += w_kin * g * g * g
+                f = 3.0 * w_kin * g * g * 2.0 / (jl * jl)
+                for d in range(3):
+                    G[3, d] += f * q[3, d]
+            # corridor: own segment's capsule or the spheres at its ends
+            apx = q[0, 0] - seg_a[i, 0]
+            apy = q[0, 1] - seg_a[i, 1]
+            apz = q[0, 2] - seg_a[i, 2]
+            tt = apx * ux + apy * uy + apz * uz
+            tt = min(max(tt, 0.0), Ls)
+            dvx = apx - tt * ux
+            dvy = apy - tt * uy
+            dvz = apz - tt * uz
+            nd = np.sqrt(dvx * dvx + dvy * dvy + dvz * dvz)
+            gc = nd - corridor
+            if gc > 0.0:
+                na = np.sqrt(apx * apx + apy * apy + apz * apz)
+                g1 = na - ball_r[i, 0]
+                if g1 > 0.0:
+                    bvx = q[0, 0] - seg_b[i, 0]
+                    bvy = q[0, 1] - seg_b[i, 1]
+                    bvz = q[0, 2] - seg_b[i, 2]
+                    nb_ = np.sqrt(bvx * bvx + bvy * bvy + bvz * bvz)
+                    g2 = nb_ - ball_r[i, 1]
+                    if g2 > 0.0:
+                        gm = min(gc, min(g1, g2))
+                        gg = gm / corridor
+                        phi += w_cor * gg * gg * gg
+                        gs = 3.0 * w_cor * gg * gg / corridor
+                        if gc == gm:
+                            nn = max(nd, 1e-12)
+                            vx, vy, vz = dvx / nn, dvy / nn, dvz / nn
+                        elif g1 == gm:
+                            nn = max(na, 1e-12)
+                            vx, vy, vz = apx / nn, apy / nn, apz / nn
+                        else:
+                            nn = max(nb_, 1e-12)
+                            vx, vy, vz = bvx / nn, bvy / nn, bvz / nn
+                        G[0, 0] += gs * vx
+                        G[0, 1] += gs * vy
+                        G[0, 2] += gs * vz
+            dt = wq[l] * t
+            P += phi * dt
+            ch = 0.0
+            for d in range(3):
+                ch += G[1, d] * q[1, d] + 2.0 * G[2, d] * q[2, d] + 3.0 * G[3, d] * q[3, d]
+            gT[i] += phi * wq[l] - ch * iT * dt
+            for k in range(4):
+                f = dt * scale[k]
+                for d in range(3):
+                    gk = G[k, d] * f
+                    if gk != 0.0:
+                        for j in range(k, 8):
+                            ga_[j, d, i] += Bl[l, k, j] * gk
+    F = rho * T.sum() + J + P
+    # chain rule through the solve (planner.adjoint.chain)
+    gz = np.empty((8, 3, m))
+    for i in range(m):
+        dTi = gT[i]
+        for d in range(3):
+            for j in range(8):
+                acc = 0.0
+                for k in range(8):
+                    acc += HM[k, j] * ga_[k, d, i]
+                gz[j, d, i] = acc * Tp[j, i]
+                e = j % 4
+                if e > 0:  # d T^e / dT * z with z = u / T^e: e u / T
+                    dTi += acc * e * U[j, d, i] / T[i]
+        dT[i] = dTi
+    for r in range(m + 1):
+        for d in range(3):
+            dp[r, d] = 0.0
+    for i in range(m):
+        for d in range(3):
+            dp[i, d] += gz[0, d, i]
+            dp[i + 1, d] += gz[4, d, i]
+    Lam = np.zeros((8, 3, m))
+    if m > 1:
+        lam = np.empty((n, 3))
+        for k in range(m - 1):
+            for c in range(3):
+                for d in range(3):
+                    lam[3 * k + c, d] = gz[5 + c, d, k] + gz[1 + c, d, k + 1]
+        _solve(Lb, sc, lam, n)
+        for k in range(m - 1):
+            for c in range(3):
+                for d in range(3):
+                    Lam[1 + c, d, k + 1] = lam[3 * k + c, d]
+                    Lam[5 + c, d, k] = lam[3 * k + c, d]
+    TL = np.empty(8)
+    for i in range(m):
+        acc_t = 0.0
+        for d in range(3):
+            for j in range(8):
+                TL[j] = Lam[j, d, i] * Tp[j, i]
+            for j in range(8):
+                kt = 0.0
+                km = 0.0
+                for k in range(8):
+                    kt += KTC[j, k] * U[k, d, i]
+                    km += KC[j, k] * TL[k]
+                acc_t += TL[j] * kt
+                ml = 2.0 * iT7[i] * Tp[j, i] * km
+                if j == 0:
+                    dp[i, d] -= ml
+                elif j == 4:
+                    dp[i + 1, d] -= ml
+                elif i == 0 and j < 4:
+                    ds[j - 1, d] = gz[j, d, 0] - ml
+                if i == m - 1 and j > 4:
+                    de[j - 5, d] = gz[j, d, m - 1] - ml
+        dT[i] -= 2.0 * iT7[i] / T[i] * acc_t
+    return F
+
+
+@nb.njit(cache=True, inline="always")
+def _kin(q, G, k, H, DN, UP, w_kin):
+    """Horizontal norm, descent and climb penalties of derivative k at one sample; adds to G."""
+    phi = 0.0
+    g = (q[k, 0] * q[k, 0] + q[k, 1] * q[k, 1]) / (H * H) - 1.0
+    if g > 0.0:
+        phi += w_kin * g * g * g
+        f = 3.0 * w_kin * g * g * 2.0 / (H * H)
+        G[k, 0] += f * q[k, 0]
+        G[k, 1] += f * q[k, 1]
+    g = q[k, 2] / DN - 1.0
+    if g > 0.0:
+        phi += w_kin * g * g * g
+        G[k, 2] += 3.0 * w_kin * g * g / DN
+    g = -q[k, 2] / UP - 1.0
+    if g > 0.0:
+        phi += w_kin * g * g * g
+        G[k, 2] -= 3.0 * w_kin * g * g / UP
+    return phi
+
+
+@nb.njit(cache=True)
+def _solve(Lb, sc, b, n):
+    """Solve (S A S) y = S b, x = S y in place, with Lb the Cholesky factor's lower band."""
+    for d in range(b.shape[1]):
+        for r in range(n):
+            acc = b[r, d] * sc[r]
+            for k in range(1, 6):
+                if r - k >= 0:
+                    acc -= Lb[r, k] * b[r - k, d]
+            b[r, d] = acc / Lb[r, 0]
+        for r in range(n - 1, -1, -1):
+            acc = b[r, d]
+            for k in range(1, 6):
+                if r + k < n:
+                    acc -= Lb[r + k, k] * b[r + k, d]
+            b[r, d] = acc / Lb[r, 0]
+        for r in range(n):
+            b[r, d] *= sc[r]
+
+
+def evaluate(p, T, start, end, spec, lim, B, wq, rho):
+    """(F, dp, dT, dstart, dend): fasteval.Evaluator.__call__ without the coefficients."""
+    m = T.shape[0]
+    dp = np.empty((m + 1, 3))
+    dT = np.empty(m)
+    ds = np.empty((3, 3))
+    de = np.empty((3, 3))
+    F = _evaluate(np.ascontiguousarray(p), np.ascontiguousarray(T), np.ascontiguousarray(start),
+                  np.ascontiguousarray(end), lim, spec.seg_a, spec.seg_b, spec.ball_r, spec.corridor, spec.w_kin,
+                  spec.w_cor, B, wq, rho, _KFF, _KC, _KTC, _HM, _QC, dp, dT, ds, de)
+    return F, dp, dT, ds, de
