@@ -117,48 +117,50 @@ def _split(W, r, start, limits, seg_times=None):
     v, a, j = line_limits(d, limits)
     _, dacc = _accel_phase(v, a, j)
     ts = scurve_time(L, v, a, j)
-    pts, T0, seg, kinds, wp_of = [W[0]], [], [], [], []
-    fracs = []
-    for s in range(len(L)):
-        # pieces no longer than ~2x the distance to reach cruise speed: each piece is short
-        # enough in time for its K samples to see the limits, and a long line can cruise
-        k = max(1, int(np.ceil(L[s] / (PIECE_LENGTH * dacc[s]))))
-        dist = list(np.arange(1, k) / k * L[s])
+    n_seg = len(L)
+    # pieces no longer than ~2x the distance to reach cruise speed: each piece is short enough
+    # in time for its K samples to see the limits, and a long line can cruise
+    k = np.maximum(1, np.ceil(L / (PIECE_LENGTH * dacc))).astype(int)
+    fracs = {}
+    for s in {0, n_seg - 1}:
         # where the leg starts or ends at rest the S-curve has three jerk phases within
         # d_acc: two extra pieces there let the polynomial follow them
         e = min(dacc[s], L[s] / 2)
         ends = ([0.35 * e, 0.7 * e, e] if s == 0 and not start.any() else []) + \
-               ([L[s] - e, L[s] - 0.7 * e, L[s] - 0.35 * e] if s == len(L) - 1 else [])
+               ([L[s] - e, L[s] - 0.7 * e, L[s] - 0.35 * e] if s == n_seg - 1 else [])
         if ends:
+            dist = list(np.arange(1, k[s]) / k[s] * L[s])
             dist = [x for x in dist if min(abs(x - y) for y in ends) > 0.3 * e] + ends
-        dist = np.unique(np.round(np.array(dist + [L[s]]), 9))
-        fracs.append(dist[dist > 1e-9 * L[s]] / L[s])
-    n_max = max(len(f) for f in fracs)
-    X = np.array([np.pad(f, (0, n_max - len(f)), constant_values=1.0) for f in fracs]) * L[:, None]
-    tq_all = scurve_times_at(L, v, a, j, X)
-    if seg_times is None and WARM:
+            dist = np.unique(np.round(np.array(dist + [L[s]]), 9))
+            fracs[s] = dist[dist > 1e-9 * L[s]] / L[s]
+    cnt = k.copy()
+    for s, f in fracs.items():
+        cnt[s] = len(f)
+    n_max = int(cnt.max())
+    col = np.arange(1, n_max + 1)[None, :]
+    valid = col <= cnt[:, None]
+    F = np.where(valid, np.round(col / k[:, None] * L[:, None], 9) / L[:, None], 1.0)  # evenly spaced
+    for s, f in fracs.items():
+        F[s] = 1.0
+        F[s, :len(f)] = f
+    tq = scurve_times_at(L, v, a, j, F * L[:, None])
+    tq[np.arange(n_seg), cnt - 1] = ts
+    if seg_times is not None:
+        tq = tq * (seg_times / ts)[:, None]
+    elif WARM:
         vc, vl, a_r, _, off = warmstart.corner_profile(W, r * (1.0 - MARGIN), float(np.linalg.norm(start[0])), limits)
-        t_warm = warmstart.segment_times_at(vc, vl, a_r, L, fracs)
-    for s, fr in enumerate(fracs):
-        tq = tq_all[s, :len(fr)]
-        tq[-1] = ts[s]
-        if seg_times is not None:
-            tq = tq * (seg_times[s] / ts[s])
-        elif WARM:
-            tq = t_warm[s]
-        T0.extend(np.diff(np.concatenate([[0.0], tq])))
-        for f in fr:
-            pts.append(W[s] + f * d[s])
-            kinds.append("in")
-        kinds[-1] = "wp"
-        wp_of.append(s + 1)
-        seg.extend([s] * len(fr))
-    kinds = np.array(kinds)
-    wp_idx = 1 + np.flatnonzero(kinds[:-1] == "wp")
-    T0, Q0 = np.maximum(np.array(T0), 1e-2), np.array(pts)
+        tq = warmstart.segment_times_at(vc, vl, a_r, L, F)
+    T0 = np.diff(np.concatenate([np.zeros((n_seg, 1)), tq], axis=1), axis=1)[valid]
+    Q0 = np.vstack([W[:1], (W[:-1, None, :] + F[:, :, None] * d[:, None, :])[valid]])
+    seg = np.repeat(np.arange(n_seg), cnt)
+    is_wp = np.zeros(len(T0), bool)
+    is_wp[np.cumsum(cnt) - 1] = True                  # the last point of each segment is its waypoint
+    wp_idx = 1 + np.flatnonzero(is_wp[:-1])
+    in_idx = 1 + np.flatnonzero(~is_wp[:-1])
+    T0 = np.maximum(T0, 1e-2)
+    wp_of = np.arange(1, n_seg)
     # start the optimiser within the limits: the polynomial through these points with the
     # S-curve's times overshoots them (much in jerk); one time factor from sampled peaks
-    wp_of = np.array(wp_of[:-1], int)
     xi0 = None
     if seg_times is None and WARM:
         Qw = Q0.copy()
@@ -168,8 +170,7 @@ def _split(W, r, start, limits, seg_times=None):
     else:
         a = minsnap.solve_coefficients(Q0, T0, start, np.zeros((3, 3)))
         T0 = T0 * max(1.0, time_factor(sampled_peaks(a, T0), limits))
-    return _SubLeg(W, r, start, np.array(seg), Q0, T0, wp_idx, wp_of,
-                   1 + np.flatnonzero(kinds[:-1] == "in"), xi0)
+    return _SubLeg(W, r, start, seg, Q0, T0, wp_idx, wp_of, in_idx, xi0)
 
 
 def _local_stretch(Q, T, start, limits, rounds=STRETCH_ROUNDS):

@@ -57,16 +57,18 @@ def corner_profile(W, r_opt, start_speed, limits):
 
 
 def segment_times_at(vc, v, a_r, L, fracs):
-    """Times at the fractions `fracs[s]` (arrays in (0, 1]) of each segment s along the profile."""
-    out = []
+    """Times at the fractions fracs (n_seg, k) (in [0, 1]) of each segment along the profile."""
     g = (np.arange(GRID) + 0.5) / GRID
-    for s in range(len(L)):
-        x = g * L[s]
-        sp = np.minimum(v[s], np.minimum(np.sqrt(vc[s] ** 2 + 2.0 * a_r[s] * x),
-                                         np.sqrt(vc[s + 1] ** 2 + 2.0 * a_r[s] * (L[s] - x))))
-        t = np.concatenate([[0.0], np.cumsum(L[s] / GRID / np.maximum(sp, 1e-6))])
-        out.append(np.interp(np.asarray(fracs[s]) * GRID, np.arange(GRID + 1), t))
-    return out
+    x = g[None, :] * L[:, None]
+    sp = np.minimum(v[:, None], np.minimum(np.sqrt(vc[:-1, None] ** 2 + 2.0 * a_r[:, None] * x),
+                                           np.sqrt(vc[1:, None] ** 2 + 2.0 * a_r[:, None] * (L[:, None] - x))))
+    t = np.zeros((len(L), GRID + 1))
+    np.cumsum((L / GRID)[:, None] / np.maximum(sp, 1e-6), axis=1, out=t[:, 1:])
+    u = np.clip(np.asarray(fracs, float), 0.0, 1.0) * GRID                 # linear interpolation in the grid
+    i0 = np.minimum(u.astype(int), GRID - 1)
+    w = u - i0
+    rows = np.arange(len(L))[:, None]
+    return t[rows, i0] * (1.0 - w) + t[rows, i0 + 1] * w
 
 
 def sphere_coordinates(f):
