@@ -17,6 +17,11 @@ import numpy as np
 
 from .trajectory import Trajectory
 
+try:  # the sampling pass compiled when numba is installed (optional)
+    from . import _nbverify
+except ImportError:  # pragma: no cover - depends on the environment
+    _nbverify = None
+
 LIMIT_NAMES = ("v_horizontal", "v_up", "v_down", "a_horizontal", "a_up", "a_down", "jerk")
 LIMIT_ORDER = dict(v_horizontal=1, v_up=1, v_down=1, a_horizontal=2, a_up=2, a_down=2, jerk=3)
 
@@ -71,7 +76,7 @@ def _violations(traj: Trajectory, piece_sets, corridor: float, pieces: np.ndarra
 
 
 def corridor_check(traj: Trajectory, piece_sets, corridor: float, *, vmax: float | None = None,
-                   lipschitz_m: float = 0.05):
+                   lipschitz_m: float = 0.05, compiled: bool = True):
     """(bound, deviation): bound = certified max over all t of the allowed-set violation g
     (<= 0: inside everywhere); deviation = largest distance from the local drawn segments at
     samples outside every acceptance sphere, plus the Lipschitz slack (metres).
@@ -87,14 +92,16 @@ def corridor_check(traj: Trajectory, piece_sets, corridor: float, *, vmax: float
     g_max, dev_max = np.full(m, -np.inf), np.zeros(m)
     todo = np.arange(m)
     for h_slack in (max(0.5, lipschitz_m), lipschitz_m):
-        idx, g, caps, balls, slack = _violations(traj, piece_sets, corridor, todo, 2.0 * h_slack, vmax)
-        gm = np.full(m, -np.inf)
-        np.maximum.at(gm, idx, g)
-        dm = np.zeros(m)
-        out = balls > 0
-        np.maximum.at(dm, idx[out], caps[out])
-        sl = np.zeros(m)
-        sl[todo] = slack
+        gm, dm, sl = np.full(m, -np.inf), np.zeros(m), np.zeros(m)
+        if _nbverify is not None and compiled:
+            gm[todo], dm[todo], sl[todo] = _nbverify.violations(traj.coefficients, traj.durations, piece_sets,
+                                                                corridor, todo, 2.0 * h_slack, vmax)
+        else:
+            idx, g, caps, balls, slack = _violations(traj, piece_sets, corridor, todo, 2.0 * h_slack, vmax)
+            np.maximum.at(gm, idx, g)
+            out = balls > 0
+            np.maximum.at(dm, idx[out], caps[out])
+            sl[todo] = slack
         g_max[todo] = gm[todo] + sl[todo]
         dev_max[todo] = np.where(dm[todo] > 0, dm[todo] + sl[todo], 0.0)
         # certified with room to spare at this resolution: done (deviation 0.5 m above its true value at most)

@@ -461,3 +461,17 @@ def test_warm_start_begins_faster_than_stop_and_go_and_within_the_sampled_limits
         np.r_[np.zeros(len(sl.T0)), sl.xi0.ravel(), np.zeros(3 * len(sl.in_idx) + 6)])[1][sl.wp_idx]
     a = minsnap.solve_coefficients(q, sl.T0, np.zeros((3, 3)), np.zeros((3, 3)))
     assert piece_factors(a, sl.T0, LIM).max() <= 1.0 + 1e-9
+
+
+def test_compiled_corridor_check_equals_the_numpy_sampling():
+    pytest.importorskip("numba")
+    from planner.timeopt import _piece_sets
+    from planner.verify import corridor_check
+    w = survey(3)
+    traj = plan_leg(w, limits=LIM, max_iter=10)
+    sl = _split(w, np.full(len(w), 2.0), np.zeros((3, 3)), LIM)
+    sets = _piece_sets(sl)
+    for corridor in (0.3, 2.0):  # one that the plan leaves, one that it keeps
+        a = corridor_check(traj, sets, corridor, compiled=True)
+        b = corridor_check(traj, sets, corridor, compiled=False)
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
