@@ -13,7 +13,10 @@ and the plan is certified when that bound is <= 0.
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
+from scipy.interpolate import PPoly
 
 from .trajectory import Trajectory
 
@@ -26,13 +29,78 @@ LIMIT_NAMES = ("v_horizontal", "v_up", "v_down", "a_horizontal", "a_up", "a_down
 LIMIT_ORDER = dict(v_horizontal=1, v_up=1, v_down=1, a_horizontal=2, a_up=2, a_down=2, jerk=3)
 
 
-def limit_peaks(traj: Trajectory) -> dict[str, float]:
-    """Exact peaks: horizontal speed/accel norm, climb/descent speed, upward/downward accel (NED), jerk norm."""
-    vz_lo, vz_hi = traj.axis_extremes(1, 2)
-    az_lo, az_hi = traj.axis_extremes(2, 2)
-    return dict(v_horizontal=traj.peak_norm(1, (0, 1)), v_up=max(0.0, -vz_lo), v_down=max(0.0, vz_hi),
-                a_horizontal=traj.peak_norm(2, (0, 1)), a_up=max(0.0, -az_lo), a_down=max(0.0, az_hi),
-                jerk=traj.peak_norm(3))
+def limit_peaks(traj: Trajectory, *, prune: bool = True) -> dict[str, float]:
+    """Exact peaks: horizontal speed/accel norm, climb/descent speed, upward/downward accel (NED), jerk norm.
+
+    prune: bound first, roots only where needed. Per piece, the polynomial's Bernstein
+    coefficients bound it on the piece (convex hull property), and samples give a value it
+    reaches; the roots of the derivative are solved only on the pieces whose bound exceeds the
+    best sampled value of all pieces (the others cannot hold the peak), so the result is the
+    same exact maximum (prune=False: roots on every piece, Trajectory.peak_norm / axis_extremes)."""
+    if not prune:
+        vz_lo, vz_hi = traj.axis_extremes(1, 2)
+        az_lo, az_hi = traj.axis_extremes(2, 2)
+        return dict(v_horizontal=traj.peak_norm(1, (0, 1)), v_up=max(0.0, -vz_lo), v_down=max(0.0, vz_hi),
+                    a_horizontal=traj.peak_norm(2, (0, 1)), a_up=max(0.0, -az_lo), a_down=max(0.0, az_hi),
+                    jerk=traj.peak_norm(3))
+    a, T = traj.coefficients, traj.durations
+    vz = _derivative(a, T, 1)[:, :, 2]
+    az = _derivative(a, T, 2)[:, :, 2]
+    return dict(v_horizontal=_peak_norm(_derivative(a, T, 1)[:, :, :2]), v_up=max(0.0, _peak(-vz)),
+                v_down=max(0.0, _peak(vz)), a_horizontal=_peak_norm(_derivative(a, T, 2)[:, :, :2]),
+                a_up=max(0.0, _peak(-az)), a_down=max(0.0, _peak(az)), jerk=_peak_norm(_derivative(a, T, 3)))
+
+
+_FALL = [np.array([np.prod(np.arange(j + 1, j + k + 1)) for j in range(8 - k)], float) for k in range(4)]
+
+
+def _derivative(a, T, k):
+    """k-th time derivative of each piece as ascending coefficients in s (m, 8 - k, D)."""
+    return a[:, k:, :] * _FALL[k][None, :, None] * (T ** -float(k))[:, None, None]
+
+
+@lru_cache(maxsize=32)
+def _bernstein(n):
+    """(n+1, n+1): monomial coefficients (ascending, on [0, 1]) -> Bernstein coefficients."""
+    from math import comb
+    return np.array([[comb(i, j) / comb(n, j) if j <= i else 0.0 for j in range(n + 1)] for i in range(n + 1)])
+
+
+_S_GRID = np.linspace(0.0, 1.0, 9)
+
+
+def _peak(c):
+    """max over all pieces and s in [0, 1] of the polynomials c (m, n+1) (ascending), exactly."""
+    n = c.shape[1] - 1
+    ub = (c @ _bernstein(n).T).max(1)
+    lb = (c @ (_S_GRID[:, None] ** np.arange(n + 1)[None, :]).T).max(1)   # includes both ends
+    best = float(lb.max())
+    cand = np.flatnonzero(ub > best)
+    if cand.size and n >= 2:
+        pp = PPoly(np.ascontiguousarray(c[cand, ::-1].T), np.arange(cand.size + 1.0), extrapolate=False)
+        r = pp.derivative().roots(discontinuity=False, extrapolate=False)
+        r = r[np.isfinite(r)]
+        if r.size:
+            best = max(best, float(np.nanmax(pp(r))))
+    return best
+
+
+def _peak_norm(c):
+    """max |c(s)| (Euclidean norm over the last axis) over all pieces, exactly (via its square)."""
+    m, k, D = c.shape
+    outer = (c[:, :, None, :] * c[:, None, :, :]).sum(-1).reshape(m, k * k)
+    sq = outer @ _anti_diagonals(k)
+    return float(np.sqrt(max(0.0, _peak(sq))))
+
+
+@lru_cache(maxsize=8)
+def _anti_diagonals(k):
+    """(k*k, 2k-1): sums entry (i, j) of a coefficient outer product into power i + j."""
+    M = np.zeros((k * k, 2 * k - 1))
+    for i in range(k):
+        for j in range(k):
+            M[i * k + j, i + j] = 1.0
+    return M
 
 
 def time_factor(peaks: dict[str, float], limits) -> float:

@@ -475,3 +475,13 @@ def test_compiled_corridor_check_equals_the_numpy_sampling():
         a = corridor_check(traj, sets, corridor, compiled=True)
         b = corridor_check(traj, sets, corridor, compiled=False)
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_pruned_exact_peaks_equal_the_roots_on_every_piece():
+    from planner.verify import limit_peaks
+    rng = np.random.default_rng(6)
+    w = np.cumsum(rng.normal(size=(40, 3)) * [20, 20, 4], 0)
+    for traj in (planner.min_snap(w, rng.uniform(2, 9, 39)), plan_leg(w[:12], limits=LIM, max_iter=15)):
+        a, b = limit_peaks(traj), limit_peaks(traj, prune=False)
+        for k in b:
+            assert a[k] == pytest.approx(b[k], rel=1e-9, abs=1e-9)
