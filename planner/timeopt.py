@@ -118,6 +118,7 @@ def _split(W, r, start, limits, seg_times=None):
     _, dacc = _accel_phase(v, a, j)
     ts = scurve_time(L, v, a, j)
     n_seg = len(L)
+    warm = WARM and seg_times is None and n_seg > 1  # one straight line: its S-curve is the optimum's shape
     # pieces no longer than ~2x the distance to reach cruise speed: each piece is short enough
     # in time for its K samples to see the limits, and a long line can cruise
     k = np.maximum(1, np.ceil(L / (PIECE_LENGTH * dacc))).astype(int)
@@ -147,7 +148,7 @@ def _split(W, r, start, limits, seg_times=None):
     tq[np.arange(n_seg), cnt - 1] = ts
     if seg_times is not None:
         tq = tq * (seg_times / ts)[:, None]
-    elif WARM:
+    elif warm:
         vc, vl, a_r, _, off = warmstart.corner_profile(W, r * (1.0 - MARGIN), float(np.linalg.norm(start[0])), limits)
         tq = warmstart.segment_times_at(vc, vl, a_r, L, F)
     T0 = np.diff(np.concatenate([np.zeros((n_seg, 1)), tq], axis=1), axis=1)[valid]
@@ -162,7 +163,7 @@ def _split(W, r, start, limits, seg_times=None):
     # start the optimiser within the limits: the polynomial through these points with the
     # S-curve's times overshoots them (much in jerk); one time factor from sampled peaks
     xi0 = None
-    if seg_times is None and WARM:
+    if warm:
         Qw = Q0.copy()
         Qw[wp_idx] = W[wp_of] + (r[wp_of] * (1.0 - MARGIN))[:, None] * off[wp_of]
         T0 = _local_stretch(Qw, T0, start, limits)
