@@ -27,26 +27,26 @@ def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_co
     m = T.shape[0]
     L = wq.shape[0]
     n = 3 * (m - 1)
-    Tp = np.empty((8, m))
+    Tp = np.empty((m, 8))
     iT7 = np.empty(m)
     for i in range(m):
         t = T[i]
-        Tp[0, i] = 1.0
-        Tp[1, i] = t
-        Tp[2, i] = t * t
-        Tp[3, i] = t * t * t
+        Tp[i, 0] = 1.0
+        Tp[i, 1] = t
+        Tp[i, 2] = t * t
+        Tp[i, 3] = t * t * t
         for j in range(4):
-            Tp[4 + j, i] = Tp[j, i]
-        iT7[i] = 1.0 / (Tp[3, i] * Tp[3, i] * t)
-    U = np.zeros((8, 3, m))
+            Tp[i, 4 + j] = Tp[i, j]
+        iT7[i] = 1.0 / (Tp[i, 3] * Tp[i, 3] * t)
+    U = np.zeros((m, 8, 3))
     for i in range(m):
         for d in range(3):
-            U[0, d, i] = p[i, d]
-            U[4, d, i] = p[i + 1, d]
+            U[i, 0, d] = p[i, d]
+            U[i, 4, d] = p[i + 1, d]
     for c in range(3):
         for d in range(3):
-            U[1 + c, d, 0] = start[c, d] * Tp[1 + c, 0]
-            U[5 + c, d, m - 1] = end[c, d] * Tp[5 + c, m - 1]
+            U[0, 1 + c, d] = start[c, d] * Tp[0, 1 + c]
+            U[m - 1, 5 + c, d] = end[c, d] * Tp[m - 1, 5 + c]
     Lb = np.zeros((max(n, 1), 6))       # lower band of the scaled f_xx: Lb[r, k] = A[r, r - k]
     sc = np.ones(max(n, 1))
     if m > 1:
@@ -57,12 +57,12 @@ def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_co
                 ga = 3 * (i - 1) + a if a < 3 else 3 * i + a - 3
                 if ga < 0 or ga >= n:
                     continue
-                ta = Tp[1 + a % 3, i] * h
+                ta = Tp[i, 1 + a % 3] * h
                 for b in range(6):
                     gb = 3 * (i - 1) + b if b < 3 else 3 * i + b - 3
                     if gb < 0 or gb > ga:
                         continue
-                    tb = Tp[1 + b % 3, i] * h
+                    tb = Tp[i, 1 + b % 3] * h
                     Lb[ga, ga - gb] += 2.0 * KFF[a, b] * ta * tb
         for r in range(n):
             sc[r] = 1.0 / np.sqrt(Lb[r, 0])
@@ -92,27 +92,27 @@ def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_co
                 ga = 3 * (i - 1) + a if a < 3 else 3 * i + a - 3
                 if ga < 0 or ga >= n:
                     continue
-                w = -2.0 * Tp[1 + a % 3, i] * iT7[i]
+                w = -2.0 * Tp[i, 1 + a % 3] * iT7[i]
                 fa = 1 + a if a < 3 else 2 + a
                 for d in range(3):
-                    acc = KC[fa, 0] * U[0, d, i] + KC[fa, 4] * U[4, d, i]
+                    acc = KC[fa, 0] * U[i, 0, d] + KC[fa, 4] * U[i, 4, d]
                     if i == 0:
                         for c in range(3):
-                            acc += KC[fa, 1 + c] * U[1 + c, d, 0]
+                            acc += KC[fa, 1 + c] * U[0, 1 + c, d]
                     if i == m - 1:
                         for c in range(3):
-                            acc += KC[fa, 5 + c] * U[5 + c, d, m - 1]
+                            acc += KC[fa, 5 + c] * U[m - 1, 5 + c, d]
                     rhs[ga, d] += w * acc
         _solve(Lb, sc, rhs, n)
         for k in range(m - 1):
             for c in range(3):
                 for d in range(3):
                     x = rhs[3 * k + c, d]
-                    U[1 + c, d, k + 1] = x * Tp[1 + c, k + 1]
-                    U[5 + c, d, k] = x * Tp[5 + c, k]
+                    U[k + 1, 1 + c, d] = x * Tp[k + 1, 1 + c]
+                    U[k, 5 + c, d] = x * Tp[k, 5 + c]
     # coefficients, snap cost and its partials
-    A = np.zeros((8, 3, m))
-    ga_ = np.zeros((8, 3, m))
+    A = np.zeros((m, 8, 3))
+    ga_ = np.zeros((m, 8, 3))
     gT = np.empty(m)
     J = 0.0
     for i in range(m):
@@ -121,14 +121,14 @@ def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_co
             for j in range(8):
                 acc = 0.0
                 for k in range(8):
-                    acc += HM[j, k] * U[k, d, i]
-                A[j, d, i] = acc
+                    acc += HM[j, k] * U[i, k, d]
+                A[i, j, d] = acc
             for j in range(8):
                 acc = 0.0
                 for k in range(8):
-                    acc += QC[j, k] * A[k, d, i]
-                per += A[j, d, i] * acc
-                ga_[j, d, i] = 2.0 * acc * iT7[i]
+                    acc += QC[j, k] * A[i, k, d]
+                per += A[i, j, d] * acc
+                ga_[i, j, d] = 2.0 * acc * iT7[i]
         J += per * iT7[i]
         gT[i] = rho - 7.0 * per * iT7[i] / T[i]
     # penalties (planner.penalties.penalty_terms), sample by sample
@@ -159,7 +159,7 @@ def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_co
         scale[3] = iT * iT * iT
         for j in range(8):
             for d in range(3):
-                al[j, d] = A[j, d, i]
+                al[j, d] = A[i, j, d]
         for l in range(L):
             for k in range(4):
                 sk = scale[k]
@@ -228,64 +228,65 @@ def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_co
                     gk = G[k, d] * f
                     if gk != 0.0:
                         for j in range(k, 8):
-                            ga_[j, d, i] += Bl[l, k, j] * gk
+                            ga_[i, j, d] += Bl[l, k, j] * gk
     F = rho * T.sum() + J + P
     # chain rule through the solve (planner.adjoint.chain)
-    gz = np.empty((8, 3, m))
+    gz = np.empty((m, 8, 3))
     for i in range(m):
         dTi = gT[i]
+        iTi = 1.0 / T[i]
         for d in range(3):
             for j in range(8):
                 acc = 0.0
                 for k in range(8):
-                    acc += HM[k, j] * ga_[k, d, i]
-                gz[j, d, i] = acc * Tp[j, i]
+                    acc += HM[k, j] * ga_[i, k, d]
+                gz[i, j, d] = acc * Tp[i, j]
                 e = j % 4
                 if e > 0:  # d T^e / dT * z with z = u / T^e: e u / T
-                    dTi += acc * e * U[j, d, i] / T[i]
+                    dTi += acc * e * U[i, j, d] * iTi
         dT[i] = dTi
     for r in range(m + 1):
         for d in range(3):
             dp[r, d] = 0.0
     for i in range(m):
         for d in range(3):
-            dp[i, d] += gz[0, d, i]
-            dp[i + 1, d] += gz[4, d, i]
-    Lam = np.zeros((8, 3, m))
+            dp[i, d] += gz[i, 0, d]
+            dp[i + 1, d] += gz[i, 4, d]
+    Lam = np.zeros((m, 8, 3))
     if m > 1:
         lam = np.empty((n, 3))
         for k in range(m - 1):
             for c in range(3):
                 for d in range(3):
-                    lam[3 * k + c, d] = gz[5 + c, d, k] + gz[1 + c, d, k + 1]
+                    lam[3 * k + c, d] = gz[k, 5 + c, d] + gz[k + 1, 1 + c, d]
         _solve(Lb, sc, lam, n)
         for k in range(m - 1):
             for c in range(3):
                 for d in range(3):
-                    Lam[1 + c, d, k + 1] = lam[3 * k + c, d]
-                    Lam[5 + c, d, k] = lam[3 * k + c, d]
+                    Lam[k + 1, 1 + c, d] = lam[3 * k + c, d]
+                    Lam[k, 5 + c, d] = lam[3 * k + c, d]
     TL = np.empty(8)
     for i in range(m):
         acc_t = 0.0
         for d in range(3):
             for j in range(8):
-                TL[j] = Lam[j, d, i] * Tp[j, i]
+                TL[j] = Lam[i, j, d] * Tp[i, j]
             for j in range(8):
                 kt = 0.0
                 km = 0.0
                 for k in range(8):
-                    kt += KTC[j, k] * U[k, d, i]
+                    kt += KTC[j, k] * U[i, k, d]
                     km += KC[j, k] * TL[k]
                 acc_t += TL[j] * kt
-                ml = 2.0 * iT7[i] * Tp[j, i] * km
+                ml = 2.0 * iT7[i] * Tp[i, j] * km
                 if j == 0:
                     dp[i, d] -= ml
                 elif j == 4:
                     dp[i + 1, d] -= ml
                 elif i == 0 and j < 4:
-                    ds[j - 1, d] = gz[j, d, 0] - ml
+                    ds[j - 1, d] = gz[0, j, d] - ml
                 if i == m - 1 and j > 4:
-                    de[j - 5, d] = gz[j, d, m - 1] - ml
+                    de[j - 5, d] = gz[m - 1, j, d] - ml
         dT[i] -= 2.0 * iT7[i] / T[i] * acc_t
     return F
 
@@ -313,22 +314,39 @@ def _kin(q, G, k, H, DN, UP, w_kin):
 
 @nb.njit(cache=True)
 def _solve(Lb, sc, b, n):
-    """Solve (S A S) y = S b, x = S y in place, with Lb the Cholesky factor's lower band."""
-    for d in range(b.shape[1]):
-        for r in range(n):
-            acc = b[r, d] * sc[r]
-            for k in range(1, 6):
-                if r - k >= 0:
-                    acc -= Lb[r, k] * b[r - k, d]
-            b[r, d] = acc / Lb[r, 0]
-        for r in range(n - 1, -1, -1):
-            acc = b[r, d]
-            for k in range(1, 6):
-                if r + k < n:
-                    acc -= Lb[r + k, k] * b[r + k, d]
-            b[r, d] = acc / Lb[r, 0]
-        for r in range(n):
-            b[r, d] *= sc[r]
+    """Solve (S A S) y = S b, x = S y in place, with Lb the Cholesky factor's lower band; the
+    three right-hand sides advance together (independent chains: the substitutions are latency
+    bound)."""
+    for r in range(n):
+        b0 = b[r, 0] * sc[r]
+        b1 = b[r, 1] * sc[r]
+        b2 = b[r, 2] * sc[r]
+        for k in range(1, min(r, 5) + 1):
+            l = Lb[r, k]
+            b0 -= l * b[r - k, 0]
+            b1 -= l * b[r - k, 1]
+            b2 -= l * b[r - k, 2]
+        inv = 1.0 / Lb[r, 0]
+        b[r, 0] = b0 * inv
+        b[r, 1] = b1 * inv
+        b[r, 2] = b2 * inv
+    for r in range(n - 1, -1, -1):
+        b0 = b[r, 0]
+        b1 = b[r, 1]
+        b2 = b[r, 2]
+        for k in range(1, min(n - 1 - r, 5) + 1):
+            l = Lb[r + k, k]
+            b0 -= l * b[r + k, 0]
+            b1 -= l * b[r + k, 1]
+            b2 -= l * b[r + k, 2]
+        inv = 1.0 / Lb[r, 0]
+        b[r, 0] = b0 * inv
+        b[r, 1] = b1 * inv
+        b[r, 2] = b2 * inv
+    for r in range(n):
+        b[r, 0] *= sc[r]
+        b[r, 1] *= sc[r]
+        b[r, 2] *= sc[r]
 
 
 def evaluate(p, T, start, end, spec, lim, B, wq, rho):
