@@ -229,21 +229,28 @@ class _Objective:
         self.scale = rho * sl.T0.sum()
         self.fast = Evaluator(self.m, self.spec, rho)
         self.evaluations = 0
+        # fixed parts of the unpacking, computed once
+        self._nw = len(sl.wp_idx)
+        self._Q = sl.Q0.copy()
+        self._wp_c = sl.W[sl.wp_of]
+        self._r2 = 2.0 * self.r_wp
+        self._in_c = sl.Q0[sl.in_idx]
+        self._start, self._end = sl.start.copy(), np.zeros((3, 3))
+        self._g = np.empty(self.n_vars())
 
     def unpack(self, x):
-        sl, m = self.sl, self.m
-        nw, ni = len(sl.wp_idx), len(sl.in_idx)
+        """(T, Q, (xi, 1 + |xi|^2) of the sphere map, start, end) for the packed variables x."""
+        sl, m, nw = self.sl, self.m, self._nw
         T = sl.T0 * np.exp(x[:m])
         xi = x[m:m + 3 * nw].reshape(nw, 3)
-        de = x[m + 3 * nw:m + 3 * (nw + ni)].reshape(ni, 3)
-        Q = sl.Q0.copy()
-        f, Jm = _sphere_map(xi)
-        Q[sl.wp_idx] = sl.W[sl.wp_of] + self.r_wp[:, None] * f
-        Q[sl.in_idx] = sl.Q0[sl.in_idx] + self.c * de
-        start, end = sl.start.copy(), np.zeros((3, 3))
+        n1 = 1.0 + (xi * xi).sum(1)
+        Q = self._Q
+        Q[sl.wp_idx] = self._wp_c + (self._r2 / n1)[:, None] * xi  # the sphere map, 2 xi / (1 + |xi|^2)
+        Q[sl.in_idx] = self._in_c + self.c * x[m + 3 * nw:-6].reshape(-1, 3)
+        start, end = self._start, self._end
         start[2] = self.jl * x[-6:-3]
         end[2] = self.jl * x[-3:]
-        return T, Q, Jm, start, end
+        return T, Q.copy(), (xi, n1), start.copy(), end.copy()
 
     def __call__(self, x):
         with np.errstate(all="ignore"):  # a trial step far out may overflow: it is then rejected
@@ -251,12 +258,19 @@ class _Objective:
 
     def _evaluate(self, x):
         self.evaluations += 1
-        T, Q, Jm, start, end = self.unpack(x)
+        sl, m, nw = self.sl, self.m, self._nw
+        T, Q, (xi, n1), start, end = self.unpack(x)
         F, dQ, dT, ds, de = self.fast.gradient(Q, T, start, end)
-        g = np.concatenate([dT * T, (self.r_wp[:, None, None] * Jm @ dQ[self.sl.wp_idx][..., None])[..., 0].ravel(),
-                            self.c * dQ[self.sl.in_idx].ravel(), self.jl * ds[2], self.jl * de[2]])
         if not np.isfinite(F):
             return 1e30, np.zeros_like(x)
+        g = self._g
+        g[:m] = dT * T
+        # the sphere map's Jacobian (symmetric) applied to dQ: 2 / n1 v - 4 xi (xi . v) / n1^2, times r
+        v = dQ[sl.wp_idx]
+        g[m:m + 3 * nw] = ((self._r2 / n1)[:, None] * v - ((2.0 * self._r2 / (n1 * n1)) * (xi * v).sum(1))[:, None] * xi).ravel()
+        g[m + 3 * nw:-6] = self.c * dQ[sl.in_idx].ravel()
+        g[-6:-3] = self.jl * ds[2]
+        g[-3:] = self.jl * de[2]
         return F / self.scale, g / self.scale
 
     def n_vars(self):
