@@ -23,10 +23,19 @@ from .hessian import _FREE, _K, _KT, _layout
 from .minsnap import _HERMITE, _Q
 from .penalties import basis, penalty_terms_flat
 
-try:  # the compiled loop when numba is installed (optional: the numpy path below is the same maths)
-    from . import _nbkernel
-except ImportError:  # pragma: no cover - depends on the environment
-    _nbkernel = None
+_KERNEL = []  # [module or None], resolved on first use: importing numba is not free
+
+
+def compiled_kernel():
+    """planner._nbkernel (the compiled loop) when numba is installed, else None (the numpy
+    path below is the same maths). Imported on first use, not with the package."""
+    if not _KERNEL:
+        try:
+            from . import _nbkernel
+        except ImportError:  # pragma: no cover - depends on the environment
+            _nbkernel = None
+        _KERNEL.append(_nbkernel)
+    return _KERNEL[0]
 
 _KFF = np.ascontiguousarray(_K[np.ix_(_FREE, _FREE)])
 _KF0 = np.ascontiguousarray(_K[_FREE, 0])
@@ -46,7 +55,9 @@ class Evaluator:
 
     def __init__(self, m: int, spec, rho: float, compiled: bool | None = None):
         self.m, self.spec, self.rho = m, spec, rho
-        self.compiled = (_nbkernel is not None) if compiled is None else (compiled and _nbkernel is not None)
+        kernel = compiled_kernel() if compiled is None or compiled else None
+        self._kernel = kernel
+        self.compiled = kernel is not None
         if self.compiled:
             B, wq = basis(spec.K)
             self._B, self._wq = np.ascontiguousarray(B), np.ascontiguousarray(wq)
@@ -58,7 +69,7 @@ class Evaluator:
     def gradient(self, p, T, start, end):
         """(F, dp (m+1, 3), dT (m,), dstart (3, 3), dend (3, 3)): the compiled loop if available."""
         if self.compiled:
-            return _nbkernel.evaluate(p, T, start, end, self.spec, self._lim, self._B, self._wq, self.rho)
+            return self._kernel.evaluate(p, T, start, end, self.spec, self._lim, self._B, self._wq, self.rho)
         return self(p, T, start, end)[:5]
 
     def solve(self, p, T, start, end):

@@ -20,10 +20,17 @@ from scipy.interpolate import PPoly
 
 from .trajectory import Trajectory
 
-try:  # the sampling pass compiled when numba is installed (optional)
-    from . import _nbverify
-except ImportError:  # pragma: no cover - depends on the environment
-    _nbverify = None
+_NBVERIFY = []  # [planner._nbverify or None]: the sampling pass compiled when numba is installed
+
+
+def _compiled_pass():
+    if not _NBVERIFY:
+        try:
+            from . import _nbverify
+        except ImportError:  # pragma: no cover - depends on the environment
+            _nbverify = None
+        _NBVERIFY.append(_nbverify)
+    return _NBVERIFY[0]
 
 LIMIT_NAMES = ("v_horizontal", "v_up", "v_down", "a_horizontal", "a_up", "a_down", "jerk")
 LIMIT_ORDER = dict(v_horizontal=1, v_up=1, v_down=1, a_horizontal=2, a_up=2, a_down=2, jerk=3)
@@ -161,8 +168,9 @@ def corridor_check(traj: Trajectory, piece_sets, corridor: float, *, vmax: float
     todo = np.arange(m)
     for h_slack in (max(0.5, lipschitz_m), lipschitz_m):
         gm, dm, sl = np.full(m, -np.inf), np.zeros(m), np.zeros(m)
-        if _nbverify is not None and compiled:
-            gm[todo], dm[todo], sl[todo] = _nbverify.violations(traj.coefficients, traj.durations, piece_sets,
+        nbv = _compiled_pass() if compiled else None
+        if nbv is not None:
+            gm[todo], dm[todo], sl[todo] = nbv.violations(traj.coefficients, traj.durations, piece_sets,
                                                                 corridor, todo, 2.0 * h_slack, vmax)
         else:
             idx, g, caps, balls, slack = _violations(traj, piece_sets, corridor, todo, 2.0 * h_slack, vmax)
