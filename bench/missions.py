@@ -1,7 +1,7 @@
 """Mission benchmark: the time-optimal planner (planner.plan_leg) against the old path
 (planner.allocate 'optimal' at TVP's total time + planner.scale_to_limits, one factor per leg).
 
-    OPENBLAS_NUM_THREADS=1 python bench/missions.py [--out DIR] [--quick] [--scaling]
+    OPENBLAS_NUM_THREADS=1 python bench/missions.py [--out DIR] [--quick] [--scaling [--ref REV] [--max-iter N]]
 
 Missions: every file in /work/shared/data/missions the companion's readers can turn into a
 route (a DO_JUMP loop is flown once: the jump is dropped), the demo mission, and a generated set
@@ -385,11 +385,15 @@ def reference_plan_leg(rev=REF_REV):
     return plan
 
 
-def scaling(sizes=(30, 100, 300, 1000), ref=REF_REV):
+def scaling(sizes=(30, 100, 300, 1000), ref=REF_REV, max_iter=None):
     """p50 of plan_leg on 60 m survey lines; with `ref`, the reference revision's plan_leg is
-    timed in the same run, interleaved (one call each, alternately), on the same machine load."""
+    timed in the same run, interleaved (one call each, alternately), on the same machine load;
+    with max_iter, the current plan_leg also with that iteration budget."""
     ref_fn = reference_plan_leg(ref) if ref else None
-    methods = [("new", plan_leg)] + ([(f"ref {ref}", ref_fn)] if ref_fn is not None else [])
+    methods = [("new", plan_leg)]
+    if max_iter:
+        methods.append((f"new it={max_iter}", lambda w, limits: plan_leg(w, limits=limits, max_iter=max_iter)))
+    methods += [(f"ref {ref}", ref_fn)] if ref_fn is not None else []
     print(f"{'points':>6s} {'method':>12s} {'pieces':>6s} {'p50 ms':>8s} {'us/point':>9s} {'iters':>6s} {'evals':>6s} "
           f"{'ratio':>6s} {'dev m':>6s} {'speed-up':>8s}")
     for n in sizes:
@@ -406,7 +410,7 @@ def scaling(sizes=(30, 100, 300, 1000), ref=REF_REV):
         p50 = {name: float(np.median(t)) * 1e3 for name, t in times.items()}
         for name, _ in methods:
             rep = reps_out[name]
-            up = f"{p50[methods[-1][0]] / p50[name]:7.2f}x" if name == "new" and len(methods) > 1 else ""
+            up = f"{p50[methods[-1][0]] / p50[name]:7.2f}x" if ref_fn is not None and name.startswith("new") else ""
             print(f"{n:6d} {name:>12s} {rep.pieces:6d} {p50[name]:8.1f} {p50[name] * 1e3 / n:9.0f} {rep.iterations:6d} "
                   f"{rep.evaluations:6d} {rep.ratio:6.3f} {rep.corridor_deviation:6.2f} {up:>8s}", flush=True)
 
@@ -416,11 +420,12 @@ def main(argv=None):
     ap.add_argument("--out", help="folder for plots of the worst cases (PNG)")
     ap.add_argument("--quick", action="store_true", help="smaller generated set")
     ap.add_argument("--scaling", action="store_true", help="only the plan_leg timing at 30/100/300/1000 points")
+    ap.add_argument("--max-iter", type=int, default=None, help="--scaling: also time plan_leg with this max_iter")
     ap.add_argument("--ref", default=REF_REV, help="git revision whose planner --scaling times alongside "
                     f"(default {REF_REV}, before the speed work; '' for none)")
     args = ap.parse_args(argv)
     if args.scaling:
-        scaling(ref=args.ref)
+        scaling(ref=args.ref, max_iter=args.max_iter)
         return
     missions, skipped = file_missions()
     missions.update(generated_missions(args.quick))

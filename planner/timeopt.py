@@ -12,16 +12,22 @@ Algorithm (MINCO/GCOPTER, Wang et al. T-RO 2022, on our Hermite banded solve):
   speed), intermediate points (kept in the corridor by the penalty), the jerk at both ends
   (rest means v = a = 0; a free jerk lets the start and stop follow the S-curve's jerk step);
 - objective rho * sum T + J + penalties integrated along each piece (planner.penalties); the
-  coefficients come from one banded solve, the gradient from one banded adjoint solve
-  (planner.adjoint), both O(pieces); L-BFGS-B (memory 20, 100 iterations), so the whole plan is
-  linear in N;
+  coefficients and the gradient come from one banded Cholesky factorisation used twice (the solve
+  and its adjoint; planner.fasteval, compiled by numba when installed, else numpy; the same maths
+  as planner.minsnap + planner.adjoint, which the tests check), O(pieces); L-BFGS-B (memory 20,
+  100 iterations), so the whole plan is linear in N;
 - the optimiser sees limits as penalties, so afterwards every sub-leg is verified exactly
   (planner.verify) and repaired: a rest-to-rest sub-leg is time-scaled so the binding limit is
   exactly active (the path, hence the corridor, does not change); a corridor failure re-solves
   with a 10x corridor weight and a tighter margin, and as a last resort the sub-leg stops at every
   waypoint on the drawn lines (inside the corridor by construction).
-Initial allocation: per piece, the piece's share of its segment's S-curve time at the limits,
-stretched by one factor so that the initial polynomial is within the limits at the samples.
+Initial point (planner.warmstart): a speed profile with a corner speed at every interior
+waypoint (the arc that fits its acceptance sphere at a fraction of the acceleration limit) gives
+each piece's time, and each interior waypoint starts moved towards that arc; the pieces whose
+sampled peaks exceed the limits are stretched locally (then one factor for what is left). A
+single straight line, or given segment_times, keeps the S-curve shares (stretched by one factor).
+Verification costs O(pieces) too: exact peaks from roots only on the pieces whose Bernstein bound
+can reach the peak, the corridor samples in one compiled pass when numba is installed.
 """
 from __future__ import annotations
 
