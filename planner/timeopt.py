@@ -35,7 +35,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import minimize
+from scipy.optimize import Bounds, minimize
 
 from . import minsnap
 from .adjoint import chain, snap_cost_terms
@@ -150,13 +150,14 @@ def _split(W, r, start, limits, seg_times=None):
     for s, f in fracs.items():
         F[s] = 1.0
         F[s, :len(f)] = f
-    tq = scurve_times_at(L, v, a, j, F * L[:, None])
-    tq[np.arange(n_seg), cnt - 1] = ts
-    if seg_times is not None:
-        tq = tq * (seg_times / ts)[:, None]
-    elif warm:
+    if warm:
         vc, vl, a_r, _, off = warmstart.corner_profile(W, r * (1.0 - MARGIN), float(np.linalg.norm(start[0])), limits)
         tq = warmstart.segment_times_at(vc, vl, a_r, L, F)
+    else:
+        tq = scurve_times_at(L, v, a, j, F * L[:, None])
+        tq[np.arange(n_seg), cnt - 1] = ts
+        if seg_times is not None:
+            tq = tq * (seg_times / ts)[:, None]
     T0 = np.diff(np.concatenate([np.zeros((n_seg, 1)), tq], axis=1), axis=1)[valid]
     Q0 = np.vstack([W[:1], (W[:-1, None, :] + F[:, :, None] * d[:, None, :])[valid]])
     seg = np.repeat(np.arange(n_seg), cnt)
@@ -286,7 +287,10 @@ class _Objective:
 def _optimise(sl, limits, corridor, rho, w_kin, w_cor, K, margin, x0, max_iter, tol):
     obj = _Objective(sl, limits, corridor, rho, w_kin, w_cor, K, margin)
     x0 = np.zeros(obj.n_vars()) if x0 is None else x0
-    bounds = [(-4.0, 4.0)] * obj.m + [(None, None)] * (obj.n_vars() - obj.m - 6) + [(-1.0, 1.0)] * 6
+    lo, hi = np.full(obj.n_vars(), -np.inf), np.full(obj.n_vars(), np.inf)
+    lo[:obj.m], hi[:obj.m] = -4.0, 4.0
+    lo[-6:], hi[-6:] = -1.0, 1.0
+    bounds = Bounds(lo, hi)  # arrays: a list of (lo, hi) pairs costs a Python loop per variable
     res = minimize(obj, x0, jac=True, method="L-BFGS-B", bounds=bounds,
                    options=dict(maxiter=max_iter, ftol=tol, gtol=1e-9, maxcor=MAXCOR))
     T, Q, _, start, end = obj.unpack(res.x)
