@@ -169,7 +169,8 @@ def corridor_check(traj: Trajectory, piece_sets, corridor: float, *, vmax: float
     for h_slack in (max(0.5, lipschitz_m), lipschitz_m):
         gm, dm, sl = np.full(m, -np.inf), np.zeros(m), np.zeros(m)
         nbv = _compiled_pass() if compiled else None
-        if nbv is not None:
+        n_samples = np.maximum(1.0, np.ceil(traj.durations[todo] * vmax / (2.0 * h_slack))).sum() + todo.size
+        if nbv is not None and n_samples < 1e8:  # beyond: a diverged plan; the numpy path fails fast
             gm[todo], dm[todo], sl[todo] = nbv.violations(traj.coefficients, traj.durations, piece_sets,
                                                                 corridor, todo, 2.0 * h_slack, vmax)
         else:
