@@ -360,3 +360,54 @@ def evaluate(p, T, start, end, spec, lim, B, wq, rho):
                   np.ascontiguousarray(end), lim, spec.seg_a, spec.seg_b, spec.ball_r, spec.corridor, spec.w_kin,
                   spec.w_cor, B, wq, rho, _KFF, _KC, _KTC, _HM, _QC, dp, dT, ds, de)
     return F, dp, dT, ds, de
+
+
+@nb.njit(cache=True)
+def _unpack(x, T0, Q0, wp_idx, wp_c, r2, in_idx, in_c, c, jl, start0, T, Q, start, end, n1):
+    """timeopt._Objective.unpack into preallocated arrays (see there)."""
+    m = T0.shape[0]
+    nw = wp_idx.shape[0]
+    for i in range(m):
+        T[i] = T0[i] * np.exp(x[i])
+    Q[:, :] = Q0
+    for w in range(nw):
+        o = m + 3 * w
+        s = 1.0 + x[o] * x[o] + x[o + 1] * x[o + 1] + x[o + 2] * x[o + 2]
+        n1[w] = s
+        for d in range(3):
+            Q[wp_idx[w], d] = wp_c[w, d] + r2[w] / s * x[o + d]
+    o0 = m + 3 * nw
+    for k in range(in_idx.shape[0]):
+        for d in range(3):
+            Q[in_idx[k], d] = in_c[k, d] + c * x[o0 + 3 * k + d]
+    nx = x.shape[0]
+    start[:, :] = start0
+    end[:, :] = 0.0
+    for d in range(3):
+        start[2, d] = jl * x[nx - 6 + d]
+        end[2, d] = jl * x[nx - 3 + d]
+
+
+@nb.njit(cache=True)
+def _pack(x, T, n1, wp_idx, r2, in_idx, c, jl, dQ, dT, ds, de, scale, g):
+    """timeopt._Objective's gradient in the packed variables, divided by scale."""
+    m = T.shape[0]
+    nw = wp_idx.shape[0]
+    for i in range(m):
+        g[i] = dT[i] * T[i] / scale
+    for w in range(nw):
+        o = m + 3 * w
+        q = wp_idx[w]
+        xv = x[o] * dQ[q, 0] + x[o + 1] * dQ[q, 1] + x[o + 2] * dQ[q, 2]
+        a = r2[w] / n1[w]
+        b = 2.0 * r2[w] / (n1[w] * n1[w]) * xv
+        for d in range(3):
+            g[o + d] = (a * dQ[q, d] - b * x[o + d]) / scale
+    o0 = m + 3 * nw
+    for k in range(in_idx.shape[0]):
+        for d in range(3):
+            g[o0 + 3 * k + d] = c * dQ[in_idx[k], d] / scale
+    nx = x.shape[0]
+    for d in range(3):
+        g[nx - 6 + d] = jl * ds[2, d] / scale
+        g[nx - 3 + d] = jl * de[2, d] / scale

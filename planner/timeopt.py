@@ -244,6 +244,8 @@ class _Objective:
         self._in_c = sl.Q0[sl.in_idx]
         self._start, self._end = sl.start.copy(), np.zeros((3, 3))
         self._g = np.empty(self.n_vars())
+        self._wp_i, self._in_i = sl.wp_idx.astype(np.int64), sl.in_idx.astype(np.int64)
+        self._buf = (np.empty(self.m), np.empty_like(sl.Q0), np.empty((3, 3)), np.empty((3, 3)), np.empty(self._nw))
 
     def unpack(self, x):
         """(T, Q, (xi, 1 + |xi|^2) of the sphere map, start, end) for the packed variables x."""
@@ -265,6 +267,8 @@ class _Objective:
 
     def _evaluate(self, x):
         self.evaluations += 1
+        if self.fast.compiled:
+            return self._evaluate_compiled(x)
         sl, m, nw = self.sl, self.m, self._nw
         T, Q, (xi, n1), start, end = self.unpack(x)
         F, dQ, dT, ds, de = self.fast.gradient(Q, T, start, end)
@@ -279,6 +283,20 @@ class _Objective:
         g[-6:-3] = self.jl * ds[2]
         g[-3:] = self.jl * de[2]
         return F / self.scale, g / self.scale
+
+    def _evaluate_compiled(self, x):
+        """_evaluate with the unpacking and packing compiled too (numba installed)."""
+        k, sl, b = self.fast._kernel, self.sl, self._buf
+        T, Q, start, end, n1 = b
+        x = np.ascontiguousarray(x, dtype=float)
+        k._unpack(x, sl.T0, sl.Q0, self._wp_i, self._wp_c, self._r2, self._in_i, self._in_c, self.c, self.jl,
+                  self._start, T, Q, start, end, n1)
+        F, dQ, dT, ds, de = self.fast.gradient(Q, T, start, end)
+        if not np.isfinite(F):
+            return 1e30, np.zeros_like(x)
+        g = np.empty(x.size)
+        k._pack(x, T, n1, self._wp_i, self._r2, self._in_i, self.c, self.jl, dQ, dT, ds, de, self.scale, g)
+        return F / self.scale, g
 
     def n_vars(self):
         return self.m + 3 * (len(self.sl.wp_idx) + len(self.sl.in_idx)) + 6

@@ -485,3 +485,18 @@ def test_pruned_exact_peaks_equal_the_roots_on_every_piece():
         a, b = limit_peaks(traj), limit_peaks(traj, prune=False)
         for k in b:
             assert a[k] == pytest.approx(b[k], rel=1e-9, abs=1e-9)
+
+
+@pytest.mark.parametrize("moving", [False, True])
+def test_compiled_packing_equals_the_numpy_objective(moving):
+    pytest.importorskip("numba")
+    st = np.zeros((3, 3))
+    if moving:
+        st[0], st[1] = [3.0, 1.0, -0.5], [0.5, -0.5, 0.2]
+    obj = _objective(st)
+    x = np.random.default_rng(7).normal(size=obj.n_vars()) * 0.1
+    f1, g1 = obj(x)
+    obj.fast.compiled = False
+    f0, g0 = obj(x)
+    assert f1 == pytest.approx(f0, rel=1e-9)
+    np.testing.assert_allclose(g1, g0, rtol=1e-7, atol=1e-9 * np.abs(g0).max())
