@@ -115,20 +115,15 @@ def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_co
     ga_ = np.zeros((m, 8, 3))
     gT = np.empty(m)
     J = 0.0
+    W8 = np.empty((8, 3))
     for i in range(m):
+        _mm(HM, U[i], A[i])
+        _mm(QC, A[i], W8)
         per = 0.0
-        for d in range(3):
-            for j in range(8):
-                acc = 0.0
-                for k in range(8):
-                    acc += HM[j, k] * U[i, k, d]
-                A[i, j, d] = acc
-            for j in range(8):
-                acc = 0.0
-                for k in range(8):
-                    acc += QC[j, k] * A[i, k, d]
-                per += A[i, j, d] * acc
-                ga_[i, j, d] = 2.0 * acc * iT7[i]
+        for j in range(8):
+            for d in range(3):
+                per += A[i, j, d] * W8[j, d]
+                ga_[i, j, d] = 2.0 * W8[j, d] * iT7[i]
         J += per * iT7[i]
         gT[i] = rho - 7.0 * per * iT7[i] / T[i]
     # penalties (planner.penalties.penalty_terms), sample by sample
@@ -163,12 +158,20 @@ def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_co
         for l in range(L):
             for k in range(4):
                 sk = scale[k]
-                for d in range(3):
-                    acc = 0.0
-                    for j in range(k, 8):
-                        acc += Bl[l, k, j] * al[j, d]
-                    q[k, d] = acc * sk
-                    G[k, d] = 0.0
+                a0 = 0.0
+                a1 = 0.0
+                a2 = 0.0
+                for j in range(k, 8):
+                    bj = Bl[l, k, j]
+                    a0 += bj * al[j, 0]
+                    a1 += bj * al[j, 1]
+                    a2 += bj * al[j, 2]
+                q[k, 0] = a0 * sk
+                q[k, 1] = a1 * sk
+                q[k, 2] = a2 * sk
+                G[k, 0] = 0.0
+                G[k, 1] = 0.0
+                G[k, 2] = 0.0
             phi = 0.0
             # speed and acceleration: horizontal norm, descent (z down) and climb
             phi += _kin(q, G, 1, vh, vdn, vup, w_kin)
@@ -188,9 +191,10 @@ def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_co
             dvx = apx - tt * ux
             dvy = apy - tt * uy
             dvz = apz - tt * uz
-            nd = np.sqrt(dvx * dvx + dvy * dvy + dvz * dvz)
-            gc = nd - corridor
-            if gc > 0.0:
+            nd2 = dvx * dvx + dvy * dvy + dvz * dvz
+            if nd2 > corridor * corridor:
+                nd = np.sqrt(nd2)
+                gc = nd - corridor
                 na = np.sqrt(apx * apx + apy * apy + apz * apz)
                 g1 = na - ball_r[i, 0]
                 if g1 > 0.0:
@@ -224,27 +228,27 @@ def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_co
             gT[i] += phi * wq[l] - ch * iT * dt
             for k in range(4):
                 f = dt * scale[k]
-                for d in range(3):
-                    gk = G[k, d] * f
-                    if gk != 0.0:
-                        for j in range(k, 8):
-                            ga_[i, j, d] += Bl[l, k, j] * gk
+                h0 = G[k, 0] * f
+                h1 = G[k, 1] * f
+                h2 = G[k, 2] * f
+                if h0 != 0.0 or h1 != 0.0 or h2 != 0.0:
+                    for j in range(k, 8):
+                        bj = Bl[l, k, j]
+                        ga_[i, j, 0] += bj * h0
+                        ga_[i, j, 1] += bj * h1
+                        ga_[i, j, 2] += bj * h2
     F = rho * T.sum() + J + P
     # chain rule through the solve (planner.adjoint.chain)
     gz = np.empty((m, 8, 3))
     for i in range(m):
-        dTi = gT[i]
-        iTi = 1.0 / T[i]
-        for d in range(3):
-            for j in range(8):
-                acc = 0.0
-                for k in range(8):
-                    acc += HM[k, j] * ga_[i, k, d]
-                gz[i, j, d] = acc * Tp[i, j]
-                e = j % 4
-                if e > 0:  # d T^e / dT * z with z = u / T^e: e u / T
-                    dTi += acc * e * U[i, j, d] * iTi
-        dT[i] = dTi
+        dTi = 0.0
+        _mmt(HM, ga_[i], W8)                       # dW/du
+        for j in range(8):
+            e = j % 4
+            for d in range(3):
+                gz[i, j, d] = W8[j, d] * Tp[i, j]
+                dTi += W8[j, d] * e * U[i, j, d]   # d T^e / dT * z with z = u / T^e: e u / T
+        dT[i] = gT[i] + dTi / T[i]
     for r in range(m + 1):
         for d in range(3):
             dp[r, d] = 0.0
@@ -265,20 +269,20 @@ def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_co
                 for d in range(3):
                     Lam[k + 1, 1 + c, d] = lam[3 * k + c, d]
                     Lam[k, 5 + c, d] = lam[3 * k + c, d]
-    TL = np.empty(8)
+    TL = np.empty((8, 3))
+    KTU = np.empty((8, 3))
+    KML = np.empty((8, 3))
     for i in range(m):
         acc_t = 0.0
-        for d in range(3):
-            for j in range(8):
-                TL[j] = Lam[i, j, d] * Tp[i, j]
-            for j in range(8):
-                kt = 0.0
-                km = 0.0
-                for k in range(8):
-                    kt += KTC[j, k] * U[i, k, d]
-                    km += KC[j, k] * TL[k]
-                acc_t += TL[j] * kt
-                ml = 2.0 * iT7[i] * Tp[i, j] * km
+        for j in range(8):
+            for d in range(3):
+                TL[j, d] = Lam[i, j, d] * Tp[i, j]
+        _mm(KTC, U[i], KTU)
+        _mm(KC, TL, KML)
+        for j in range(8):
+            for d in range(3):
+                acc_t += TL[j, d] * KTU[j, d]
+                ml = 2.0 * iT7[i] * Tp[i, j] * KML[j, d]
                 if j == 0:
                     dp[i, d] -= ml
                 elif j == 4:
@@ -289,6 +293,40 @@ def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_co
                     de[j - 5, d] = gz[m - 1, j, d] - ml
         dT[i] -= 2.0 * iT7[i] / T[i] * acc_t
     return F
+
+
+@nb.njit(cache=True, inline="always")
+def _mm(M, X, out):
+    """out (8, 3) = M (8, 8) @ X (8, 3), k outermost: 24 independent sums, not 24 chains of 8."""
+    for j in range(8):
+        for d in range(3):
+            out[j, d] = 0.0
+    for k in range(8):
+        x0 = X[k, 0]
+        x1 = X[k, 1]
+        x2 = X[k, 2]
+        for j in range(8):
+            h = M[j, k]
+            out[j, 0] += h * x0
+            out[j, 1] += h * x1
+            out[j, 2] += h * x2
+
+
+@nb.njit(cache=True, inline="always")
+def _mmt(M, X, out):
+    """out (8, 3) = M.T @ X (8, 3)."""
+    for j in range(8):
+        for d in range(3):
+            out[j, d] = 0.0
+    for k in range(8):
+        x0 = X[k, 0]
+        x1 = X[k, 1]
+        x2 = X[k, 2]
+        for j in range(8):
+            h = M[k, j]
+            out[j, 0] += h * x0
+            out[j, 1] += h * x1
+            out[j, 2] += h * x2
 
 
 @nb.njit(cache=True, inline="always")
