@@ -14,6 +14,9 @@ import numba as nb
 from .hessian import _FREE, _K, _KT
 from .minsnap import _HERMITE, _Q
 
+# fused multiply-add, reciprocals and signed zeros may be relaxed; NaN and infinity semantics are
+# kept (a diverged trial step must still come out non-finite and be rejected)
+_FM = {"contract", "arcp", "nsz"}
 _KFF = np.ascontiguousarray(_K[np.ix_(_FREE, _FREE)])
 _HM = np.ascontiguousarray(_HERMITE)
 _QC = np.ascontiguousarray(_Q)
@@ -21,7 +24,7 @@ _KC = np.ascontiguousarray(_K)
 _KTC = np.ascontiguousarray(_KT)
 
 
-@nb.njit(cache=True, fastmath=False)
+@nb.njit(cache=True, fastmath=_FM)
 def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_cor, B, wq, rho,
               KFF, KC, KTC, HM, QC, dp, dT, ds, de):
     m = T.shape[0]
@@ -295,7 +298,7 @@ def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_co
     return F
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", fastmath=_FM)
 def _mm(M, X, out):
     """out (8, 3) = M (8, 8) @ X (8, 3), k outermost: 24 independent sums, not 24 chains of 8."""
     for j in range(8):
@@ -312,7 +315,7 @@ def _mm(M, X, out):
             out[j, 2] += h * x2
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", fastmath=_FM)
 def _mmt(M, X, out):
     """out (8, 3) = M.T @ X (8, 3)."""
     for j in range(8):
@@ -329,7 +332,7 @@ def _mmt(M, X, out):
             out[j, 2] += h * x2
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", fastmath=_FM)
 def _kin(q, G, k, H, DN, UP, w_kin):
     """Horizontal norm, descent and climb penalties of derivative k at one sample; adds to G."""
     phi = 0.0
