@@ -12,16 +12,22 @@ Algorithm (MINCO/GCOPTER, Wang et al. T-RO 2022, on our Hermite banded solve):
   speed), intermediate points (kept in the corridor by the penalty), the jerk at both ends
   (rest means v = a = 0; a free jerk lets the start and stop follow the S-curve's jerk step);
 - objective rho * sum T + J + penalties integrated along each piece (planner.penalties); the
-  coefficients come from one banded solve, the gradient from one banded adjoint solve
-  (planner.adjoint), both O(pieces); L-BFGS-B (memory 20, 100 iterations), so the whole plan is
-  linear in N;
+  coefficients and the gradient come from one banded Cholesky factorisation used twice (the solve
+  and its adjoint; planner.fasteval, compiled by numba when installed, else numpy; the same maths
+  as planner.minsnap + planner.adjoint, which the tests check), O(pieces); L-BFGS-B (memory 20,
+  100 iterations), so the whole plan is linear in N;
 - the optimiser sees limits as penalties, so afterwards every sub-leg is verified exactly
   (planner.verify) and repaired: a rest-to-rest sub-leg is time-scaled so the binding limit is
   exactly active (the path, hence the corridor, does not change); a corridor failure re-solves
   with a 10x corridor weight and a tighter margin, and as a last resort the sub-leg stops at every
   waypoint on the drawn lines (inside the corridor by construction).
-Initial allocation: per piece, the piece's share of its segment's S-curve time at the limits,
-stretched by one factor so that the initial polynomial is within the limits at the samples.
+Initial point (planner.warmstart): a speed profile with a corner speed at every interior
+waypoint (the arc that fits its acceptance sphere at a fraction of the acceleration limit) gives
+each piece's time, and each interior waypoint starts moved towards that arc; the pieces whose
+sampled peaks exceed the limits are stretched locally (then one factor for what is left). A
+single straight line, or given segment_times, keeps the S-curve shares (stretched by one factor).
+Verification costs O(pieces) too: exact peaks from roots only on the pieces whose Bernstein bound
+can reach the peak, the corridor samples in one compiled pass when numba is installed.
 """
 from __future__ import annotations
 
@@ -29,11 +35,13 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import minimize
+from scipy.optimize import Bounds, minimize
 
 from . import minsnap
 from .adjoint import chain, snap_cost_terms
-from .penalties import PenaltySpec, penalty_terms, sampled_peaks
+from . import warmstart
+from .fasteval import Evaluator
+from .penalties import PenaltySpec, penalty_terms, piece_factors, sampled_peaks
 from .leginput import LegLimits, as_waypoints3, per_point, vector3
 from .stopandgo import _accel_phase, line_limits, scurve_time, scurve_times_at, stop_and_go_time
 from .trajectory import Trajectory
@@ -95,12 +103,15 @@ class _SubLeg:
     wp_idx: np.ndarray       # piece-point indices that are interior waypoints (free in their sphere)
     wp_of: np.ndarray        # their drawn waypoint index
     in_idx: np.ndarray       # piece-point indices that are intermediate points
+    xi0: np.ndarray | None = None  # initial sphere coordinates of the interior waypoints
 
 
 MAXCOR = 20
 W_KIN, W_COR = 1e3, 1e4  # penalty weights, in units of rho
 MARGIN = 0.1  # the optimiser keeps this fraction of the corridor and sphere radii in reserve
 PIECE_LENGTH = 2.0  # in units of the distance to reach cruise speed from rest
+WARM = True  # initial allocation from planner.warmstart's corner speeds (else the S-curves, stop-and-go)
+STRETCH_ROUNDS = 4
 
 
 def _split(W, r, start, limits, seg_times=None):
@@ -112,46 +123,76 @@ def _split(W, r, start, limits, seg_times=None):
     v, a, j = line_limits(d, limits)
     _, dacc = _accel_phase(v, a, j)
     ts = scurve_time(L, v, a, j)
-    pts, T0, seg, kinds, wp_of = [W[0]], [], [], [], []
-    fracs = []
-    for s in range(len(L)):
-        # pieces no longer than ~2x the distance to reach cruise speed: each piece is short
-        # enough in time for its K samples to see the limits, and a long line can cruise
-        k = max(1, int(np.ceil(L[s] / (PIECE_LENGTH * dacc[s]))))
-        dist = list(np.arange(1, k) / k * L[s])
+    n_seg = len(L)
+    warm = WARM and seg_times is None and n_seg > 1  # one straight line: its S-curve is the optimum's shape
+    # pieces no longer than ~2x the distance to reach cruise speed: each piece is short enough
+    # in time for its K samples to see the limits, and a long line can cruise
+    k = np.maximum(1, np.ceil(L / (PIECE_LENGTH * dacc))).astype(int)
+    fracs = {}
+    for s in {0, n_seg - 1}:
         # where the leg starts or ends at rest the S-curve has three jerk phases within
         # d_acc: two extra pieces there let the polynomial follow them
         e = min(dacc[s], L[s] / 2)
         ends = ([0.35 * e, 0.7 * e, e] if s == 0 and not start.any() else []) + \
-               ([L[s] - e, L[s] - 0.7 * e, L[s] - 0.35 * e] if s == len(L) - 1 else [])
+               ([L[s] - e, L[s] - 0.7 * e, L[s] - 0.35 * e] if s == n_seg - 1 else [])
         if ends:
+            dist = list(np.arange(1, k[s]) / k[s] * L[s])
             dist = [x for x in dist if min(abs(x - y) for y in ends) > 0.3 * e] + ends
-        dist = np.unique(np.round(np.array(dist + [L[s]]), 9))
-        fracs.append(dist[dist > 1e-9 * L[s]] / L[s])
-    n_max = max(len(f) for f in fracs)
-    X = np.array([np.pad(f, (0, n_max - len(f)), constant_values=1.0) for f in fracs]) * L[:, None]
-    tq_all = scurve_times_at(L, v, a, j, X)
-    for s, fr in enumerate(fracs):
-        tq = tq_all[s, :len(fr)]
-        tq[-1] = ts[s]
+            dist = np.unique(np.round(np.array(dist + [L[s]]), 9))
+            fracs[s] = dist[dist > 1e-9 * L[s]] / L[s]
+    cnt = k.copy()
+    for s, f in fracs.items():
+        cnt[s] = len(f)
+    n_max = int(cnt.max())
+    col = np.arange(1, n_max + 1)[None, :]
+    valid = col <= cnt[:, None]
+    F = np.where(valid, np.round(col / k[:, None] * L[:, None], 9) / L[:, None], 1.0)  # evenly spaced
+    for s, f in fracs.items():
+        F[s] = 1.0
+        F[s, :len(f)] = f
+    if warm:
+        vc, vl, a_r, _, off = warmstart.corner_profile(W, r * (1.0 - MARGIN), float(np.linalg.norm(start[0])), limits)
+        tq = warmstart.segment_times_at(vc, vl, a_r, L, F)
+    else:
+        tq = scurve_times_at(L, v, a, j, F * L[:, None])
+        tq[np.arange(n_seg), cnt - 1] = ts
         if seg_times is not None:
-            tq = tq * (seg_times[s] / ts[s])
-        T0.extend(np.diff(np.concatenate([[0.0], tq])))
-        for f in fr:
-            pts.append(W[s] + f * d[s])
-            kinds.append("in")
-        kinds[-1] = "wp"
-        wp_of.append(s + 1)
-        seg.extend([s] * len(fr))
-    kinds = np.array(kinds)
-    wp_idx = 1 + np.flatnonzero(kinds[:-1] == "wp")
-    T0, Q0 = np.maximum(np.array(T0), 1e-2), np.array(pts)
+            tq = tq * (seg_times / ts)[:, None]
+    T0 = np.diff(np.concatenate([np.zeros((n_seg, 1)), tq], axis=1), axis=1)[valid]
+    Q0 = np.vstack([W[:1], (W[:-1, None, :] + F[:, :, None] * d[:, None, :])[valid]])
+    seg = np.repeat(np.arange(n_seg), cnt)
+    is_wp = np.zeros(len(T0), bool)
+    is_wp[np.cumsum(cnt) - 1] = True                  # the last point of each segment is its waypoint
+    wp_idx = 1 + np.flatnonzero(is_wp[:-1])
+    in_idx = 1 + np.flatnonzero(~is_wp[:-1])
+    T0 = np.maximum(T0, 1e-2)
+    wp_of = np.arange(1, n_seg)
     # start the optimiser within the limits: the polynomial through these points with the
     # S-curve's times overshoots them (much in jerk); one time factor from sampled peaks
-    a = minsnap.solve_coefficients(Q0, T0, start, np.zeros((3, 3)))
-    T0 = T0 * max(1.0, time_factor(sampled_peaks(a, T0), limits))
-    return _SubLeg(W, r, start, np.array(seg), Q0, T0, wp_idx, np.array(wp_of[:-1], int),
-                   1 + np.flatnonzero(kinds[:-1] == "in"))
+    xi0 = None
+    if warm:
+        Qw = Q0.copy()
+        Qw[wp_idx] = W[wp_of] + (r[wp_of] * (1.0 - MARGIN))[:, None] * off[wp_of]
+        T0 = _local_stretch(Qw, T0, start, limits)
+        xi0 = warmstart.sphere_coordinates(off[wp_of])
+    else:
+        a = minsnap.solve_coefficients(Q0, T0, start, np.zeros((3, 3)))
+        T0 = T0 * max(1.0, time_factor(sampled_peaks(a, T0), limits))
+    return _SubLeg(W, r, start, seg, Q0, T0, wp_idx, wp_of, in_idx, xi0)
+
+
+def _local_stretch(Q, T, start, limits, rounds=STRETCH_ROUNDS):
+    """Stretch the pieces whose sampled peaks exceed the limits (each by its own factor, spread
+    to its neighbours), a few rounds, then one global factor for what is left."""
+    for _ in range(rounds):
+        a = minsnap.solve_coefficients(Q, T, start, np.zeros((3, 3)))
+        f = piece_factors(a, T, limits)
+        f = np.maximum(f, np.maximum(np.r_[f[1:], 1.0], np.r_[1.0, f[:-1]]) ** 0.5)
+        if f.max() <= 1.0:
+            return T
+        T = T * np.maximum(f, 1.0)
+    a = minsnap.solve_coefficients(Q, T, start, np.zeros((3, 3)))
+    return T * max(1.0, time_factor(sampled_peaks(a, T), limits))
 
 
 def _piece_sets(sl: _SubLeg, radius_scale=1.0):
@@ -193,22 +234,32 @@ class _Objective:
         self.c = corridor
         self.jl = limits.jerk
         self.scale = rho * sl.T0.sum()
+        self.fast = Evaluator(self.m, self.spec, rho)
         self.evaluations = 0
+        # fixed parts of the unpacking, computed once
+        self._nw = len(sl.wp_idx)
+        self._Q = sl.Q0.copy()
+        self._wp_c = sl.W[sl.wp_of]
+        self._r2 = 2.0 * self.r_wp
+        self._in_c = sl.Q0[sl.in_idx]
+        self._start, self._end = sl.start.copy(), np.zeros((3, 3))
+        self._g = np.empty(self.n_vars())
+        self._wp_i, self._in_i = sl.wp_idx.astype(np.int64), sl.in_idx.astype(np.int64)
+        self._buf = (np.empty(self.m), np.empty_like(sl.Q0), np.empty((3, 3)), np.empty((3, 3)), np.empty(self._nw))
 
     def unpack(self, x):
-        sl, m = self.sl, self.m
-        nw, ni = len(sl.wp_idx), len(sl.in_idx)
+        """(T, Q, (xi, 1 + |xi|^2) of the sphere map, start, end) for the packed variables x."""
+        sl, m, nw = self.sl, self.m, self._nw
         T = sl.T0 * np.exp(x[:m])
         xi = x[m:m + 3 * nw].reshape(nw, 3)
-        de = x[m + 3 * nw:m + 3 * (nw + ni)].reshape(ni, 3)
-        Q = sl.Q0.copy()
-        f, Jm = _sphere_map(xi)
-        Q[sl.wp_idx] = sl.W[sl.wp_of] + self.r_wp[:, None] * f
-        Q[sl.in_idx] = sl.Q0[sl.in_idx] + self.c * de
-        start, end = sl.start.copy(), np.zeros((3, 3))
+        n1 = 1.0 + (xi * xi).sum(1)
+        Q = self._Q
+        Q[sl.wp_idx] = self._wp_c + (self._r2 / n1)[:, None] * xi  # the sphere map, 2 xi / (1 + |xi|^2)
+        Q[sl.in_idx] = self._in_c + self.c * x[m + 3 * nw:-6].reshape(-1, 3)
+        start, end = self._start, self._end
         start[2] = self.jl * x[-6:-3]
         end[2] = self.jl * x[-3:]
-        return T, Q, Jm, start, end
+        return T, Q.copy(), (xi, n1), start.copy(), end.copy()
 
     def __call__(self, x):
         with np.errstate(all="ignore"):  # a trial step far out may overflow: it is then rejected
@@ -216,17 +267,36 @@ class _Objective:
 
     def _evaluate(self, x):
         self.evaluations += 1
-        T, Q, Jm, start, end = self.unpack(x)
-        a = minsnap.solve_coefficients(Q, T, start, end)
-        J, gJa, gJT = snap_cost_terms(a, T)
-        P, gPa, gPT = penalty_terms(a, T, self.spec)
-        F = self.rho * T.sum() + J + P
-        dQ, dT, ds, de = chain(a, T, gJa + gPa, gJT + gPT + self.rho)
-        g = np.concatenate([dT * T, (self.r_wp[:, None, None] * Jm @ dQ[self.sl.wp_idx][..., None])[..., 0].ravel(),
-                            self.c * dQ[self.sl.in_idx].ravel(), self.jl * ds[2], self.jl * de[2]])
+        if self.fast.compiled:
+            return self._evaluate_compiled(x)
+        sl, m, nw = self.sl, self.m, self._nw
+        T, Q, (xi, n1), start, end = self.unpack(x)
+        F, dQ, dT, ds, de = self.fast.gradient(Q, T, start, end)
         if not np.isfinite(F):
             return 1e30, np.zeros_like(x)
+        g = self._g
+        g[:m] = dT * T
+        # the sphere map's Jacobian (symmetric) applied to dQ: 2 / n1 v - 4 xi (xi . v) / n1^2, times r
+        v = dQ[sl.wp_idx]
+        g[m:m + 3 * nw] = ((self._r2 / n1)[:, None] * v - ((2.0 * self._r2 / (n1 * n1)) * (xi * v).sum(1))[:, None] * xi).ravel()
+        g[m + 3 * nw:-6] = self.c * dQ[sl.in_idx].ravel()
+        g[-6:-3] = self.jl * ds[2]
+        g[-3:] = self.jl * de[2]
         return F / self.scale, g / self.scale
+
+    def _evaluate_compiled(self, x):
+        """_evaluate with the unpacking and packing compiled too (numba installed)."""
+        k, sl, b = self.fast._kernel, self.sl, self._buf
+        T, Q, start, end, n1 = b
+        x = np.ascontiguousarray(x, dtype=float)
+        k._unpack(x, sl.T0, sl.Q0, self._wp_i, self._wp_c, self._r2, self._in_i, self._in_c, self.c, self.jl,
+                  self._start, T, Q, start, end, n1)
+        F, dQ, dT, ds, de = self.fast.gradient(Q, T, start, end)
+        if not np.isfinite(F):
+            return 1e30, np.zeros_like(x)
+        g = np.empty(x.size)
+        k._pack(x, T, n1, self._wp_i, self._r2, self._in_i, self.c, self.jl, dQ, dT, ds, de, self.scale, g)
+        return F / self.scale, g
 
     def n_vars(self):
         return self.m + 3 * (len(self.sl.wp_idx) + len(self.sl.in_idx)) + 6
@@ -235,7 +305,10 @@ class _Objective:
 def _optimise(sl, limits, corridor, rho, w_kin, w_cor, K, margin, x0, max_iter, tol):
     obj = _Objective(sl, limits, corridor, rho, w_kin, w_cor, K, margin)
     x0 = np.zeros(obj.n_vars()) if x0 is None else x0
-    bounds = [(-4.0, 4.0)] * obj.m + [(None, None)] * (obj.n_vars() - obj.m - 6) + [(-1.0, 1.0)] * 6
+    lo, hi = np.full(obj.n_vars(), -np.inf), np.full(obj.n_vars(), np.inf)
+    lo[:obj.m], hi[:obj.m] = -4.0, 4.0
+    lo[-6:], hi[-6:] = -1.0, 1.0
+    bounds = Bounds(lo, hi)  # arrays: a list of (lo, hi) pairs costs a Python loop per variable
     res = minimize(obj, x0, jac=True, method="L-BFGS-B", bounds=bounds,
                    options=dict(maxiter=max_iter, ftol=tol, gtol=1e-9, maxcor=MAXCOR))
     T, Q, _, start, end = obj.unpack(res.x)
@@ -405,6 +478,10 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
         sl = _split(w[i0:i1 + 1], r[i0:i1 + 1], start, limits, None if seg_t is None else seg_t[i0:i1])
         sets = _piece_sets(sl)
         x, margin, w_cor, w_kin, ok = None, MARGIN, W_COR, W_KIN, False
+        if sl.xi0 is not None:
+            m, nw = len(sl.T0), len(sl.wp_idx)
+            x = np.zeros(m + 3 * (nw + len(sl.in_idx)) + 6)
+            x[m:m + 3 * nw] = sl.xi0.ravel()
         for attempt in range(3):
             # a moving start cannot be repaired by one time factor (the start state is fixed):
             # there the optimiser works to limits 5 % (then 10 %, 15 %) inside the real ones
