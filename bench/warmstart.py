@@ -44,12 +44,12 @@ TOL = 0.005
 SIZES = (10, 30, 100)
 
 
-def held_out_legs(n_sets: int, seed: int = 777):
+def held_out_legs(n_sets: int, sizes=SIZES, seed: int = 777):
     curves = load_curves()
     pool = curves.of_writers(split_writers(curves, 0)["test"])   # the training build's test writers
     rng = np.random.default_rng(seed)
     legs = []
-    for n in SIZES:
+    for n in sizes:
         made = 0
         while made < n_sets:
             r = handwriting_leg(curves, pool, rng, n)
@@ -76,21 +76,24 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sets", type=int, default=12, help="legs per source and size")
     ap.add_argument("--model", default=None, help="warm-start model name under models/weights/timeopt/")
+    ap.add_argument("--weights", default=None, help="or a warm-start .pt file")
+    ap.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
     ap.add_argument("--json", default=None, help="also write the per-leg results here")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     lim = planner.LegLimits()
-    ws = warmstart.load(a.model)
+    ws = warmstart.load(a.model, a.weights)
+    sizes = tuple(a.sizes)
     c = float(ws.meta["metrics"]["val_constant_ratio_baseline"]["log_ratio"])
-    legs = held_out_legs(a.sets)
+    legs = held_out_legs(a.sets, sizes)
     rows = []
     from tqdm import tqdm
     for src, n, w in tqdm(legs, desc="legs", file=sys.stderr):
         n_real = len(w)
         ts = scurve_segment_times(w, lim)
-        warmstart.segment_times(w, lim)  # warm
+        ws.segment_times(w, lim)  # warm-up
         t0 = time.perf_counter()
-        st = warmstart.segment_times(w, lim, corridor=CORRIDOR, acceptance=ACCEPTANCE, model=a.model)
+        st = ws.segment_times(w, lim, CORRIDOR, ACCEPTANCE)
         inf_ms = (time.perf_counter() - t0) * 1e3
         res = {"cold": run_grid(w, lim, None), "constant": run_grid(w, lim, ts * np.exp(c)),
                "learned": run_grid(w, lim, st)}
@@ -99,10 +102,10 @@ def main(argv=None) -> int:
     ref_i = GRID.index(100)
     table = []
     for src in ("handwriting", "missions"):
-        for n in SIZES:
+        for n in sizes:
             grp = [r for r in rows if r["source"] == src and r["n"] == n]
             for start in ("cold", "constant", "learned"):
-                ks, mss, t100, t10, ok = [], [], [], [], []
+                ks, mss, t100, t10, ok, est = [], [], [], [], [], []
                 for r in grp:
                     ref = r["grid"]["cold"][ref_i][0]
                     g = r["grid"][start]
@@ -113,24 +116,28 @@ def main(argv=None) -> int:
                     t100.append(100 * (g[ref_i][0] / ref - 1))
                     t10.append(100 * (g[GRID.index(10)][0] / ref - 1))
                     ok.append(all(x[3] for x in g))
+                    guess = r["start_total"]["cold" if start == "cold" else "learned"]
+                    if start == "constant":
+                        guess = r["start_total"]["cold"] * np.exp(c)
+                    est.append(100 * abs(guess / ref - 1))
                 ks, mss = np.array(ks), np.array(mss)
                 table.append(dict(source=src, n=n, start=start, sets=len(grp), reached=float(np.isfinite(ks).mean()),
                                   k_med=float(np.median(ks)), k_mean=float(np.mean(np.minimum(ks, 150))),
                                   ms_med=float(np.median(mss)), t100=float(np.mean(t100)), t10=float(np.mean(t10)),
-                                  within=float(np.mean(ok)),
+                                  within=float(np.mean(ok)), est=float(np.mean(est)),
                                   inf_ms=float(np.median([r["inference_ms"] for r in grp])) if start == "learned" else 0.0))
     fmt = lambda v, d=1: ">100" if not np.isfinite(v) else f"{v:.{d}f}"
     print(f"\nplan_leg warm starts, PX4 default limits, corridor {CORRIDOR:g} m; reference = cold start at "
           f"max_iter 100; k* = smallest max_iter in {list(GRID)} within {100 * TOL:g} % of it "
           f"(mean k* counts a miss as 150)\n")
-    print("| legs | n wp | start | sets | reached | median k* | mean k* | median ms at k* | T@10 vs ref % | T@100 vs ref % | infer ms |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| legs | n wp | start | sets | reached | median k* | mean k* | median ms at k* | T@10 vs ref % | T@100 vs ref % | sum of start times vs ref, mean abs % | infer ms |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for t in table:
         print(f"| {t['source']} | {t['n']} | {t['start']} | {t['sets']} | {100 * t['reached']:.0f}% | {fmt(t['k_med'], 0)} | "
               f"{t['k_mean']:.1f} | {fmt(t['ms_med'])} | {t['t10']:+.2f} | {t['t100']:+.2f} | "
-              f"{t['inf_ms']:.2f} |" if t["start"] == "learned" else
+              f"{t['est']:.1f} | {t['inf_ms']:.2f} |" if t["start"] == "learned" else
               f"| {t['source']} | {t['n']} | {t['start']} | {t['sets']} | {100 * t['reached']:.0f}% | {fmt(t['k_med'], 0)} | "
-              f"{t['k_mean']:.1f} | {fmt(t['ms_med'])} | {t['t10']:+.2f} | {t['t100']:+.2f} | — |")
+              f"{t['k_mean']:.1f} | {fmt(t['ms_med'])} | {t['t10']:+.2f} | {t['t100']:+.2f} | {t['est']:.1f} | — |")
     if not all(t["within"] == 1.0 for t in table):
         print("\nnote: some plans were not within the limits:", [(t["source"], t["n"], t["start"]) for t in table if t["within"] < 1])
     if a.json:
