@@ -203,7 +203,7 @@ def export(best: Path, stem: Path, summary: dict, ds: TimeoptDataset, args=None)
                 training=dict(seconds=summary["train_seconds"], steps=summary["steps"], batch=summary["batch"],
                               lr=summary["lr"], loss=f"MSE(log ratio) + {summary['total_weight']} MSE(log total time)",
                               hardware="CPU, 1 torch thread",
-                              command=None if args is None else " ".join(sys.argv) or None),
+                              command="python -m models.timeopt_train " + " ".join(sys.argv[1:])),
                 metrics=dict(val=summary["best_val"], val_constant_ratio_baseline=summary["constant_baseline"]),
                 sha256=hashlib.sha256(pt.read_bytes()).hexdigest())
     stem.with_suffix(".json").write_text(json.dumps(meta, indent=1) + "\n")
