@@ -75,75 +75,77 @@ def run_grid(w, lim, seg_times):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sets", type=int, default=12, help="legs per source and size")
-    ap.add_argument("--model", default=None, help="warm-start model name under models/weights/timeopt/")
-    ap.add_argument("--weights", default=None, help="or a warm-start .pt file")
+    ap.add_argument("--models", nargs="+", default=[warmstart.DEFAULT_MODEL],
+                    help="warm-start model names under models/weights/timeopt/, or .pt paths")
     ap.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
     ap.add_argument("--json", default=None, help="also write the per-leg results here")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     lim = planner.LegLimits()
-    ws = warmstart.load(a.model, a.weights)
+    nets = {}
+    for m in a.models:
+        ws = warmstart.load(weights=m) if m.endswith(".pt") else warmstart.load(m)
+        nets[ws.meta["name"] if not m.endswith(".pt") else Path(m).stem] = ws
+    first = next(iter(nets.values()))
+    c = float(first.meta["metrics"]["val_constant_ratio_baseline"]["log_ratio"])
     sizes = tuple(a.sizes)
-    c = float(ws.meta["metrics"]["val_constant_ratio_baseline"]["log_ratio"])
     legs = held_out_legs(a.sets, sizes)
+    starts = ["cold", "constant"] + list(nets)
     rows = []
     from tqdm import tqdm
     for src, n, w in tqdm(legs, desc="legs", file=sys.stderr):
-        n_real = len(w)
         ts = scurve_segment_times(w, lim)
-        ws.segment_times(w, lim)  # warm-up
-        t0 = time.perf_counter()
-        st = ws.segment_times(w, lim, CORRIDOR, ACCEPTANCE)
-        inf_ms = (time.perf_counter() - t0) * 1e3
-        res = {"cold": run_grid(w, lim, None), "constant": run_grid(w, lim, ts * np.exp(c)),
-               "learned": run_grid(w, lim, st)}
-        rows.append(dict(source=src, n=n, n_real=n_real, inference_ms=inf_ms,
-                         start_total=dict(cold=float(ts.sum()), learned=float(st.sum())), grid=res))
-    ref_i = GRID.index(100)
+        seg = {"cold": None, "constant": ts * np.exp(c)}
+        inf_ms = {"cold": 0.0, "constant": 0.0}
+        for name, ws in nets.items():
+            ws.segment_times(w, lim)  # warm-up (first call of a size)
+            t0 = time.perf_counter()
+            seg[name] = ws.segment_times(w, lim, CORRIDOR, ACCEPTANCE)
+            inf_ms[name] = (time.perf_counter() - t0) * 1e3
+        res = {k: run_grid(w, lim, seg[k]) for k in starts}
+        start_total = {k: float((ts if seg[k] is None else seg[k]).sum()) for k in starts}
+        rows.append(dict(source=src, n=n, n_real=len(w), inference_ms=inf_ms, start_total=start_total, grid=res))
+    ref_i, i10 = GRID.index(100), GRID.index(10)
     table = []
     for src in ("handwriting", "missions"):
         for n in sizes:
             grp = [r for r in rows if r["source"] == src and r["n"] == n]
-            for start in ("cold", "constant", "learned"):
+            for start in starts:
                 ks, mss, t100, t10, ok, est = [], [], [], [], [], []
                 for r in grp:
                     ref = r["grid"]["cold"][ref_i][0]
                     g = r["grid"][start]
                     hit = next((i for i, x in enumerate(g) if x[0] <= ref * (1 + TOL)), None)
-                    extra = r["inference_ms"] if start == "learned" else 0.0
                     ks.append(GRID[hit] if hit is not None else np.inf)
-                    mss.append(g[hit][1] + extra if hit is not None else np.inf)
+                    mss.append(g[hit][1] + r["inference_ms"][start] if hit is not None else np.inf)
                     t100.append(100 * (g[ref_i][0] / ref - 1))
-                    t10.append(100 * (g[GRID.index(10)][0] / ref - 1))
+                    t10.append(100 * (g[i10][0] / ref - 1))
                     ok.append(all(x[3] for x in g))
-                    guess = r["start_total"]["cold" if start == "cold" else "learned"]
-                    if start == "constant":
-                        guess = r["start_total"]["cold"] * np.exp(c)
-                    est.append(100 * abs(guess / ref - 1))
+                    est.append(100 * abs(r["start_total"][start] / ref - 1))
                 ks, mss = np.array(ks), np.array(mss)
                 table.append(dict(source=src, n=n, start=start, sets=len(grp), reached=float(np.isfinite(ks).mean()),
                                   k_med=float(np.median(ks)), k_mean=float(np.mean(np.minimum(ks, 150))),
                                   ms_med=float(np.median(mss)), t100=float(np.mean(t100)), t10=float(np.mean(t10)),
                                   within=float(np.mean(ok)), est=float(np.mean(est)),
-                                  inf_ms=float(np.median([r["inference_ms"] for r in grp])) if start == "learned" else 0.0))
+                                  inf_ms=float(np.median([r["inference_ms"][start] for r in grp]))))
     fmt = lambda v, d=1: ">100" if not np.isfinite(v) else f"{v:.{d}f}"
     print(f"\nplan_leg warm starts, PX4 default limits, corridor {CORRIDOR:g} m; reference = cold start at "
           f"max_iter 100; k* = smallest max_iter in {list(GRID)} within {100 * TOL:g} % of it "
-          f"(mean k* counts a miss as 150)\n")
-    print("| legs | n wp | start | sets | reached | median k* | mean k* | median ms at k* | T@10 vs ref % | T@100 vs ref % | sum of start times vs ref, mean abs % | infer ms |")
+          f"(mean k* counts a miss as 150); ms at k* includes the model's inference\n")
+    print("| legs | n wp | start | sets | reached | median k* | mean k* | median ms at k* | T@10 vs ref % "
+          "| T@100 vs ref % | start's sum vs ref, mean abs % | infer ms |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for t in table:
-        print(f"| {t['source']} | {t['n']} | {t['start']} | {t['sets']} | {100 * t['reached']:.0f}% | {fmt(t['k_med'], 0)} | "
-              f"{t['k_mean']:.1f} | {fmt(t['ms_med'])} | {t['t10']:+.2f} | {t['t100']:+.2f} | "
-              f"{t['est']:.1f} | {t['inf_ms']:.2f} |" if t["start"] == "learned" else
-              f"| {t['source']} | {t['n']} | {t['start']} | {t['sets']} | {100 * t['reached']:.0f}% | {fmt(t['k_med'], 0)} | "
-              f"{t['k_mean']:.1f} | {fmt(t['ms_med'])} | {t['t10']:+.2f} | {t['t100']:+.2f} | {t['est']:.1f} | — |")
+        inf = f"{t['inf_ms']:.2f}" if t["start"] in nets else "—"
+        print(f"| {t['source']} | {t['n']} | {t['start']} | {t['sets']} | {100 * t['reached']:.0f}% | "
+              f"{fmt(t['k_med'], 0)} | {t['k_mean']:.1f} | {fmt(t['ms_med'])} | {t['t10']:+.2f} | {t['t100']:+.2f} | "
+              f"{t['est']:.1f} | {inf} |")
     if not all(t["within"] == 1.0 for t in table):
-        print("\nnote: some plans were not within the limits:", [(t["source"], t["n"], t["start"]) for t in table if t["within"] < 1])
+        print("\nnote: some plans were not within the limits:",
+              [(t["source"], t["n"], t["start"]) for t in table if t["within"] < 1])
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.json).write_text(json.dumps(dict(grid=GRID, tol=TOL, table=table, legs=[
-            {k: v for k, v in r.items()} for r in rows]), indent=1, default=float))
+        Path(a.json).write_text(json.dumps(dict(grid=GRID, tol=TOL, table=table, legs=rows), indent=1, default=float))
     return 0
 
 
