@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+import math
+
 import numpy as np
 from scipy.interpolate import PPoly
 
@@ -170,7 +172,9 @@ def corridor_check(traj: Trajectory, piece_sets, corridor: float, *, vmax: float
         gm, dm, sl = np.full(m, -np.inf), np.zeros(m), np.zeros(m)
         nbv = _compiled_pass() if compiled else None
         n_samples = np.maximum(1.0, np.ceil(traj.durations[todo] * vmax / (2.0 * h_slack))).sum() + todo.size
-        if nbv is not None and n_samples < 1e8:  # beyond: a diverged plan; the numpy path fails fast
+        if not n_samples < 1e8:  # a diverged plan (huge speeds or times): not certifiable, refuse it
+            return math.inf, math.inf
+        if nbv is not None:
             gm[todo], dm[todo], sl[todo] = nbv.violations(traj.coefficients, traj.durations, piece_sets,
                                                                 corridor, todo, 2.0 * h_slack, vmax)
         else:

@@ -207,7 +207,9 @@ def test_a_new_upload_mid_flight_does_not_send_done_actions_again():
         moved = [replace(it, x=la, y=lo) if it.seq == 4 else it for it in items]
         _upload(sim, moved)
         report = fl.finish(90)
-        assert_flew(sim, moved, report)
+        # the re-plan flies from where the vehicle is back into the new mission: that connection is
+        # not a drawn line, so the flown-corridor check does not apply to this flight
+        assert_flew(sim, moved, report, corridor_bound=None)
         sent = [(t, r) for t, c, r in sim.command_acks if c == 206]
     assert report.replans >= 1, fl.transcript()
     assert len(sent) == 2, sent                 # item 2 once (before the re-plan), item 5 once (after it)

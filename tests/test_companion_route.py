@@ -1,5 +1,6 @@
 """Geodesy, mission -> route rules, limits and planning within them."""
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -301,3 +302,25 @@ def test_do_change_speed_raises_the_leg_speed_up_to_the_ceiling_only():
     assert faster.v_horizontal == 8.0 and faster.sources["v_horizontal"] == "DO_CHANGE_SPEED"
     assert _leg_limits(Leg([], "cruise", v_horizontal=30.0), lim, ceiling).v_horizontal == 10.8
     assert _leg_limits(Leg([], "cruise", v_horizontal=2.0), lim, ceiling).v_horizontal == 2.0
+
+
+def test_a_time_optimal_plan_can_be_handed_over_anywhere_continuously():
+    """A re-plan mid-flight starts from the state the old plan is in (at its limits, often): it
+    is always planned, continuous in position, velocity and acceleration, and within the limits
+    (the braking leg, where one is needed, within the ceiling)."""
+    from companion.flight.limits import PX4_DEFAULTS, flight_limits
+    from companion.logs.reader import read_mission
+    m = read_mission(Path(__file__).resolve().parents[1] / "companion" / "data" / "demo_mission.plan")
+    r = build_route(m, origin=m.home, home=m.home, autopilot="px4")
+    lim, ceiling = flight_limits("px4", PX4_DEFAULTS)
+    plan = plan_route(r, "timeopt", lim, start=np.array([0.0, 0.0, -10.0]), ceiling=ceiling)
+    for t in np.arange(1.0, plan.total_time - 1.0, 2.3):
+        s = plan.state(t)
+        new = plan_route(r, "timeopt", lim, start=s.position, start_velocity=s.velocity,
+                         start_acceleration=s.acceleration, ceiling=ceiling)
+        s0 = new.state(0.0)
+        assert np.allclose(s0.position, s.position, atol=1e-6)
+        assert np.allclose(s0.velocity, s.velocity, atol=1e-6) and np.allclose(s0.acceleration, s.acceleration, atol=1e-6)
+        for pl in new.legs:
+            cap = ceiling if pl.leg.kind == "brake" else lim
+            assert pl.trajectory.max_speed <= math.hypot(cap.v_horizontal, max(cap.v_up, cap.v_down)) * 1.001

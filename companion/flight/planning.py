@@ -233,6 +233,24 @@ def _worst_ratio(traj: planner.Trajectory, lim: Limits) -> float:
     return worst if math.isfinite(worst) else math.inf
 
 
+BRAKE_SLACK = 1.3  # a hand-over state on a time-optimal plan sits at its limits
+
+
+def _brake_limits(lim: Limits, ceiling: Limits | None) -> Limits:
+    """Limits for the braking leg of a hand-over: the plan's, with BRAKE_SLACK of room, never
+    above the ceiling (margin x the hard maxima) where that is above the plan's own limits.
+
+    The state handed over is on the old plan, which runs at its limits (cruise speed while still
+    accelerating, say): a min-snap brake from there, starting with zero jerk, must pass them
+    briefly. The autopilot's hard maxima are what must never be exceeded, and they are not."""
+    out = {}
+    for k in ("v_horizontal", "v_up", "v_down", "a_horizontal", "a_up", "a_down", "jerk"):
+        v = getattr(lim, k)
+        c = getattr(ceiling, k) if ceiling is not None else None
+        out[k] = None if v is None else (v if c is None or c <= v else min(BRAKE_SLACK * v, c))
+    return Limits(**out)
+
+
 def _brake(p0: np.ndarray, v0: np.ndarray, a0: np.ndarray, lim: Limits) -> planner.Trajectory:
     """One min-snap segment from a moving state to rest, straight ahead, within the limits.
 
@@ -374,7 +392,8 @@ def _check_ground_clearance(i: int, traj: planner.Trajectory, w: np.ndarray, rou
 def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = None, *,
                start: np.ndarray | None = None, start_velocity: np.ndarray | None = None,
                start_acceleration: np.ndarray | None = None, ceiling: Limits | None = None,
-               corridor: float = DEFAULT_CORRIDOR) -> FlightPlan:
+               corridor: float = DEFAULT_CORRIDOR, brake_first: bool = False,
+               _direct: bool = False) -> FlightPlan:
     """Plan every leg of `route` (see the module docstring).
 
     allocator: "timeopt" (the time-optimal corridor planner, planner.plan_leg) or one of the
@@ -390,8 +409,9 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
     with a takeoff climbs from `start` (its ground point is replaced); if `start` is already
     at or above the takeoff altitude the takeoff leg is dropped (noted).
     start_velocity / start_acceleration: a moving start (a re-plan handed over mid-flight):
-    the plan then begins with a braking leg from that state to rest (see _brake), and the
-    route is flown from where it stops.
+    the time-optimal planner starts its first leg from that state; the snap allocators (and
+    timeopt when that start cannot be planned, or with brake_first) begin with a braking leg
+    from that state to rest (see _brake), and the route is flown from where it stops.
     """
     if allocator not in ALLOCATORS and allocator not in planner.available_allocators():
         raise PlanningError(f"unknown allocator {allocator!r}; choose one of {', '.join(ALLOCATORS)}.")
@@ -403,14 +423,36 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
     v0 = np.zeros(3) if start_velocity is None else np.asarray(start_velocity, float).reshape(3)
     a0 = np.zeros(3) if start_acceleration is None else np.asarray(start_acceleration, float).reshape(3)
     moving_start = start is not None and (np.linalg.norm(v0) > 0.05 or np.linalg.norm(a0) > 0.05)
-    if moving_start and allocator == TIMEOPT and legs and _within(v0, a0, _leg_limits(legs[0], limits, ceiling)):
-        pass  # the time-optimal planner starts the first leg from the moving state itself
-    elif moving_start:
+    if moving_start and allocator == TIMEOPT and legs and not (brake_first or _direct) \
+            and _within(v0, a0, _leg_limits(legs[0], limits, ceiling)):
+        # the time-optimal planner starts the first leg from the moving state itself; a state at
+        # the limits it cannot bring to rest in time is braked first instead
+        try:
+            direct = plan_route(route, allocator, limits, start=start, start_velocity=start_velocity,
+                                start_acceleration=start_acceleration, ceiling=ceiling, corridor=corridor,
+                                _direct=True)
+        except PlanningError as exc:
+            log.info("hand-over from the moving state failed (%s); braking first", exc)
+        else:
+            rep = getattr(direct.legs[0].trajectory, "report", None)
+            if rep is None or not any("stopping at every waypoint" in r for r in rep.repairs):
+                return direct
+            # the planner could only fly the moving start by stopping everywhere: braking first may
+            # be faster; fly whichever is
+            try:
+                braked = plan_route(route, allocator, limits, start=start, start_velocity=start_velocity,
+                                    start_acceleration=start_acceleration, ceiling=ceiling, corridor=corridor,
+                                    brake_first=True)
+            except PlanningError:
+                return direct
+            return braked if braked.total_time < direct.total_time else direct
+    if moving_start and not _direct:
         if not (np.all(np.isfinite(v0)) and np.all(np.isfinite(a0))):
             raise PlanningError("the vehicle's velocity or acceleration is not finite; cannot hand over.")
         p0 = np.asarray(start, float).reshape(3)
+        lim0 = limits.combine(_leg_limits(legs[0], limits, ceiling)) if legs else limits
         try:
-            brake = _brake(p0, v0, a0, limits.combine(_leg_limits(legs[0], limits, ceiling)) if legs else limits)
+            brake = _brake(p0, v0, a0, _brake_limits(lim0, ceiling))
         except ValueError as exc:
             raise PlanningError(f"cannot hand over to the new plan: {exc}.") from exc
         start = brake.waypoints[-1]
