@@ -60,6 +60,7 @@ def offboard(data: Path, fit: bool) -> None:
         ("position max sim - log (m)", f"{m['pos_max']:.3f}", "0", ""),
         ("top horizontal speed (m/s)", f"{m['vmax_sim']:.2f}", f"{m['vmax_log']:.2f}", "+-5 %"),
         ("lag at the speed limit (m)", f"{m['lag_sim']:.2f}", f"{m['lag_log']:.2f}", "+-20 %"),
+        ("tracking RMS from the setpoint (m)", f"{m['track_rms_sim']:.2f}", f"{m['track_rms_log']:.2f}", "x0.5..x2"),
         ("saturation speed, 10.8 m/s setpoint (m/s)", f"{vs:.2f}", f"{README_SATURATION_SPEED} (README)", "+-5 %"),
     ]
     table(f"offboard replay, survey-companion.ulg, airframe {frame}", ("metric", "sim", "real log", "bound"), rows)
