@@ -225,7 +225,13 @@ class MavsdkGcs:
 
     def upload_geofence(self, polygons: list[list[tuple[float, float]]], fence_type: str = "INCLUSION"):
         """MAVSDK's geofence plugin: each polygon a list of (lat, lon)."""
-        from mavsdk.plugins.geofence import FenceType, Geofence, GeofenceData, Point, Polygon
+        from mavsdk.plugins.geofence import (
+            FenceType,
+            Geofence,
+            GeofenceData,
+            Point,
+            Polygon,
+        )
         kind = getattr(FenceType, fence_type)
         data = GeofenceData(polygons=[Polygon(points=[Point(latitude_deg=la, longitude_deg=lo) for la, lo in poly],
                                               fence_type=kind) for poly in polygons], circles=[])
@@ -277,15 +283,21 @@ def write_wpl(path: Path, items: list[MissionItem]) -> Path:
 
 
 def mavproxy_wp_load(sim: SimAutopilot, wpl: Path, workdir: Path, timeout: float = 40.0) -> int:
-    """`mavproxy.py --master=... --target-system=1 --non-interactive --cmd="wp load FILE"`; returns the
-    MISSION_ACK result the simulator gave (0 accepted), after MAVProxy is stopped."""
+    """`mavproxy.py ... --cmd="wp load FILE"`; the MISSION_ACK result the simulator gave (0 accepted)."""
+    return mavproxy_upload(sim, f"wp load {wpl}", workdir, timeout)
+
+
+def mavproxy_upload(sim: SimAutopilot, cmd: str, workdir: Path, timeout: float = 40.0) -> int:
+    """`mavproxy.py --master=... --target-system=1 --non-interactive --cmd=CMD` for a command that
+    uploads (wp load, fence load); returns the MISSION_ACK result the simulator gave (0 accepted),
+    after MAVProxy is stopped."""
     exe = Path(sys.executable).with_name("mavproxy.py")
     if not exe.exists():
         pytest.skip("mavproxy.py is not installed in this environment (pip install MAVProxy)")
     before = len(sim.mission.upload_results)
     proc = subprocess.Popen([sys.executable, str(exe), f"--master=udpout:127.0.0.1:{sim.port('gcs')}",
                              "--target-system=1", "--non-interactive", f"--state-basedir={workdir}",
-                             f"--cmd=wp load {wpl}"], cwd=workdir, stdin=subprocess.DEVNULL,
+                             f"--cmd={cmd}"], cwd=workdir, stdin=subprocess.DEVNULL,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
         ok = sim.wait_for(lambda s: len(s.mission.upload_results) > before, timeout=timeout)
@@ -297,5 +309,5 @@ def mavproxy_wp_load(sim: SimAutopilot, wpl: Path, workdir: Path, timeout: float
         except subprocess.TimeoutExpired:
             proc.kill()
             out = proc.communicate()[0].decode(errors="replace")
-    assert ok, f"MAVProxy did not finish the upload within {timeout:.0f} s:\n{out[-2000:]}"
+    assert ok, f"MAVProxy did not finish `{cmd}` within {timeout:.0f} s:\n{out[-2000:]}"
     return sim.mission.upload_results[before]

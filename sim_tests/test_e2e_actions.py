@@ -7,17 +7,14 @@ checks are on what the autopilot received: which command, when, and where the ve
 """
 from __future__ import annotations
 
-import subprocess
-import sys
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
-import pytest
 from conftest import (
     assert_flew,
     assert_not_moved,
+    mavproxy_upload,
     offset,
     shared_file,
     short_mission,
@@ -115,29 +112,6 @@ def test_mavsdk_geofence_that_cuts_the_mission_is_refused_and_the_vehicle_not_mo
     assert "not moved" in report.stop_reason
 
 
-def _mavproxy(sim, cmd: str, workdir: Path, timeout: float = 40.0) -> int:
-    exe = Path(sys.executable).with_name("mavproxy.py")
-    if not exe.exists():
-        pytest.skip("mavproxy.py is not installed in this environment (pip install MAVProxy)")
-    before = len(sim.mission.upload_results)
-    proc = subprocess.Popen([sys.executable, str(exe), f"--master=udpout:127.0.0.1:{sim.port('gcs')}",
-                             "--target-system=1", "--non-interactive", f"--state-basedir={workdir}",
-                             f"--cmd={cmd}"], cwd=workdir, stdin=subprocess.DEVNULL,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    try:
-        ok = sim.wait_for(lambda s: len(s.mission.upload_results) > before, timeout=timeout)
-        time.sleep(0.3)
-    finally:
-        proc.terminate()
-        try:
-            out = proc.communicate(timeout=10)[0].decode(errors="replace")
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            out = proc.communicate()[0].decode(errors="replace")
-    assert ok, f"MAVProxy did not finish `{cmd}` within {timeout:.0f} s:\n{out[-2000:]}"
-    return sim.mission.upload_results[before]
-
-
 def test_mavproxy_fence_load_mid_flight_is_rechecked_within_2_s_and_holds(tmp_path):
     items = short_mission("ardupilot", alt=6.0, legs=((25.0, 0.0), (25.0, 25.0), (0.0, 25.0)))
     with sim_for("ardupilot") as sim:
@@ -149,7 +123,7 @@ def test_mavproxy_fence_load_mid_flight_is_rechecked_within_2_s_and_holds(tmp_pa
         pts = [offset(0, 0), offset(-8, -8), offset(32, -8), offset(32, 12), offset(-8, 12), offset(-8, -8)]
         fence = tmp_path / "fence.txt"
         fence.write_text("".join(f"{la:.7f} {lo:.7f}\n" for la, lo in pts))
-        assert _mavproxy(sim, f"fence load {fence}", tmp_path) == 0
+        assert mavproxy_upload(sim, f"fence load {fence}", tmp_path) == 0
         t_up = sim.now
         assert sim.wait_for(lambda s: s.mode == "LOITER", timeout=6), fl.transcript()
         t_hold = sim.now

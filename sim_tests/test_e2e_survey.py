@@ -13,14 +13,17 @@ What a pilot checks, each against AUTO flying the same file on the same simulate
 """
 from __future__ import annotations
 
-import subprocess
-import sys
-import time
-from pathlib import Path
-
 import numpy as np
 import pytest
-from conftest import FLOWN_CORRIDOR_M, assert_flew, shared_file, sim_for, start_companion, waypoints_ned
+from conftest import (
+    FLOWN_CORRIDOR_M,
+    assert_flew,
+    mavproxy_wp_load,
+    shared_file,
+    sim_for,
+    start_companion,
+    waypoints_ned,
+)
 
 from companion.logs.reader import read_mission
 from companion.sim.calibration import entry_times, fly_mission
@@ -131,25 +134,8 @@ def test_survey_uploaded_by_mavsdk_is_flown_with_its_photos(mavsdk_gcs, auto_fli
 
 
 def test_survey_loaded_by_mavproxy_is_flown_with_its_photos(tmp_path, auto_flight):
-    exe = Path(sys.executable).with_name("mavproxy.py")
-    if not exe.exists():
-        pytest.skip("mavproxy.py is not installed in this environment (pip install MAVProxy)")
     items = survey_items()
-    wpl = shared_file("px4-sitl/survey-px4.txt")
     with sim_for("px4", origin=ORIGIN, params=FAST_CLIMB) as sim:
-        before = len(sim.mission.upload_results)
-        proc = subprocess.Popen([sys.executable, str(exe), f"--master=udpout:127.0.0.1:{sim.port('gcs')}",
-                                 "--target-system=1", "--non-interactive", f"--state-basedir={tmp_path}",
-                                 f"--cmd=wp load {wpl}"], cwd=tmp_path, stdin=subprocess.DEVNULL,
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-        try:
-            ok = sim.wait_for(lambda s: len(s.mission.upload_results) > before, timeout=40)
-            time.sleep(0.3)
-        finally:
-            proc.terminate()
-            try:
-                proc.communicate(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-        assert ok and sim.mission.count == len(items), "MAVProxy's wp load did not complete"
+        assert mavproxy_wp_load(sim, shared_file("px4-sitl/survey-px4.txt"), tmp_path) == 0
+        assert sim.mission.count == len(items)
         fly_companion(sim, items, auto_flight)
