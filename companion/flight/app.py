@@ -94,6 +94,7 @@ class CompanionConfig:
     stray_m: float = 8.0
     stall_s: float = 0.5
     planning_timeout_s: float = 5.0
+    warmup_timeout_s: float = 120.0     # loading the planner: the learned model's torch, numba's first compile
     handover_s: float = 0.02            # least lead of a re-plan's hand-over (one tick at 50 Hz)
     poll_s: float = 1.0                 # ArduPilot mission re-download period
     fence_margin_m: float = 2.0         # how far inside the geofence every plan must stay (the corridor)
@@ -116,6 +117,7 @@ class Companion:
         self._stop_why: Stop | None = None
         self._stop_lock = threading.Lock()
         self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner")
+        self._warm: concurrent.futures.Future | None = None  # the planner's warm-up (first plan waits for it)
         self.mission: Mission | None = None
         self.route: Route | None = None
         self.plan: FlightPlan | None = None
@@ -185,7 +187,7 @@ class Companion:
                              tlog_path=cfg.log_path).open()
         except OSError as exc:
             raise CompanionError(str(exc)) from exc
-        self._pool.submit(self._warm_up)  # overlaps with waiting for the vehicle
+        self._warm = self._pool.submit(self._warm_up)  # overlaps with waiting for the vehicle
         st = self.link.wait_vehicle(cfg.connect_timeout_s)
         self.report.autopilot, self.report.sysid = st.autopilot, st.sysid
         self.adapter = adapter_for(st.autopilot)
@@ -301,6 +303,15 @@ class Companion:
         route = build_route(mission, origin=st.origin, home=st.home, autopilot=st.autopilot)
         if skip_takeoff:
             route = route.without_takeoff()
+        # a plan's time budget starts once the planner is loaded: a fresh install's first plan
+        # compiles the time-optimal planner's kernel (numba, seconds; cached afterwards)
+        warm = self._warm
+        if warm is not None and not warm.done():
+            self.status("loading the planner (a first run after installing compiles it: seconds)")
+            try:
+                warm.result(timeout=self.cfg.warmup_timeout_s)
+            except concurrent.futures.TimeoutError as exc:
+                raise PlanningError(f"the planner did not load within {self.cfg.warmup_timeout_s:g} s") from exc
         # the allocator is read when the job runs: the warm-up queued ahead of it may have found
         # the learned one unavailable and switched to tvp
         fut = self._pool.submit(lambda: plan_route(route, self._allocator, self.limits, start=start,
