@@ -45,20 +45,25 @@ def _default_name() -> str:
                            '{"model": "<stem>"}) or pass model=<name>.') from None
 
 
+def read_metadata(pt: Path) -> tuple[Path, dict]:
+    """(metadata path, metadata) of a weight file; a missing file or bad JSON is refused in one sentence."""
+    meta_path = pt.with_suffix(".json")
+    if not pt.is_file():
+        raise _fail(pt, "the file is missing")
+    if not meta_path.is_file():
+        raise _fail(meta_path, "the metadata file next to the weights is missing")
+    try:
+        return meta_path, json.loads(meta_path.read_text())
+    except ValueError as exc:
+        raise _fail(meta_path, f"the metadata is not valid JSON ({exc})") from None
+
+
 class LearnedAllocator:
     """A loaded network: fractions(waypoints) -> (N-1,) positive, summing to 1."""
 
     def __init__(self, weights: Path | str):
         pt = Path(weights)
-        meta_path = pt.with_suffix(".json")
-        if not pt.is_file():
-            raise _fail(pt, "the file is missing")
-        if not meta_path.is_file():
-            raise _fail(meta_path, "the metadata file next to the weights is missing")
-        try:
-            meta = json.loads(meta_path.read_text())
-        except ValueError as exc:
-            raise _fail(meta_path, f"the metadata is not valid JSON ({exc})") from None
+        meta_path, meta = read_metadata(pt)
         if meta.get("version") not in SUPPORTED_VERSIONS:
             raise _fail(meta_path, f"metadata version {meta.get('version')!r} is not one this code reads "
                                    f"({sorted(SUPPORTED_VERSIONS)})")

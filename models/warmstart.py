@@ -14,14 +14,13 @@ do not meet it.
 from __future__ import annotations
 
 import hashlib
-import json
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from .allocator import WEIGHTS_DIR, WeightsError, _fail
+from .allocator import WEIGHTS_DIR, WeightsError, _fail, read_metadata
 from .timeopt_features import leg_features
 from .timeopt_nets import TIMEOPT_ARCHITECTURES, build_timeopt_model
 from .timeopt_train import TASK
@@ -37,15 +36,7 @@ class WarmStart:
 
     def __init__(self, weights: Path | str):
         pt = Path(weights)
-        meta_path = pt.with_suffix(".json")
-        if not pt.is_file():
-            raise _fail(pt, "the file is missing")
-        if not meta_path.is_file():
-            raise _fail(meta_path, "the metadata file next to the weights is missing")
-        try:
-            meta = json.loads(meta_path.read_text())
-        except ValueError as exc:
-            raise _fail(meta_path, f"the metadata is not valid JSON ({exc})") from None
+        meta_path, meta = read_metadata(pt)
         if meta.get("task") != TASK:
             raise _fail(meta_path, f"it is not a warm-start model (task {meta.get('task')!r}, expected {TASK!r})")
         if hashlib.sha256(pt.read_bytes()).hexdigest() != meta.get("sha256"):
