@@ -93,6 +93,17 @@ class LoggedCommand:
 
 
 @dataclass
+class Photo:
+    """A photo the vehicle's camera reported: CAMERA_IMAGE_CAPTURED / CAMERA_FEEDBACK carry where it
+    was taken (lat, lon deg, alt AMSL m); CAMERA_TRIGGER only when (position None)."""
+
+    t: float                          # epoch seconds (the log's clock)
+    source: str                       # the message (or ULog topic) it came from
+    index: int
+    position: tuple[float, float, float] | None = None
+
+
+@dataclass
 class FlightLog:
     path: str
     kind: str = "tlog"                       # "tlog" or "ulog"
@@ -112,6 +123,9 @@ class FlightLog:
     setpoints: Track | None = None           # SET_POSITION_TARGET_LOCAL_NED sent to the vehicle
     targets: Track | None = None             # POSITION_TARGET_LOCAL_NED the vehicle reported
     statustext: list[tuple[float, int, str]] = field(default_factory=list)
+    attitude: Track | None = None            # yaw (rad), yaw_rate (rad/s): ATTITUDE / vehicle_attitude
+    truth: Track | None = None               # simulator ground truth x, y, z in the LOCAL_NED frame (PX4 SIH ULog)
+    photos: list[Photo] = field(default_factory=list)   # in log order
     commands: list[LoggedCommand] = field(default_factory=list)   # COMMAND_LONG/INT, in log order
     params: dict[str, float] = field(default_factory=dict)  # the vehicle's PARAM_VALUEs (last value wins)
     warnings: list[str] = field(default_factory=list)

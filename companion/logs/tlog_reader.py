@@ -36,6 +36,7 @@ from companion.logs.flightlog import (
     LoggedCommand,
     MissionTransfer,
     ModeChange,
+    Photo,
     Track,
 )
 from companion.mission.files import is_home_item
@@ -86,6 +87,11 @@ def read_tlog(path: str | os.PathLike, *, segment: int | None = None) -> FlightL
             if msg.get_type() == "BAD_DATA":
                 bad += 1
                 continue
+            if msg.get_type() == f"UNKNOWN_{CAMERA_FEEDBACK_ID}":
+                feedback = _camera_feedback(msg)
+                if feedback is not None:
+                    segments[-1].append((float(getattr(msg, "_timestamp", last_t or 0.0)), feedback))
+                    continue
             if msg.get_type().startswith("UNKNOWN_"):
                 unknown += 1  # an id outside our dialect carries no CRC we can check: not evidence of a log
                 if segments[-1]:
@@ -134,12 +140,51 @@ def read_tlog(path: str | os.PathLike, *, segment: int | None = None) -> FlightL
     return log
 
 
+class _Feedback:
+    """CAMERA_FEEDBACK decoded from an unknown frame: just what the builder reads."""
+
+    def __init__(self, frame: bytes, fields: dict):
+        self._frame, self.__dict__.update(fields)
+
+    def get_type(self) -> str:
+        return "CAMERA_FEEDBACK"
+
+    def get_msgbuf(self) -> bytes:
+        return self._frame
+
+    def get_srcSystem(self) -> int:
+        return self._frame[5] if self._frame[0] == 0xFD else self._frame[3]
+
+    def get_srcComponent(self) -> int:
+        return self._frame[6] if self._frame[0] == 0xFD else self._frame[4]
+
+
+def _camera_feedback(msg) -> _Feedback | None:
+    """ArduPilot's CAMERA_FEEDBACK from the raw frame (MAVLink 2 trims trailing zero bytes); the CRC
+    cannot be checked without the message's CRC extra in the dialect, so the frame length is."""
+    from companion.sim.camera import FEEDBACK_FIELDS, FEEDBACK_STRUCT
+    frame = bytes(msg.data)
+    if not frame:
+        return None
+    if frame[0] == 0xFD:
+        header, trailer = 10, 2 + (13 if frame[2] & 0x01 else 0)
+    else:
+        header, trailer = 6, 2
+    payload = frame[header:len(frame) - trailer]
+    if len(payload) != frame[1] or len(payload) > FEEDBACK_STRUCT.size:
+        return None
+    values = FEEDBACK_STRUCT.unpack(payload.ljust(FEEDBACK_STRUCT.size, b"\0"))
+    return _Feedback(frame, {n: v for (_, n), v in zip(FEEDBACK_FIELDS, values)})
+
+
 # ------------------------------------------------------------------ tlog assembly
 
 _TRACKED = {"HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
             "MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_ACK", "MISSION_CLEAR_ALL",
             "SET_POSITION_TARGET_LOCAL_NED", "POSITION_TARGET_LOCAL_NED", "STATUSTEXT", "PARAM_VALUE",
-            "COMMAND_LONG", "COMMAND_INT", "COMMAND_ACK"}
+            "COMMAND_LONG", "COMMAND_INT", "COMMAND_ACK", "ATTITUDE", "CAMERA_TRIGGER", "CAMERA_IMAGE_CAPTURED",
+            "CAMERA_FEEDBACK"}
+CAMERA_FEEDBACK_ID = 180  # ardupilotmega, outside our dialect: decoded by hand (companion.sim.camera's layout)
 _SETPOINT_FIELDS = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw", "yaw_rate", "type_mask",
                     "coordinate_frame")
 
@@ -163,6 +208,9 @@ class _TlogBuilder:
         self.lone_items: list = []           # (t, src, MissionItem) outside any transfer
         self.params: list = []               # (src, name, value) from PARAM_VALUE
         self.commands: list = []             # LoggedCommand, acks filled in as they come
+        self.rows["attitude"] = []
+        self.sources["attitude"] = Counter()
+        self.photos: list = []               # (t, src, Photo)
 
     def add(self, msg, t: float) -> None:
         self.good += 1
@@ -197,6 +245,16 @@ class _TlogBuilder:
             self.rows["setpoint"].append((t, src, tuple(float(getattr(msg, f)) for f in _SETPOINT_FIELDS)))
         elif mtype == "POSITION_TARGET_LOCAL_NED":
             self.rows["target"].append((t, src, tuple(float(getattr(msg, f)) for f in _SETPOINT_FIELDS)))
+        elif mtype == "ATTITUDE":
+            self.rows["attitude"].append((t, src, (float(msg.yaw), float(msg.yawspeed))))
+        elif mtype == "CAMERA_TRIGGER":
+            self.photos.append((t, src, Photo(t, mtype, int(msg.seq))))
+        elif mtype == "CAMERA_IMAGE_CAPTURED":
+            self.photos.append((t, src, Photo(t, mtype, int(msg.image_index),
+                                              (msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3))))
+        elif mtype == "CAMERA_FEEDBACK":
+            self.photos.append((t, src, Photo(t, mtype, int(msg.img_idx), (msg.lat * 1e-7, msg.lng * 1e-7,
+                                                                           float(msg.alt_msl)))))
         elif mtype == "STATUSTEXT":
             self.statustext.append((t, int(msg.severity), str(msg.text)))
         elif mtype in ("COMMAND_LONG", "COMMAND_INT"):
@@ -268,6 +326,8 @@ class _TlogBuilder:
         log.local = self._track("local", ("x", "y", "z", "vx", "vy", "vz"), vsys)
         log.global_ = self._track("global", ("lat", "lon", "alt", "relative_alt", "vx", "vy", "vz"), vsys)
         log.targets = self._track("target", _SETPOINT_FIELDS, vsys)
+        log.attitude = self._track("attitude", ("yaw", "yaw_rate"), vsys)
+        log.photos = [p for _, src, p in self.photos if vsys is None or src[0] == vsys]
         log.setpoints = self._track("setpoint", _SETPOINT_FIELDS, None)  # from whoever sent them
         for tr in self.transfers:
             if tr.direction == "?":

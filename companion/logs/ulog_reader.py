@@ -19,7 +19,7 @@ from collections import Counter
 
 import numpy as np
 
-from companion.logs.flightlog import FlightLog, LoggedCommand, LogError, ModeChange, Track
+from companion.logs.flightlog import FlightLog, LoggedCommand, LogError, ModeChange, Photo, Track
 from companion.mission.model import (
     FRAME_GLOBAL_INT,
     FRAME_GLOBAL_RELATIVE_ALT_INT,
@@ -29,7 +29,7 @@ from companion.mission.model import (
 
 TOPICS = ["vehicle_local_position", "vehicle_global_position", "vehicle_status", "navigator_mission_item",
           "vehicle_gps_position", "sensor_gps", "trajectory_setpoint", "home_position", "vehicle_command",
-          "vehicle_command_ack"]
+          "vehicle_command_ack", "vehicle_attitude", "vehicle_local_position_groundtruth", "camera_capture"]
 NAV_STATE_NAMES = {0: "MANUAL", 1: "ALTCTL", 2: "POSCTL", 3: "MISSION", 4: "LOITER", 5: "RTL", 10: "ACRO",
                    12: "DESCEND", 13: "TERMINATION", 14: "OFFBOARD", 15: "STABILIZED", 17: "TAKEOFF", 18: "LAND",
                    19: "FOLLOW_TARGET", 20: "PRECLAND", 21: "ORBIT"}
@@ -68,6 +68,19 @@ def read_ulog(path) -> FlightLog:
             if len(ok):
                 i = ok[-1]
                 log.origin = (float(d.data["ref_lat"][i]), float(d.data["ref_lon"][i]), float(d.data["ref_alt"][i]))
+    if "vehicle_attitude" in topics:
+        d = topics["vehicle_attitude"]
+        q = [d.data[f"q[{i}]"].astype(float) for i in range(4)]   # w, x, y, z (Hamilton, body to NED)
+        yaw = np.arctan2(2 * (q[0] * q[3] + q[1] * q[2]), 1 - 2 * (q[2] ** 2 + q[3] ** 2))
+        log.attitude = Track(t=t(d), data={"yaw": yaw, "yaw_rate": _rate(t(d), np.unwrap(yaw))})
+    if "vehicle_local_position_groundtruth" in topics:
+        d = topics["vehicle_local_position_groundtruth"]
+        log.truth = Track(t=t(d), data={k: d.data[k].astype(float) for k in ("x", "y", "z")})
+    if "camera_capture" in topics:
+        d = topics["camera_capture"]
+        for k, ts in enumerate(t(d)):
+            log.photos.append(Photo(float(ts), "camera_capture", int(d.data["seq"][k]),
+                                    (float(d.data["lat"][k]), float(d.data["lon"][k]), float(d.data["alt"][k]))))
     if "vehicle_global_position" in topics:
         d = topics["vehicle_global_position"]
         n = len(d.data["timestamp"])
@@ -129,6 +142,17 @@ def read_ulog(path) -> FlightLog:
                        "logger profile does) or use the vehicle's .tlog instead.")
     log.segments = [(log.start_time, log.end_time, sum(log.message_counts.values()))]
     return log
+
+
+def _rate(t: np.ndarray, x: np.ndarray, window_s: float = 0.2) -> np.ndarray:
+    """d x / d t by central differences over about window_s (the attitude topic runs at ~100 Hz)."""
+    if len(t) < 3:
+        return np.zeros(len(t))
+    step = max(1, int(round(window_s / max(float(np.median(np.diff(t))), 1e-3) / 2)))
+    i = np.arange(len(t))
+    lo, hi = np.maximum(i - step, 0), np.minimum(i + step, len(t) - 1)
+    dt = t[hi] - t[lo]
+    return np.where(dt > 0, (x[hi] - x[lo]) / np.where(dt > 0, dt, 1.0), 0.0)
 
 
 def _epoch_offset(topics) -> float:
