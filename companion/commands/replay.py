@@ -11,7 +11,8 @@ def add_arguments(parser) -> None:
     from companion.flight.planning import ALLOCATORS
     parser.add_argument("log", help=".tlog (or PX4 .ulg) to replay")
     parser.add_argument("--report", metavar="DIR", default=None,
-                        help="write report.md and PNGs into DIR (default: replay-<log name>)")
+                        help="write report.html (one self-contained page), report.md and PNGs into DIR "
+                             "(default: replay-<log name>)")
     parser.add_argument("--allocator", action="append", choices=list(ALLOCATORS), metavar="NAME",
                         help="allocator to re-plan with; repeat for several (default: all)")
     parser.add_argument("--segment", type=int, default=None,
@@ -75,11 +76,16 @@ def main(args) -> int:
             print(f"companion replay: {e}", file=sys.stderr)
             return 2
         print(sim.summary())
+    from companion.logs.flight_view import view_from_log
+    from companion.logs.report_html import write_html
+    title = f"Replay of {Path(args.log).name}"
     try:
-        report = write_report(out, log=log, offline=offline, title=f"Replay of {Path(args.log).name}", sim=sim)
+        report = write_report(out, log=log, offline=offline, title=title, sim=sim)
+        page = write_html(view_from_log(log, offline, title=title, sim_log=sim.log if sim is not None else None),
+                          Path(out) / "report.html")
     except OSError as e:
         print(f"companion replay: cannot write the report into {out} ({e.strerror}); choose a writable --report "
               "directory.", file=sys.stderr)
         return 2
-    print(f"report: {report}")
+    print(f"report: {page} (open it in a browser), {report}")
     return 0

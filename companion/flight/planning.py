@@ -322,6 +322,19 @@ def _durations(w: np.ndarray, method: str, lim: Limits, notes: list[str]) -> tup
     return t, method, cost, None
 
 
+def polyline_distance(points: np.ndarray, waypoints: np.ndarray, chunk: int = 4096) -> np.ndarray:
+    """Distance of each point (K, D) from the polyline through `waypoints` (N, D): its nearest segment."""
+    p, w = np.asarray(points, float), np.asarray(waypoints, float)
+    a, d = w[:-1], np.diff(w, axis=0)
+    L2 = np.maximum((d * d).sum(axis=1), 1e-12)
+    out = np.empty(len(p))
+    for s in range(0, len(p), chunk):   # K x segments at a time, bounded memory on long flights
+        q = p[s:s + chunk]
+        u = np.clip(((q[:, None, :] - a[None]) * d[None]).sum(axis=2) / L2, 0.0, 1.0)
+        out[s:s + chunk] = np.linalg.norm(q[:, None, :] - (a[None] + u[..., None] * d[None]), axis=2).min(axis=1)
+    return out
+
+
 def polyline_deviation(traj: planner.Trajectory, waypoints: np.ndarray, radii, dt: float = 0.02) -> float:
     """Largest distance of the path from the drawn polyline, outside every acceptance sphere.
 
@@ -332,10 +345,7 @@ def polyline_deviation(traj: planner.Trajectory, waypoints: np.ndarray, radii, d
     w = np.asarray(waypoints, float)
     t = np.append(np.arange(0.0, traj.total_time, dt), traj.total_time)
     p = np.asarray(traj(t))
-    a, d = w[:-1], np.diff(w, axis=0)
-    L2 = np.maximum((d * d).sum(axis=1), 1e-12)
-    u = np.clip(((p[:, None, :] - a[None]) * d[None]).sum(axis=2) / L2, 0.0, 1.0)
-    dist = np.linalg.norm(p[:, None, :] - (a[None] + u[..., None] * d[None]), axis=2).min(axis=1)
+    dist = polyline_distance(p, w)
     r = np.asarray(radii, float).reshape(-1)
     inside = (np.linalg.norm(p[:, None, :] - w[None], axis=2) <= r[None]).any(axis=1)
     out = dist[~inside]
