@@ -4,7 +4,7 @@ Starts the bundled scripted autopilot (PX4 personality, or ArduPilot Copter), up
 bundled sample mission over its GCS link the way QGroundControl does, runs the companion on
 its onboard link exactly as `companion run --arm` would (download, plan with the time-optimal
 planner, take off, fly offboard/guided), then prints a summary and writes the planned vs
-flown path (PNG) and a .tlog of the companion's link into --out.
+flown path (PNG), the flight page (report.html) and a .tlog of the companion's link into --out.
 """
 from __future__ import annotations
 
@@ -113,6 +113,7 @@ def main(args) -> int:
         # the setpoints as the vehicle received them, on the simulator's clock like the flown path
         streamed = [(s.t, s.position[2]) for s in list(sim.setpoints) if s.mode in ("OFFBOARD", "GUIDED")]
         truth = _truth(sim, app)
+        sim_setpoints = [s.t for s in list(sim.setpoints)]
         end_mode = sim.mode
 
     png = out / "demo_path.png"
@@ -138,13 +139,16 @@ def main(args) -> int:
     print(f"  time dilation     {report.time_dilation_s:.1f} s (the plan clock slowed for a lagging vehicle; "
           f"slowest {report.clock_rate_min:.2f}x real time)")
     print(f"  vehicle           ends in {end_mode}{', failsafe seen' if report.failsafe_seen else ''}")
+    auto_s = ours_s = None
     if args.auto:
-        print(_auto_comparison(args.autopilot, upload.items, (lat, lon, alt), params, flown))
+        line, auto_s, ours_s = _auto_comparison(args.autopilot, upload.items, (lat, lon, alt), params, flown)
+        print(line)
     for n in report.notes:
         print(f"  note              {n}")
     for e in report.errors:
         print(f"  error             {e}")
-    print(f"  files             {png if plot_error is None else '(no plot: ' + plot_error + ')'}, {tlog}")
+    page = _page(app, tlog, flown, sim_setpoints, args, auto_s, ours_s)
+    print(f"  files             {png if plot_error is None else '(no plot: ' + plot_error + ')'}, {tlog}, {page}")
     return 0 if report.completed and report.all_reached else 1
 
 
@@ -156,7 +160,7 @@ def _auto_comparison(autopilot: str, items, origin, params, flown) -> str:
     from companion.sim.calibration import entry_times, fly_mission, waypoints_ned
     wps = [(seq, ne) for seq, ne in waypoints_ned(items, origin) if not (autopilot == "ardupilot" and seq == 0)]
     if len(wps) < 2:
-        return "  AUTO comparison  - (the mission has fewer than two waypoints)"
+        return "  AUTO comparison  - (the mission has fewer than two waypoints)", None, None
     by_seq = {it.seq: it for it in items}
     radius = min((by_seq[s].param2 if by_seq[s].param2 > 0 else 2.0) for s, _ in wps)
     points = [ne for _, ne in wps]
@@ -171,7 +175,31 @@ def _auto_comparison(autopilot: str, items, origin, params, flown) -> str:
     fmt = lambda v: "-" if v is None else f"{v:.1f} s"  # noqa: E731
     ratio = f" ({ours / auto:.2f}x AUTO)" if auto and ours else ""
     return (f"  vs AUTO           first to last waypoint ({len(points)} waypoints, within {radius:g} m): "
-            f"companion {fmt(ours)}, the autopilot's own AUTO {fmt(auto)}{ratio}")
+            f"companion {fmt(ours)}, the autopilot's own AUTO {fmt(auto)}{ratio}"), auto, ours
+
+
+def _page(app, tlog: Path, flown, sim_setpoints, args, auto_s, ours_s) -> str:
+    """report.html of the demo flight, with the simulator's ground truth on the tlog's clock (the
+    first setpoint the simulator received is the first one the tlog recorded us sending)."""
+    from companion.logs.flight_view import view_from_flight
+    from companion.logs.flightlog import LogError
+    from companion.logs.report_html import write_html
+    from companion.logs.tlog_reader import read_tlog
+    try:
+        log = read_tlog(tlog)
+    except (LogError, OSError) as exc:
+        return f"(no report.html: the tlog cannot be read back: {exc})"
+    truth = None
+    if len(flown) and sim_setpoints and log.setpoints is not None and len(log.setpoints):
+        offset = float(log.setpoints.t[0]) - sim_setpoints[0]
+        truth = (flown[:, 0] + offset, flown[:, 1:4])
+    view = view_from_flight(app.report, app.plan, log, title=f"companion demo ({args.autopilot})",
+                            corridor=args.corridor if args.allocator == "timeopt" else None, truth=truth,
+                            auto_s=auto_s, ours_s=ours_s)
+    try:
+        return str(write_html(view, Path(args.out) / "report.html"))
+    except OSError as exc:
+        return f"(no report.html: {exc.strerror})"
 
 
 def _truth(sim, app) -> str:
