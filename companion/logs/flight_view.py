@@ -144,12 +144,17 @@ def _estimate(log: FlightLog, home, t0: float, missing: list[str]) -> Path | Non
     try:
         t, ned, source = log.flown_path(LocalProjection(*home) if home is not None else None)
     except LogError as e:
-        missing.append(f"No flown path: {e}")
-        return None
+        try:   # local positions with no way to place the EKF origin: drawn as logged
+            t, ned, source = log.flown_path(None)
+            home = None
+        except LogError:
+            missing.append(f"No flown path: {e}")
+            return None
     track = log.local if source == "LOCAL_POSITION_NED" else log.global_
     vel = np.column_stack([track["vx"], track["vy"], track["vz"]])
     if home is None:
-        missing.append("The log has no home position: the flown path is drawn about the EKF origin instead.")
+        missing.append("The EKF origin cannot be placed relative to home (no home position, GPS_GLOBAL_ORIGIN or "
+                       "global position): the flown path is drawn about the EKF origin instead.")
     return Path.from_positions(f"flown ({source}, the vehicle's estimate)", t - t0, ned, vel)
 
 

@@ -144,7 +144,8 @@ class _Feedback:
     """CAMERA_FEEDBACK decoded from an unknown frame: just what the builder reads."""
 
     def __init__(self, frame: bytes, fields: dict):
-        self._frame, self.__dict__.update(fields)
+        self._frame = frame
+        self.__dict__.update(fields)
 
     def get_type(self) -> str:
         return "CAMERA_FEEDBACK"
