@@ -8,6 +8,7 @@ from companion.cli import main
 from companion.sim import SimAutopilot
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
+from signal_flight import signal_mid_flight  # noqa: E402
 from test_companion_app import square, upload  # noqa: E402
 
 
@@ -48,32 +49,15 @@ def test_run_flies_and_writes_a_tlog_pymavlink_reads(capsys, tmp_path):
 
 @pytest.mark.timeout(120)
 def test_ctrl_c_stops_streaming_and_requests_hold():
-    import os
     import signal
     import time
     with SimAutopilot("px4", ekf_settle_s=0) as sim:
         assert upload(sim, square(sim, side=40.0)).accepted
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "run", "--connect", sim.url("onboard"), "--arm",
-                                 "--allocator", "tvp"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                env=env)
-        out = []
-        try:
-            t_end = time.monotonic() + 60
-            while time.monotonic() < t_end:
-                line = proc.stdout.readline()
-                out.append(line)
-                if "10%" in line:
-                    break
-            assert any("offboard engaged" in line for line in out), "".join(out)
-            proc.send_signal(signal.SIGINT)
-            rest, _ = proc.communicate(timeout=20)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
+        rc, _, rest = signal_mid_flight(["run", "--connect", sim.url("onboard"), "--arm", "--allocator", "tvp"],
+                                        signal.SIGINT)
         n = len(sim.setpoints)
         assert sim.wait_for(lambda s: s.mode == "AUTO.LOITER", timeout=3)
         time.sleep(0.5)
         assert len(sim.setpoints) == n  # nothing streamed after the exit
-    assert proc.returncode == 1
+    assert rc == 1
     assert "Ctrl-C" in rest and "hold requested" in rest

@@ -4,9 +4,7 @@ handled like Ctrl-C: stream stopped, hold requested, tlog + report + summary wri
 from __future__ import annotations
 
 import argparse
-import os
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -21,6 +19,7 @@ from companion.sim import SimAutopilot
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from browser_check import blank_fraction, need_chromium, open_page  # noqa: E402
+from signal_flight import signal_mid_flight  # noqa: E402
 from test_companion_app import square, upload  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -107,28 +106,12 @@ def test_sigterm_mid_flight_holds_and_writes_the_flight_folder(tmp_path):
         cfg = tmp_path / "companion.toml"
         cfg.write_text(f"connect = '{sim.url('onboard')}'\narm = true\nallocator = 'tvp'\n"
                        f"[log]\ndirectory = '{flights}'\nmax_mb = 100\n")
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "run", "--config", str(cfg)],
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-        out = []
-        try:
-            t_end = time.monotonic() + 60
-            while time.monotonic() < t_end:
-                line = proc.stdout.readline()
-                out.append(line)
-                if "10%" in line:
-                    break
-            assert any("offboard engaged" in line for line in out), "".join(out)
-            proc.send_signal(signal.SIGTERM)
-            rest, _ = proc.communicate(timeout=60)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
+        rc, _, rest = signal_mid_flight(["run", "--config", str(cfg)], signal.SIGTERM)
         n = len(sim.setpoints)
         assert sim.wait_for(lambda s: s.mode == "AUTO.LOITER", timeout=3), sim.mode   # hold was requested
         time.sleep(0.5)
         assert len(sim.setpoints) == n  # nothing streamed after the exit
-    assert proc.returncode == 1, rest
+    assert rc == 1, rest
     assert "SIGTERM: stopping the stream and requesting hold" in rest and "hold requested" in rest
     (folder,) = flight_dirs(flights)
     summary = (folder / "summary.txt").read_text()
