@@ -131,3 +131,34 @@ def test_sigterm_mid_flight_holds_and_writes_the_flight_folder(tmp_path):
     assert got["rows"]["waypoints"] == 3 and got["rows"]["events"] >= 1 and got["fetched"] == []
     assert got["topview_traces"] >= 6 and got["timeplot_traces"] >= 8
     assert blank_fraction(got["pixels"]) < 0.9
+
+
+@pytest.mark.timeout(150)
+def test_run_report_writes_the_flight_page_from_its_tlog(tmp_path, capsys):
+    """`companion run --report DIR`: a whole flight; the page's closest approaches, measured again from
+    the tlog's LOCAL_POSITION_NED, agree with the app's own (measured by its streamer in flight)."""
+    out = tmp_path / "report"
+    with SimAutopilot("px4", ekf_settle_s=0) as sim:
+        assert upload(sim, square(sim)).accepted
+        rc = main(["run", "--connect", sim.url("onboard"), "--arm", "--report", str(out)])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    assert {p.name for p in out.iterdir()} >= {"flight.tlog", "report.html", "summary.txt"}
+    summary = (out / "summary.txt").read_text()
+    app_closest = {int(line.split()[1].rstrip(":")): float(line.split()[3])
+                   for line in summary.splitlines() if line.lstrip().startswith("item ")}
+    assert len(app_closest) >= 2
+    page = (out / "report.html").read_text()
+    assert "completed" in page and "No plan" not in page and "No tlog" not in page
+    rows = {r[0]: r for r in _rows(page)}
+    assert set(rows) == {str(s) for s in app_closest}
+    for seq, d in app_closest.items():
+        r = rows[str(seq)]
+        assert abs(float(r[3].split()[0]) - d) < 0.6, (r, d)   # the page's (from the tlog) vs the app's own
+        assert r[5] != "-" and r[6] == "yes"                    # reached, and when
+
+
+def _rows(page: str) -> list[list[str]]:
+    import re
+    table = page.split('id="waypoints"')[1].split("</table>")[0]
+    return [re.findall(r"<td>(.*?)</td>", r) for r in re.findall(r"<tr>(.*?)</tr>", table)[1:]]

@@ -174,6 +174,10 @@ def _run(args, s: dict) -> int:
         print(line, flush=True)
     if out_dir is not None:
         _write_outputs(out_dir, app, report, lines, log_path, s["corridor"], status)
+    if s["log_dir"]:   # again now that this flight's size is known (it stays, whatever its size)
+        from companion.logs.flight_dirs import prune
+        for gone in prune(s["log_dir"], int(s["log_max_mb"] * 1e6), keep=out_dir):
+            status(f"removed the oldest flight folder {gone} (log directory over {s['log_max_mb']:g} MB)")
     if previous is not None:
         signal.signal(signal.SIGTERM, previous)
     return 0 if report.completed else 1
