@@ -31,6 +31,12 @@ def test_demo_px4_exits_0_and_writes_png_and_tlog(tmp_path):
     while (m := log.recv_match()) is not None:
         kinds.add(m.get_type())
     assert {"SET_POSITION_TARGET_LOCAL_NED", "MISSION_ITEM_INT", "HEARTBEAT", "COMMAND_ACK"} <= kinds
+    # report.html: the simulator's ground truth put on the tlog's clock gives the tracking RMS the
+    # demo measured on the simulator's own clock (a clock offset of 0.1 s at 5 m/s would add ~0.5 m)
+    page = (tmp_path / "report.html").read_text()
+    truth_rms = float(out.split("(companion's view); RMS ")[1].split()[0])
+    row = page.split("tracking RMS (ground truth vs setpoints)</td><td>")[1]
+    assert abs(float(row.split()[0]) - truth_rms) < 0.2, (row[:20], truth_rms)
 
 
 def test_demo_refuses_a_bad_mission_file_in_one_sentence(tmp_path):
