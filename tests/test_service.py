@@ -162,3 +162,13 @@ def _rows(page: str) -> list[list[str]]:
     import re
     table = page.split('id="waypoints"')[1].split("</table>")[0]
     return [re.findall(r"<td>(.*?)</td>", r) for r in re.findall(r"<tr>(.*?)</tr>", table)[1:]]
+
+
+def test_no_mission_still_writes_the_summary_and_a_page_that_says_so(tmp_path):
+    out = tmp_path / "report"
+    with SimAutopilot("px4", ekf_settle_s=0) as sim:
+        rc = main(["run", "--connect", sim.url("onboard"), "--mission-wait", "1", "--report", str(out)])
+    assert rc == 1
+    assert "no flyable mission within 1 s" in (out / "summary.txt").read_text()
+    page = (out / "report.html").read_text()
+    assert "No plan: the flight ended before a mission was planned." in page and "No waypoints" in page
