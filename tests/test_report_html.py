@@ -169,3 +169,25 @@ def test_the_console_capture_sees_a_javascript_error(tmp_path):
                     "<script>null.boom();</script></body></html>")
     got = open_page(page, tmp_path / "shot.png")
     assert any(level == "SEVERE" and "boom" in m for level, m in got["console"])
+
+
+def test_plan_is_put_on_the_flights_clock_and_distance_kept_to_the_route():
+    """The plan starts when the companion engages (after ArduPilot's take-off, after priming): its clock
+    is shifted onto the setpoints sent; the distance from the lines is shown only on the route."""
+    from companion.logs.flight_view import FlightView, Path, WaypointRow, _align
+    t = np.arange(0, 20, 0.1)
+    ned = np.column_stack([10 * np.sin(t / 3), t, -np.minimum(t, 5)])
+    plan = Path.from_positions("plan", t, ned)
+    held = np.repeat(ned[:1], 73, axis=0)      # 7.3 s of priming at the start point, then the plan
+    sent = Path.from_positions("sent", np.concatenate([np.arange(73) * 0.1, t + 7.3]), np.vstack([held, ned]))
+    _align(plan, sent)
+    assert plan.t[0] == pytest.approx(7.3, abs=0.051)
+    drawn = np.array([[0.0, 0, -10], [0, 50, -10]])
+    view = FlightView("t", "s", drawn=drawn, waypoints=[WaypointRow(1, (0, 0, -10), 2.0, None, None),
+                                                         WaypointRow(2, (0, 50, -10), 2.0, None, None)])
+    climb = Path.from_positions("flown", np.arange(0, 20, 0.1),
+                                np.column_stack([np.zeros(200), np.clip(np.arange(200) * 0.5 - 40, 0, 55),
+                                                 -np.minimum(np.arange(200) * 0.5, 10)]))
+    d = view.distance_from_lines(climb)
+    first = np.flatnonzero(np.linalg.norm(climb.ned - drawn[0], axis=1) <= 2.0)[0]
+    assert np.isnan(d[:first]).all() and np.isfinite(d[first]) and np.nanmax(d) <= 2.0 + 1e-9

@@ -118,10 +118,21 @@ class FlightView:
     missing: list[str] = field(default_factory=list)
 
     def distance_from_lines(self, path: Path | None) -> np.ndarray | None:
-        """Distance (m, 3D) of each sample of `path` from the drawn route's straight segments."""
+        """Distance (m, 3D) of each sample of `path` from the drawn route's straight segments, between
+        its first entry into the first point's acceptance radius and its last into the last point's
+        (NaN outside: the climb to the route and the way home are not on the drawn lines)."""
         if path is None or self.drawn is None or len(self.drawn) < 2:
             return None
-        return polyline_distance(path.ned, self.drawn)
+        d = polyline_distance(path.ned, self.drawn)
+        r0 = self.waypoints[0].radius if self.waypoints else 0.0
+        r1 = self.waypoints[-1].radius if self.waypoints else 0.0
+        at_first = np.flatnonzero(np.linalg.norm(path.ned - self.drawn[0], axis=1) <= max(r0, 1e-3))
+        at_last = np.flatnonzero(np.linalg.norm(path.ned - self.drawn[-1], axis=1) <= max(r1, 1e-3))
+        lo = at_first[0] if len(at_first) else 0
+        hi = at_last[-1] if len(at_last) and at_last[-1] >= lo else len(d) - 1
+        out = np.full(len(d), np.nan)
+        out[lo:hi + 1] = d[lo:hi + 1]
+        return out
 
 
 # ------------------------------------------------------------------ helpers
@@ -259,6 +270,24 @@ def _setpoints(log: FlightLog, shift, t0: float) -> Path | None:
     if vel is not None and not np.isfinite(vel).all():
         vel = None
     return Path.from_positions("setpoints sent", sp.t - t0, ned, vel)
+
+
+def _align(plan: Path | None, setpoints: Path | None, step: float = 0.1) -> None:
+    """Put the plan on the flight's clock: the shift that best lays it on the setpoints sent (the plan
+    starts when the companion engages, after an ArduPilot take-off or PX4's priming; time dilation
+    stretches it a little, the best shift still lines up its start)."""
+    if plan is None or setpoints is None or len(plan.t) < 2:
+        return
+    shifts = np.arange(setpoints.t[0] - plan.t[0], max(setpoints.t[-1] - plan.t[-1], setpoints.t[0] - plan.t[0]) + step,
+                       step)
+    k = slice(None, None, max(1, len(plan.t) // 200))
+    pt, pp = plan.t[k], plan.ned[k]
+
+    def err(tau):
+        q = np.column_stack([np.interp(pt + tau, setpoints.t, setpoints.ned[:, j]) for j in range(3)])
+        return float(np.mean(np.sum((q - pp) ** 2, axis=1)))
+    best = min(shifts, key=err)
+    plan.t = plan.t + best
 
 
 def _span(rows: list[WaypointRow]) -> float | None:
@@ -406,6 +435,11 @@ def view_from_flight(report, plan, tlog: FlightLog | None, *, title: str, corrid
     if plan is not None and plan.legs:
         _drawn_and_waypoints(view, plan.targets, shift, plan.target_times())
         view.plan = _plan_path(plan, shift, f"plan ({plan.allocator_flown})")
+        _align(view.plan, view.setpoints)
+        offset = float(view.plan.t[0]) if view.plan is not None else 0.0   # plan clock -> the page's
+        for w in view.waypoints:
+            if w.planned_t is not None:
+                w.planned_t += offset
         _limits(view, plan.limits)
     else:
         missing.append("No plan: the flight ended before a mission was planned.")
@@ -414,11 +448,12 @@ def view_from_flight(report, plan, tlog: FlightLog | None, *, title: str, corrid
     for w in view.waypoints:          # the companion's own closest approach (its streamer measured it)
         if w.seq in by_seq and w.closest_m is None:
             w.closest_m = by_seq[w.seq].closest_m
-    for a in report.actions:
+    offset = float(view.plan.t[0]) if view.plan is not None else 0.0
+    for a in report.actions:   # due and sent on the plan's clock
         ned = tuple(float(v) for v in np.asarray(a.position) + shift)
         view.actions.append(ActionRow(a.seq, a.name + (f" lap {a.occurrence + 1}" if a.occurrence else ""),
-                                      a.due_t, a.sent_t, a.result if a.component is not None else "flown by the yaw setpoint",
-                                      ned))
+                                      a.due_t + offset, a.sent_t + offset,
+                                      a.result if a.component is not None else "flown by the yaw setpoint", ned))
     if not view.actions:
         missing.append("No mission actions (camera, gimbal, servo, ROI) in this mission.")
     # the stop: where the stream ended
