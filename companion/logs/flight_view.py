@@ -335,16 +335,16 @@ def view_from_log(log: FlightLog, offline=None, *, title: str = "", sim_log: Fli
     origin = log.origin or (offline.origin if offline is not None else None)
     shift = _frame_shift(origin, home)
     view.setpoints = _setpoints(log, shift, t0)
-    if log.truth is not None and len(log.truth):
-        view.truth = Path.from_positions("ground truth (simulator)", log.truth.t - t0,
-                                         np.column_stack([log.truth["x"], log.truth["y"], log.truth["z"]]) + shift)
-    else:
-        view.missing.append("No ground truth: only a simulator's log has it; the flown path is the vehicle's estimate.")
     if sim_log is not None:
         ts0, _ = mission_start(sim_log)
         view.truth = _estimate(sim_log, home, ts0, view.missing)
         if view.truth is not None:
-            view.truth.label = "flown again in the simulator"
+            view.truth.label = "flown again in the simulator (its estimate)"
+    elif log.truth is not None and len(log.truth):
+        view.truth = Path.from_positions("ground truth (simulator)", log.truth.t - t0,
+                                         np.column_stack([log.truth["x"], log.truth["y"], log.truth["z"]]) + shift)
+    else:
+        view.missing.append("No ground truth: only a simulator's log has it; the flown path is the vehicle's estimate.")
     view.yaw_rate = _yaw_rate(log, t0, view.missing)
     view.photos = _photos(log, home, t0, est, view.missing)
     view.events = _events_from_log(log, t0, est)
