@@ -28,6 +28,7 @@ from companion.mission.geodesy import LocalProjection
 MISSION_MODES = {"AUTO", "MISSION", "OFFBOARD", "GUIDED"}
 SAMPLE_HZ = 10.0          # paths are resampled to this for the page (keeps it small and fast)
 WARNING_SEVERITY = 4      # STATUSTEXT MAV_SEVERITY_WARNING and worse
+PAIR_S = 0.5              # s: a CAMERA_TRIGGER this close to a CAMERA_IMAGE_CAPTURED is the same photo
 
 
 @dataclass
@@ -197,13 +198,14 @@ def _photos(log: FlightLog, home, t0: float, est: Path | None, missing: list[str
         return []
     proj = LocalProjection(*home) if home is not None else None
     out, unplaced = [], 0
-    # CAMERA_TRIGGER and CAMERA_IMAGE_CAPTURED often describe the same photo: keep the one with a position
-    placed_idx = {p.index for p in log.photos if p.position is not None}
+    # CAMERA_TRIGGER and CAMERA_IMAGE_CAPTURED (PX4 sends both) describe the same photo: a trigger within
+    # PAIR_S of a photo with a position is that photo (their index numbering differs between systems)
+    placed_t = np.array([p.t for p in log.photos if p.position is not None])
     for p in log.photos:
         if p.position is not None and proj is not None:
             ned = tuple(float(v) for v in np.asarray(proj.to_ned(*p.position)).reshape(3))
             out.append(Photo(p.t - t0, p.index, p.source, ned, "reported"))
-        elif p.position is None and p.index not in placed_idx:
+        elif p.position is None and not (len(placed_t) and np.min(np.abs(placed_t - p.t)) <= PAIR_S):
             ned = _at(est, p.t - t0)
             if ned is None:
                 unplaced += 1
