@@ -133,3 +133,11 @@ def learned_refine(waypoints, total_time, *, model=None, weights=None, max_iter=
         return t0
     return planner.allocate(waypoints, total_time, method="optimal", initial=t0, max_iter=max_iter,
                             vmax=vmax, amax=amax, **options)
+
+
+def timeopt_start(waypoints, limits=None, corridor: float = 2.0, acceptance=2.0):
+    """The time-optimal planner's learned start (models.warmstart.full_start): planner reaches it
+    through the entry point group planner.starts, or, where an install's metadata predates that
+    group, through this module (the planner.allocators plugin named "learned")."""
+    from .warmstart import full_start
+    return full_start(waypoints, limits, corridor, acceptance)

@@ -23,7 +23,7 @@ import math
 import torch
 from torch import nn
 
-from .features import N_FEATURES
+from .features import N_FEATURES, N_PIECE_FEATURES, N_TIMEOPT_FEATURES
 
 
 def sinusoidal(length: int, d: int) -> torch.Tensor:
@@ -205,3 +205,91 @@ def build_model(kind: str, config: dict) -> nn.Module:
 
 def n_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
+
+
+# ---------------------------------------------------------------------------------------------
+# target "timeopt": the time-optimal planner's warm start
+#
+# Networks for the time-optimal warm start: per-segment log time ratios y_i = log(T_i / ts_i)
+# from the dimensionless features of models.timeopt_features (B, m, 16) with a padding mask.
+#
+# * TimeoptConv (ours, as models.nets.ConvEncoder): two 1D convolutions give every token its
+#   neighbourhood, pre-LN encoder layers with no absolute positions mix globally (so 100-waypoint
+#   legs are not out of range after training on <= 30), a linear head gives y per token. No
+#   softmax: the output is a time per segment, not a share of a fixed total.
+# * TimeoptSeed: the seed transformer's encoder (Tankasala & Pryor: linear embedding, sinusoidal
+#   positions, 3 layers, d_model 32, 16 heads, FFN 256) with a regression head; the decoder's
+#   autoregression exists to make fractions sum to one, which a per-segment time does not need.
+# With `pieces` (hidden width) a PieceHead also predicts every piece of plan_leg's split: its
+# time and its end point (models.features.piece_features); forward(x, mask, pieces=(batch index,
+# segment index, piece features)) then returns (P, 4) instead of the (B, m) segment ratios.
+
+
+class PieceHead(nn.Module):
+    """Per piece of plan_leg's split: its segment's encoding and its piece features -> (log time
+    ratio to the hand-made piece time, offset of its end point (3) in the nearer corner's frame)."""
+
+    def __init__(self, d_model, hidden, n_features=N_PIECE_FEATURES):
+        super().__init__()
+        self.mlp = nn.Sequential(nn.Linear(d_model + n_features, hidden), nn.GELU(), nn.Linear(hidden, hidden),
+                                 nn.GELU(), nn.Linear(hidden, 4))
+
+    def forward(self, h, batch_idx, seg_idx, feats):
+        return self.mlp(torch.cat([h[batch_idx, seg_idx], feats], dim=1))
+
+
+class TimeoptConv(nn.Module):
+    kind = "timeopt_conv"
+
+    def __init__(self, d_model=64, nhead=4, layers=3, ffn=128, kernel=5, n_features=N_TIMEOPT_FEATURES, pieces=0):
+        super().__init__()
+        self.config = dict(d_model=d_model, nhead=nhead, layers=layers, ffn=ffn, kernel=kernel, n_features=n_features,
+                           pieces=pieces)
+        self.piece_head = PieceHead(d_model, pieces) if pieces else None
+        self.conv1 = nn.Conv1d(n_features, d_model, kernel, padding=kernel // 2)
+        self.conv2 = nn.Conv1d(d_model, d_model, kernel, padding=kernel // 2)
+        layer = nn.TransformerEncoderLayer(d_model, nhead, ffn, 0.0, batch_first=True, norm_first=True,
+                                           activation="gelu")
+        self.encoder = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
+        self.norm = nn.LayerNorm(d_model)
+        self.head = nn.Linear(d_model, 1)
+
+    def forward(self, x, mask, pieces=None):
+        keep = mask[:, None, :]
+        f = (x * mask[..., None]).transpose(1, 2)
+        h = torch.nn.functional.gelu(self.conv1(f)) * keep
+        h = (self.conv2(h) * keep).transpose(1, 2)
+        h = self.norm(self.encoder(h, src_key_padding_mask=~mask))
+        return self.head(h)[..., 0] * mask if pieces is None else self.piece_head(h, *pieces)
+
+
+class TimeoptSeed(nn.Module):
+    kind = "timeopt_seed"
+
+    def __init__(self, d_model=32, nhead=16, layers=3, ffn=256, max_len=128, n_features=N_TIMEOPT_FEATURES, pieces=0):
+        super().__init__()
+        self.config = dict(d_model=d_model, nhead=nhead, layers=layers, ffn=ffn, max_len=max_len, n_features=n_features,
+                           pieces=pieces)
+        self.piece_head = PieceHead(d_model, pieces) if pieces else None
+        self.embed = nn.Linear(n_features, d_model)
+        self.register_buffer("pe", sinusoidal(max_len, d_model), persistent=False)
+        layer = nn.TransformerEncoderLayer(d_model, nhead, ffn, 0.0, batch_first=True)
+        self.encoder = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
+        self.head = nn.Linear(d_model, 1)
+
+    def forward(self, x, mask, pieces=None):
+        m = x.shape[1]
+        if m > self.config["max_len"]:
+            raise ValueError(f"{m} segments is more than this model's {self.config['max_len']} positions; "
+                             "use the timeopt_conv model for longer legs.")
+        h = self.encoder(self.embed(x) + self.pe[:m], src_key_padding_mask=~mask)
+        return self.head(h)[..., 0] * mask if pieces is None else self.piece_head(h, *pieces)
+
+
+TIMEOPT_ARCHITECTURES = {c.kind: c for c in (TimeoptConv, TimeoptSeed)}
+
+
+def build_timeopt_model(kind: str, config: dict) -> nn.Module:
+    if kind not in TIMEOPT_ARCHITECTURES:
+        raise ValueError(f"unknown warm-start architecture {kind!r}; known: {', '.join(TIMEOPT_ARCHITECTURES)}.")
+    return TIMEOPT_ARCHITECTURES[kind](**config)

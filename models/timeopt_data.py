@@ -31,7 +31,7 @@ import numpy as np
 from .curves import DEFAULT_CORPUS, collocate, load_curves, split_writers, to_mission_scale
 from .mission_shapes import KINDS, mission
 
-VERSION = 1
+VERSION = 2  # 2: corner cuts and the converged pieces stored too
 N_MAX = 101            # padding width (bench sets go to 100 waypoints)
 LIMIT_KEYS = ("v_horizontal", "v_up", "v_down", "a_horizontal", "a_up", "a_down", "jerk")
 CORRIDOR = ACCEPTANCE = 2.0
@@ -127,14 +127,20 @@ def generate(params: TimeoptParams, curves=None) -> dict[str, np.ndarray]:
 
 
 def label_one(w: np.ndarray, limits, max_iter: int) -> dict:
-    """plan_leg cold: per-segment converged seconds and the plan's figures."""
+    """plan_leg cold: per-segment converged seconds, each interior waypoint's corner cut (its
+    offset from the drawn waypoint in units of the acceptance radius, NED axes), the pieces and
+    the plan's figures."""
     import planner
     t0 = time.perf_counter()
     tr = planner.plan_leg(w, limits=limits, corridor=CORRIDOR, acceptance=ACCEPTANCE, max_iter=max_iter)
     sec = time.perf_counter() - t0
     r = tr.report
     seg = np.bincount(r.piece_segment, weights=tr.durations, minlength=len(w) - 1)
-    return dict(seg_time=seg, total_time=r.total_time, stop_and_go=r.stop_and_go_time, iterations=r.iterations,
+    end_of = np.cumsum(np.bincount(r.piece_segment, minlength=len(w) - 1))   # piece point ending each segment
+    cut = (tr.waypoints[end_of[:-1]] - w[1:-1]) / ACCEPTANCE
+    return dict(seg_time=seg, cut=cut, piece_T=np.asarray(tr.durations), piece_Q=np.asarray(tr.waypoints),
+                piece_seg=np.asarray(r.piece_segment), total_time=r.total_time, cost=float(tr.cost),
+                stop_and_go=r.stop_and_go_time, iterations=r.iterations,
                 seconds=sec, fallback=any("every waypoint" in x for x in r.repairs), within=r.within_limits)
 
 
@@ -142,9 +148,11 @@ def label_chunk(W, n_wp, lim, max_iter: int) -> dict[str, np.ndarray]:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     import planner
     S = len(n_wp)
-    out = dict(seg_time=np.zeros((S, N_MAX - 1)), total_time=np.zeros(S), stop_and_go=np.zeros(S),
-               iterations=np.zeros(S, np.int32), seconds=np.zeros(S), fallback=np.zeros(S, bool),
-               within=np.zeros(S, bool), ok=np.zeros(S, bool))
+    out = dict(seg_time=np.zeros((S, N_MAX - 1)), cut=np.zeros((S, N_MAX, 3), np.float32), total_time=np.zeros(S),
+               cost=np.zeros(S), stop_and_go=np.zeros(S), iterations=np.zeros(S, np.int32), seconds=np.zeros(S),
+               fallback=np.zeros(S, bool), within=np.zeros(S, bool), ok=np.zeros(S, bool),
+               n_pieces=np.zeros(S, np.int32))
+    pT, pQ, pS = [], [], []
     for i in range(S):
         w = W[i, :n_wp[i]].astype(float)
         try:
@@ -153,9 +161,16 @@ def label_chunk(W, n_wp, lim, max_iter: int) -> dict[str, np.ndarray]:
             print(f"set skipped: {type(exc).__name__}: {exc}", file=sys.stderr)
             continue
         out["seg_time"][i, :n_wp[i] - 1] = r.pop("seg_time")
+        out["cut"][i, 1:n_wp[i] - 1] = r.pop("cut")
+        pT.append(r.pop("piece_T")); pS.append(r.pop("piece_seg")); pQ.append(r.pop("piece_Q")[1:])
+        out["n_pieces"][i] = len(pT[-1])
         for k, v in r.items():
             out[k][i] = v
         out["ok"][i] = True
+    # the converged pieces, concatenated (set i's are n_pieces[i] rows; its first point is waypoint 0)
+    out["piece_T"] = np.concatenate(pT) if pT else np.zeros(0)
+    out["piece_Q"] = (np.concatenate(pQ) if pQ else np.zeros((0, 3))).astype(np.float32)
+    out["piece_seg"] = (np.concatenate(pS) if pS else np.zeros(0)).astype(np.int16)
     return out
 
 
@@ -182,7 +197,7 @@ def build(params: TimeoptParams, out: Path | str, progress: bool = True) -> Path
     labels = [np.load(shard_dir / f"{a:08d}.npz") for a, _ in chunks]
     merged = dict(sets)
     for k in labels[0].files:
-        merged[k] = np.concatenate([z[k] for z in labels])
+        merged[k] = np.concatenate([z[k] for z in labels])  # the piece arrays too: n_pieces gives each set's
     meta = asdict(params)
     meta.update(n_sets=S, built=time.strftime("%Y-%m-%dT%H:%M:%S"), label_seconds=float(merged["seconds"].sum()),
                 sources=list(SOURCES), limit_keys=list(LIMIT_KEYS), corridor=CORRIDOR, acceptance=ACCEPTANCE)

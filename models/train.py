@@ -111,6 +111,71 @@ def _sample(split: Split, rng, batch: int, per_size: bool, by_segments: bool = F
     return rng.choice(pool, min(batch, len(pool)), replace=len(pool) < batch)
 
 
+def budget_loop(args, model, opt, config, step_loss, validate, run: Path, warmup: int) -> dict:
+    """The training loop both targets share: AdamW steps of step_loss(rng) within args.minutes
+    (warm-up, then cosine decay over the budget), validate() -> (score, metrics, short text)
+    every args.eval_every s (the best score's weights are <run>/best.pt), <run>/last.pt every
+    args.checkpoint_every s and at the end; an existing last.pt is resumed (--fresh: not)."""
+    state = dict(step=0, elapsed=0.0, best=math.inf, history=[], loss_ema=None)
+    last = run / "last.pt"
+    if last.is_file() and not args.fresh:
+        ck = torch.load(last, weights_only=False)
+        if ck["model"] != args.model or ck["config"] != config:
+            raise ValueError(f"checkpoint {last} is for model {ck['model']} {ck['config']}, not {args.model} {config}; "
+                             "pass --fresh to start over or another --run directory.")
+        model.load_state_dict(ck["state_dict"]); opt.load_state_dict(ck["opt"]); state = ck["state"]
+        print(f"resuming {last} at step {state['step']} ({state['elapsed']:.0f} s spent)", file=sys.stderr)
+    budget = args.minutes * 60.0
+    rng = np.random.default_rng(args.seed + state["step"])
+
+    def checkpoint():
+        torch.save(dict(model=args.model, config=config, state_dict=model.state_dict(), opt=opt.state_dict(),
+                        state=state), run / "last.tmp")
+        (run / "last.tmp").replace(last)
+
+    def evaluate_now():
+        score, m, text = validate()
+        state["history"].append(dict(step=state["step"], seconds=round(state["elapsed"], 1), loss=state["loss_ema"], **m))
+        if score < state["best"]:
+            state["best"], state["best_metrics"] = score, m
+            torch.save(dict(model=args.model, config=config, state_dict=model.state_dict()), run / "best.pt")
+        model.train()
+        return text
+
+    from tqdm import tqdm
+    bar = tqdm(total=int(budget), initial=int(min(state["elapsed"], budget)), unit="s", desc=f"train {args.model}",
+               file=sys.stderr, disable=args.quiet)
+    t_ck = t_ev = time.perf_counter()
+    model.train()
+    while state["elapsed"] < budget and (args.max_steps is None or state["step"] < args.max_steps):
+        t0 = time.perf_counter()
+        for g in opt.param_groups:  # warm-up, then cosine decay over the time budget
+            frac = state["elapsed"] / budget
+            g["lr"] = args.lr * min(1.0, (state["step"] + 1) / warmup) * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
+        loss = step_loss(rng)
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        state["step"] += 1
+        li = float(loss.detach())
+        state["loss_ema"] = li if state["loss_ema"] is None else 0.98 * state["loss_ema"] + 0.02 * li
+        state["elapsed"] += time.perf_counter() - t0
+        bar.update(min(budget, state["elapsed"]) - bar.n)
+        now = time.perf_counter()
+        if now - t_ev > args.eval_every:
+            text = evaluate_now()
+            bar.set_postfix(loss=f"{state['loss_ema']:.4f}", val=text)
+            t_ev = now
+        if now - t_ck > args.checkpoint_every:
+            checkpoint()
+            t_ck = now
+    evaluate_now()
+    checkpoint()
+    bar.close()
+    return state
+
+
 def train(args) -> dict:
     if args.scheduled_sampling and args.model != "seed":
         raise ValueError(f"--scheduled-sampling applies to the seed transformer's decoder only; drop it for {args.model}.")
@@ -131,71 +196,22 @@ def train(args) -> dict:
     loss_fn = LOSSES["cum_l1+logmse" if with_cost else args.loss]
     # fractions are scale-free: cost at total time 1, so log J_opt shifts by 7 log T
     log_j_opt = torch.from_numpy(np.log(ds["J_opt"][tr.idx]) + 7 * np.log(ds["total_time"][tr.idx])) if with_cost else None
-    state = dict(step=0, elapsed=0.0, best=math.inf, history=[], loss_ema=None)
-    last = run / "last.pt"
-    if last.is_file() and not args.fresh:
-        ck = torch.load(last, weights_only=False)
-        if ck["model"] != args.model or ck["config"] != config:
-            raise ValueError(f"checkpoint {last} is for model {ck['model']} {ck['config']}, not {args.model} {config}; "
-                             "pass --fresh to start over or another --run directory.")
-        model.load_state_dict(ck["state_dict"]); opt.load_state_dict(ck["opt"]); state = ck["state"]
-        print(f"resuming {last} at step {state['step']} ({state['elapsed']:.0f} s spent)", file=sys.stderr)
-    budget = args.minutes * 60.0
-    rng = np.random.default_rng(args.seed + state["step"])
     per_size = isinstance(model, PerSizeMLP)
 
-    def checkpoint():
-        torch.save(dict(model=args.model, config=config, state_dict=model.state_dict(), opt=opt.state_dict(),
-                        state=state), run / "last.tmp")
-        (run / "last.tmp").replace(last)
-
-    def evaluate_now():
-        e = validation_error(model, ds, va, val_rows)
-        state["history"].append(dict(step=state["step"], seconds=round(state["elapsed"], 1),
-                                     loss=state["loss_ema"], val_E=e))
-        if e < state["best"]:
-            state["best"] = e
-            torch.save(dict(model=args.model, config=config, state_dict=model.state_dict()), run / "best.pt")
-        model.train()
-        return e
-
-    from tqdm import tqdm
-    bar = tqdm(total=int(budget), initial=int(min(state["elapsed"], budget)), unit="s", desc=f"train {args.model}",
-               file=sys.stderr, disable=args.quiet)
-    t_ck = t_ev = time.perf_counter()
-    model.train()
-    while state["elapsed"] < budget and (args.max_steps is None or state["step"] < args.max_steps):
-        t0 = time.perf_counter()
-        for g in opt.param_groups:  # warm-up, then cosine decay over the time budget
-            frac = state["elapsed"] / budget
-            g["lr"] = args.lr * min(1.0, (state["step"] + 1) / 200) * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
+    def step_loss(rng):
         rows = _sample(tr, rng, args.batch, per_size, args.by_segments)
         x, mask, y = tr.batch(rows)
         p = model(x, mask, y, sample_p=args.scheduled_sampling) if args.scheduled_sampling else model(x, mask, y)
         loss = loss_fn(p, y, mask)
         if with_cost:
             loss = loss + args.cost_weight * cost_gap(p, [tr.waypoints(ds, r) for r in rows], log_j_opt[rows])
-        opt.zero_grad()
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        opt.step()
-        state["step"] += 1
-        li = float(loss.detach())
-        state["loss_ema"] = li if state["loss_ema"] is None else 0.98 * state["loss_ema"] + 0.02 * li
-        dt = time.perf_counter() - t0
-        state["elapsed"] += dt
-        bar.update(min(budget, state["elapsed"]) - bar.n)
-        now = time.perf_counter()
-        if now - t_ev > args.eval_every:
-            e = evaluate_now()
-            bar.set_postfix(loss=f"{state['loss_ema']:.4f}", val_E=f"{e:.2f}%")
-            t_ev = now
-        if now - t_ck > args.checkpoint_every:
-            checkpoint()
-            t_ck = now
-    evaluate_now()
-    checkpoint()
-    bar.close()
+        return loss
+
+    def validate():
+        e = validation_error(model, ds, va, val_rows)
+        return e, dict(val_E=e), f"{e:.2f}%"
+
+    state = budget_loop(args, model, opt, config, step_loss, validate, run, warmup=200)
     summary = dict(model=args.model, config=config, parameters=n_parameters(model), steps=state["step"],
                    train_seconds=round(state["elapsed"], 1), best_val_E=state["best"], n_train=len(np.unique(tr.idx)),
                    reversed=bool(args.reversed), scheduled_sampling=args.scheduled_sampling,
@@ -228,10 +244,98 @@ def export(best: Path, stem: Path, summary: dict, ds: Dataset) -> None:
     stem.with_suffix(".json").write_text(json.dumps(meta, indent=1) + "\n")
 
 
+# ---------------------------------------------------------------------------------------------
+# target "timeopt": the time-optimal planner's full warm start (plan_leg labels)
+
+TIMEOPT_TASK = "timeopt_warmstart"
+TIMEOPT_MODELS = ("timeopt_conv", "timeopt_seed")
+PIECE_HIDDEN = 64
+
+
+def train_timeopt(args) -> dict:
+    """Train a warm-start network on a `--target timeopt` dataset: per piece the log ratio of the
+    converged time to the hand-made one and the end point's offset, plus each leg's log total."""
+    from .dataset import TimeoptDataset
+    from .nets import build_timeopt_model
+    from .training_data import TimeoptSplit, timeopt_losses, timeopt_metrics
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    run = Path(args.run)
+    run.mkdir(parents=True, exist_ok=True)
+    ds = TimeoptDataset(args.data)
+    rows = ds.rows("train")
+    if args.fraction < 1.0:
+        rows = rows[:max(1, int(round(args.fraction * len(rows))))]
+    tr, va = TimeoptSplit(ds, rows), TimeoptSplit(ds, ds.rows("val"))
+    if len(tr) == 0 or len(va) == 0:
+        raise ValueError(f"dataset {args.data} has {len(tr)} usable training and {len(va)} validation legs; build more.")
+    config = dict(pieces=PIECE_HIDDEN, **(json.loads(args.config) if args.config else {}))
+    model = build_timeopt_model(args.model, config)
+    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
+
+    def step_loss(rng):
+        sel = rng.integers(0, len(tr), args.batch)
+        x, mask, pieces, y, off, th, _ = tr.batch(sel)
+        lt, lo, ltot = timeopt_losses(model(x, mask, pieces), y, off, th, pieces[0], len(sel))
+        return lt + args.offset_weight * lo + args.total_weight * ltot
+
+    def validate():
+        m = timeopt_metrics(model, va)
+        score = m["piece_rmse_log"] ** 2 + args.offset_weight * (m["waypoint_offset_rmse"] ** 2 + m[
+            "intermediate_offset_rmse"] ** 2) + args.total_weight * (m["total_abs_err_percent"] / 100) ** 2
+        return score, m, f"t {m['piece_rmse_log']:.3f} wp {m['waypoint_offset_rmse']:.3f} " \
+                         f"in {m['intermediate_offset_rmse']:.3f} T {m['total_abs_err_percent']:.2f}%"
+
+    state = budget_loop(args, model, opt, config, step_loss, validate, run, warmup=100)
+    summary = dict(model=args.model, config=config, parameters=n_parameters(model), steps=state["step"],
+                   train_seconds=round(state["elapsed"], 1), best_val=state.get("best_metrics"), n_train=len(tr),
+                   n_val=len(va), train_sources={s: int((tr.source == k).sum()) for k, s in enumerate(ds.sources)},
+                   total_weight=args.total_weight, offset_weight=args.offset_weight, batch=args.batch, lr=args.lr,
+                   history=state["history"])
+    (run / "summary.json").write_text(json.dumps(summary, indent=1))
+    if args.export:
+        export_timeopt(run / "best.pt", Path(args.export), summary, ds)
+    return summary
+
+
+def export_timeopt(best: Path, stem: Path, summary: dict, ds) -> None:
+    """<stem>.pt + <stem>.json (task timeopt_warmstart, as models.warmstart loads)."""
+    from .nets import build_timeopt_model
+    ck = torch.load(best, weights_only=False)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    pt = stem.with_suffix(".pt")
+    config = build_timeopt_model(ck["model"], ck["config"]).config
+    torch.save(dict(kind=ck["model"], config=config, state_dict=ck["state_dict"]), pt)
+    p = ds.params
+    meta = dict(version=WEIGHTS_VERSION, task=TIMEOPT_TASK, name=stem.name,
+                architecture=dict(kind=ck["model"], config=config, parameters=summary["parameters"]),
+                data=dict(dataset=ds.path.name, n_sets=p["n_sets"], n_train=summary["n_train"], n_val=summary["n_val"],
+                          train_sources=summary["train_sources"], waypoints=[p["n_min"], p["n_max"]], seed=p["seed"],
+                          vary_limits=p["vary_limits"], corridor=p["corridor"], acceptance=p["acceptance"],
+                          labels=f"planner.plan_leg cold start, max_iter {p['label_iter']}: per piece of its split "
+                                 "log(converged time / hand-made time) and the end point's offset (nearer corner's "
+                                 "frame; acceptance radii at waypoints, corridors elsewhere)",
+                          features="models.features.leg_features (16 per segment) + piece_features (6 per piece)",
+                          build=f"python -m models.dataset --target timeopt --out data/timeopt.npz "
+                                f"--train {p['train']} --val {p['val']}"),
+                training=dict(seconds=summary["train_seconds"], steps=summary["steps"], batch=summary["batch"],
+                              lr=summary["lr"], loss=f"MSE(piece log ratio) + {summary['offset_weight']} MSE(offset) "
+                                                     f"+ {summary['total_weight']} MSE(log total time)",
+                              hardware="CPU, 1 torch thread", command="python -m models.train " + " ".join(sys.argv[1:])),
+                metrics=dict(val=summary["best_val"]),
+                sha256=hashlib.sha256(pt.read_bytes()).hexdigest())
+    stem.with_suffix(".json").write_text(json.dumps(meta, indent=1) + "\n")
+
+
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m models.train", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--data", required=True, help="dataset .npz from python -m models.dataset")
-    ap.add_argument("--model", default="conv_encoder", choices=["seed", "mlp", "conv_encoder"])
+    ap.add_argument("--target", default="fractions", choices=["fractions", "timeopt"],
+                    help="fractions: fixed-total-time allocators (the seed paper); timeopt: plan_leg's warm start")
+    ap.add_argument("--data", required=True, help="dataset .npz from python -m models.dataset (the same --target)")
+    ap.add_argument("--model", default=None, choices=["seed", "mlp", "conv_encoder"] + list(TIMEOPT_MODELS),
+                    help="default conv_encoder (fractions) / timeopt_conv (timeopt)")
+    ap.add_argument("--offset-weight", type=float, default=1.0, help="timeopt: weight of the end-point offsets")
+    ap.add_argument("--total-weight", type=float, default=1.0, help="timeopt: weight of the log total time")
     ap.add_argument("--config", default=None, help="JSON architecture overrides, e.g. '{\"layers\": 2}'")
     ap.add_argument("--loss", default=None, choices=sorted(LOSSES) + [COST_LOSS],
                     help="default: cum_l1 (seed, mlp, as published), cum_l1+logmse+cost (ours)")
@@ -262,9 +366,24 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
+    timeopt = args.target == "timeopt"
+    args.model = args.model or ("timeopt_conv" if timeopt else "conv_encoder")
+    if timeopt != (args.model in TIMEOPT_MODELS):
+        print(f"error: --model {args.model} is not a {args.target} model; choose one of "
+              f"{', '.join(TIMEOPT_MODELS) if timeopt else 'seed, mlp, conv_encoder'}.", file=sys.stderr)
+        return 2
     if args.loss is None:
         args.loss = COST_LOSS if args.model == "conv_encoder" else "cum_l1"
     try:
+        if timeopt:
+            if args.export_only:
+                from .dataset import TimeoptDataset
+                s = json.loads((Path(args.run) / "summary.json").read_text())
+                export_timeopt(Path(args.run) / "best.pt", Path(args.export), s, TimeoptDataset(args.data))
+                return 0
+            s = train_timeopt(args)
+            print(json.dumps({k: v for k, v in s.items() if k != "history"}))
+            return 0
         if args.export_only:
             if not args.export:
                 raise ValueError("--export-only needs --export <stem>; give the weights stem to write.")

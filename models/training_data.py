@@ -1,6 +1,7 @@
 """Dataset parts as padded tensors for the networks, and the cost error E used everywhere."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,3 +80,97 @@ def cost_error(ds: Dataset, i: int, fractions: np.ndarray) -> float:
     t = np.asarray(fractions, float)[: len(w) - 1] * T
     J = planner.cost_and_gradient(w, t)[0]
     return float((J ** (1 / 7) - ds["J_bgd"][i] ** (1 / 7)) / ds["J_bgd"][i] ** (1 / 7) * 100)
+
+
+# ---------------------------------------------------------------------------------------------
+# target "timeopt": the time-optimal planner's warm start, per segment and per piece
+
+
+class TimeoptSplit:
+    """Segment tokens (leg_features) and, per piece of plan_leg's split, the piece features and
+    the labels: y = log(converged piece time / hand-made piece time), the converged end point's
+    offset (models.features.piece_inputs' frame and scale). Rows whose stored pieces do not
+    match today's split (or that fell back to stopping) are left out."""
+
+    def __init__(self, ds, rows):
+        from .features import leg_features, piece_inputs
+        X, n_seg, PF, Y, OFF, TH, IS_WP, P_ROW, P_SEG, kept = [], [], [], [], [], [], [], [], [], []
+        ptr = np.r_[0, np.cumsum(ds.a["n_pieces"])]
+        for i in rows:
+            w, lim = ds.waypoints(i), ds.limits(i)
+            f, _ = leg_features(w, lim, ds.corridor, ds.acceptance)
+            p = piece_inputs(w, lim, ds.corridor, ds.acceptance)
+            T = ds.a["piece_T"][ptr[i]:ptr[i + 1]]
+            Q = ds.a["piece_Q"][ptr[i]:ptr[i + 1]].astype(float)
+            if len(T) != len(p["time"]):
+                continue
+            j = len(kept)
+            kept.append(i)
+            X.append(f); n_seg.append(len(f))
+            PF.append(p["features"]); TH.append(p["time"]); IS_WP.append(p["is_wp"])
+            Y.append(np.log(np.maximum(T, 1e-3) / p["time"]))
+            OFF.append(np.einsum("mij,mj->mi", p["frames"], Q - p["base"]) / p["scale"][:, None])
+            P_ROW.append(np.full(len(T), j)); P_SEG.append(p["segment"])
+        self.rows = np.array(kept, int)
+        self.n_seg = np.array(n_seg, np.int64)
+        m_max = int(self.n_seg.max()) if len(kept) else 1
+        self.x = torch.zeros(len(kept), m_max, X[0].shape[1] if X else 1)
+        for j, f in enumerate(X):
+            self.x[j, :len(f)] = torch.from_numpy(f)
+        self.mask = torch.from_numpy(np.arange(m_max)[None, :] < self.n_seg[:, None])
+        cat = lambda a, dt: torch.from_numpy(np.concatenate(a).astype(dt)) if a else torch.zeros(0)
+        self.pf, self.y, self.off = cat(PF, np.float32), cat(Y, np.float32), cat(OFF, np.float32)
+        self.t_hand, self.is_wp = cat(TH, np.float32), cat(IS_WP, bool)
+        self.p_row, self.p_seg = cat(P_ROW, np.int64), cat(P_SEG, np.int64)
+        self.p_ptr = np.r_[0, np.cumsum([len(t) for t in TH])]
+        self.source = ds.a["source"][self.rows] if len(kept) else np.zeros(0, int)
+
+    def __len__(self):
+        return len(self.rows)
+
+    def batch(self, sel):
+        """(x, mask, (piece batch index, segment index, features), y, offsets, hand-made times, is_wp)."""
+        sel = np.asarray(sel)
+        m = int(self.n_seg[sel].max())
+        idx = np.concatenate([np.arange(self.p_ptr[j], self.p_ptr[j + 1]) for j in sel])
+        b = np.repeat(np.arange(len(sel)), np.diff(self.p_ptr)[sel])
+        idx = torch.from_numpy(idx)
+        return (self.x[sel, :m], self.mask[sel, :m], (torch.from_numpy(b), self.p_seg[idx], self.pf[idx]),
+                self.y[idx], self.off[idx], self.t_hand[idx], self.is_wp[idx])
+
+
+OFFSET_WEIGHT = 1.0   # offsets (in radii / corridors) against log time ratios in the loss
+
+
+def timeopt_losses(out, y, off, t_hand, b, n_rows):
+    """(MSE of the piece log time ratios, MSE of the end-point offsets, MSE of each leg's log
+    total time): the parts of the warm-start loss."""
+    lt = ((out[:, 0] - y) ** 2).mean()
+    lo = ((out[:, 1:] - off) ** 2).sum(1).mean()
+    tp = torch.zeros(n_rows).index_add(0, b, t_hand * torch.exp(out[:, 0]))
+    ty = torch.zeros(n_rows).index_add(0, b, t_hand * torch.exp(y))
+    return lt, lo, ((torch.log(tp) - torch.log(ty)) ** 2).mean()
+
+
+def timeopt_metrics(model, split: TimeoptSplit, batch: int = 128) -> dict:
+    """Validation: RMSE of the piece log time ratios, of the waypoints' and the intermediate
+    points' offsets, and the mean |leg total time error| in %."""
+    model.eval()
+    se_t, se_w, se_i, n_w, n_i, tot = 0.0, 0.0, 0.0, 0, 0, []
+    with torch.inference_mode():
+        for a in range(0, len(split), batch):
+            sel = np.arange(a, min(a + batch, len(split)))
+            x, mask, pieces, y, off, th, wp = split.batch(sel)
+            out = model(x, mask, pieces)
+            se_t += float(((out[:, 0] - y) ** 2).sum())
+            d2 = ((out[:, 1:] - off) ** 2).sum(1)
+            se_w += float(d2[wp].sum()); n_w += int(wp.sum())
+            se_i += float(d2[~wp].sum()); n_i += int((~wp).sum())
+            tp = torch.zeros(len(sel)).index_add(0, pieces[0], th * torch.exp(out[:, 0]))
+            ty = torch.zeros(len(sel)).index_add(0, pieces[0], th * torch.exp(y))
+            tot.append((tp / ty - 1).abs().numpy())
+    model.train()
+    n = len(split.y)
+    return dict(piece_rmse_log=math.sqrt(se_t / n), waypoint_offset_rmse=math.sqrt(se_w / max(n_w, 1)),
+                intermediate_offset_rmse=math.sqrt(se_i / max(n_i, 1)),
+                total_abs_err_percent=float(100 * np.concatenate(tot).mean()))

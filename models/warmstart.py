@@ -1,15 +1,17 @@
-"""Learned warm start for the time-optimal corridor planner:
+"""Learned warm start for the time-optimal corridor planner (target "timeopt" of the pipeline):
 
-    import planner, models.warmstart as ws
-    traj = planner.plan_leg(w, limits=lim, segment_times=ws.segment_times(w, lim))
+    import planner
+    traj = planner.plan_leg(w, limits=lim, start="learned")        # through the plugin entry point
+    traj = planner.plan_leg(w, limits=lim, start=models.warmstart.full_start(w, lim))   # the same, direct
 
-segment_times(waypoints, limits) -> (N-1,) seconds per drawn segment: each segment's S-curve time
-at the limits times exp(y), y the network's predicted log ratio of the converged time to it
-(models.timeopt_features, trained by models.timeopt_train on plan_leg's own results). The
-shipped model is models/weights/timeopt/timeopt_conv.pt (metadata and sha256 in its .json,
-checked on load as for the fixed-time allocators). It lives in a sub-folder so that the tools
-that load every models/weights/*.pt as a fixed-time allocator (models.evaluate, bench/models.py)
-do not meet it.
+full_start(waypoints, limits, corridor, acceptance) -> planner.LegStart: every piece of plan_leg's
+split (planner.timeopt.leg_pieces) with its predicted time (the hand-made piece time times
+exp(y)) and end point (the drawn point plus the predicted offset in the nearer corner's frame,
+models.features.piece_inputs), hence also the segment times and the interior waypoints' corner
+cuts. A model without the piece head (the issue-13 times-only models) gives segment times only.
+segment_times(...) -> (N-1,) s is kept for those. Weights: models/weights/timeopt/<name>.pt
+with metadata and sha256 in its .json, checked on load as for the fixed-time allocators (a
+sub-folder, so the tools that load every models/weights/*.pt as an allocator do not meet it).
 """
 from __future__ import annotations
 
@@ -21,14 +23,17 @@ import numpy as np
 import torch
 
 from .allocator import WEIGHTS_DIR, WeightsError, _fail, read_metadata
-from .timeopt_features import leg_features
-from .timeopt_nets import TIMEOPT_ARCHITECTURES, build_timeopt_model
-from .timeopt_train import TASK
+from .features import leg_features, piece_inputs
+from .nets import TIMEOPT_ARCHITECTURES, build_timeopt_model
+from .train import TIMEOPT_TASK as TASK
 
 DEFAULT_MODEL = "timeopt_conv"
 TIMEOPT_WEIGHTS_DIR = WEIGHTS_DIR / "timeopt"
 # a predicted ratio is kept within these bounds (a segment's time from 1/20 to 3x its S-curve time)
 LOG_RATIO_RANGE = (np.log(0.05), np.log(3.0))
+PIECE_LOG_RANGE = (np.log(0.3), np.log(3.0))   # a piece's time against the hand-made one
+MAX_WP_OFFSET = 0.95    # acceptance radii (the planner keeps the optimiser's margin itself)
+MAX_IN_OFFSET = 0.8     # corridors: an intermediate point starts inside the optimiser's corridor
 
 
 class WarmStart:
@@ -51,17 +56,49 @@ class WarmStart:
             raise _fail(pt, f"its contents do not fit the model code ({type(exc).__name__}: {exc})") from None
         self.model.eval()
         self.meta, self.path, self.kind = meta, pt, ck["kind"]
+        self.pieces = bool(ck["config"].get("pieces"))
 
     def log_ratios(self, features: np.ndarray) -> np.ndarray:
+        if self.pieces:
+            raise ValueError(f"{self.path.name} predicts pieces; use full_start")
         x = torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32))[None]
         mask = torch.ones(1, x.shape[1], dtype=torch.bool)
         with torch.inference_mode():
             y = self.model(x, mask)[0].numpy().astype(float)
         return np.clip(y, *LOG_RATIO_RANGE)
 
-    def segment_times(self, waypoints, limits=None, corridor: float = 2.0, acceptance: float = 2.0) -> np.ndarray:
-        f, ts = leg_features(waypoints, limits, corridor, acceptance)
+    def segment_times(self, waypoints, limits=None, corridor: float = 2.0, acceptance=2.0) -> np.ndarray:
+        if self.pieces:
+            return self.full_start(waypoints, limits, corridor, acceptance).segment_times
+        f, ts = leg_features(waypoints, limits, corridor, float(np.mean(acceptance)))
         return ts * np.exp(self.log_ratios(f))
+
+    def full_start(self, waypoints, limits=None, corridor: float = 2.0, acceptance=2.0):
+        """planner.LegStart for plan_leg(start=...): pieces, segment times, corner cuts."""
+        import planner
+        w = np.asarray(waypoints, float)
+        if not self.pieces:
+            return planner.LegStart(self.segment_times(w, limits, corridor, acceptance), source=f"learned ({self.kind}, times)")
+        f, _ = leg_features(w, limits, corridor, float(np.mean(acceptance)))
+        p = piece_inputs(w, limits, corridor, acceptance)
+        x = torch.from_numpy(np.ascontiguousarray(f, dtype=np.float32))[None]
+        mask = torch.ones(1, x.shape[1], dtype=torch.bool)
+        m = len(p["time"])
+        pieces = (torch.zeros(m, dtype=torch.long), torch.from_numpy(p["segment"]).long(), torch.from_numpy(p["features"]))
+        with torch.inference_mode():
+            out = self.model(x, mask, pieces).numpy().astype(float)
+        T = p["time"] * np.exp(np.clip(out[:, 0], *PIECE_LOG_RANGE))
+        off = out[:, 1:]
+        lim = np.where(p["is_wp"], MAX_WP_OFFSET, MAX_IN_OFFSET)
+        off *= np.minimum(1.0, lim / np.maximum(np.linalg.norm(off, axis=1), 1e-12))[:, None]
+        Q = np.vstack([w[:1], p["base"] + np.einsum("mji,mj->mi", p["frames"], off) * p["scale"][:, None]])
+        Q[-1] = w[-1]
+        seg_t = np.bincount(p["segment"], weights=T, minlength=len(w) - 1)
+        r = np.broadcast_to(np.asarray(acceptance, float), (len(w),))
+        cuts = np.zeros((len(w), 3))
+        end_of = np.cumsum(np.bincount(p["segment"], minlength=len(w) - 1))
+        cuts[1:-1] = (Q[end_of[:-1]] - w[1:-1]) / r[1:-1, None]
+        return planner.LegStart(seg_t, cuts, T, Q, source="learned")
 
 
 @lru_cache(maxsize=4)
@@ -69,16 +106,27 @@ def load(model: str | None = None, weights: str | None = None) -> WarmStart:
     return WarmStart(weights if weights is not None else TIMEOPT_WEIGHTS_DIR / f"{model or DEFAULT_MODEL}.pt")
 
 
-def segment_times(waypoints, limits=None, *, corridor: float = 2.0, acceptance: float = 2.0,
-                  model: str | None = None, weights: str | None = None) -> np.ndarray:
-    """(N-1,) positive seconds per drawn segment for planner.plan_leg(segment_times=...).
-
-    waypoints (N, 3) NED metres without repeated consecutive points; limits: planner.LegLimits
-    (default: PX4 mission defaults); corridor / acceptance as given to plan_leg (metres)."""
+def _checked(waypoints) -> np.ndarray:
     w = np.asarray(waypoints, float)
     if w.ndim != 2 or w.shape[1] != 3 or len(w) < 2:
         raise ValueError(f"waypoints have shape {w.shape}; pass an (N, 3) NED array with N >= 2.")
-    return load(model, weights).segment_times(w, limits, corridor, acceptance)
+    return w
 
 
-__all__ = ["WarmStart", "WeightsError", "load", "segment_times"]
+def segment_times(waypoints, limits=None, *, corridor: float = 2.0, acceptance=2.0,
+                  model: str | None = None, weights: str | None = None) -> np.ndarray:
+    """(N-1,) positive seconds per drawn segment (planner.plan_leg(segment_times=...)).
+
+    waypoints (N, 3) NED metres without repeated consecutive points; limits: planner.LegLimits
+    (default: PX4 mission defaults); corridor / acceptance as given to plan_leg (metres)."""
+    return load(model, weights).segment_times(_checked(waypoints), limits, corridor, acceptance)
+
+
+def full_start(waypoints, limits=None, corridor: float = 2.0, acceptance=2.0, *, model: str | None = None,
+               weights: str | None = None):
+    """planner.LegStart from the shipped (or the named) warm-start model; the planner's start
+    provider "learned" (entry point group planner.starts)."""
+    return load(model, weights).full_start(_checked(waypoints), limits, corridor, acceptance)
+
+
+__all__ = ["WarmStart", "WeightsError", "full_start", "load", "segment_times"]

@@ -16,5 +16,7 @@ __all__ += ["InfeasibleProblem", "corridor_distance", "min_snap_constrained"]
 from .stopandgo import stop_and_go_time
 from .leginput import LegLimits
 from .timeopt import PlannedTrajectory, PlanReport, plan_leg
+from .warmstart import LegStart, corner_frames, register_start
 
-__all__ += ["LegLimits", "PlannedTrajectory", "PlanReport", "plan_leg", "stop_and_go_time"]
+__all__ += ["LegLimits", "LegStart", "PlannedTrajectory", "PlanReport", "corner_frames", "plan_leg", "register_start",
+            "stop_and_go_time"]

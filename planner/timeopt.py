@@ -66,6 +66,7 @@ class PlanReport:
     pieces: int
     repairs: list = field(default_factory=list)  # what the verification had to fix, one line each
     piece_segment: np.ndarray | None = None      # (pieces,) drawn segment (waypoint i -> i+1) of each piece
+    start: str = "hand-made"                     # the initial point: hand-made, learned, segment times (+ why not learned)
 
     @property
     def ratio(self) -> float:
@@ -79,7 +80,7 @@ class PlanReport:
         pk = ", ".join(f"{k} {self.peaks[k]:.2f}/{getattr(self.limits, k):g}" for k in LIMIT_NAMES)
         return (f"T {self.total_time:.1f} s ({self.ratio:.2f}x stop-and-go {self.stop_and_go_time:.1f} s), "
                 f"corridor dev {self.corridor_deviation:.2f}/{self.corridor:g} m, {pk}; "
-                f"{self.iterations} it, {self.solve_ms:.1f} ms")
+                f"{self.iterations} it from the {self.start} start, {self.solve_ms:.1f} ms")
 
 
 class PlannedTrajectory(Trajectory):
@@ -104,6 +105,7 @@ class _SubLeg:
     wp_of: np.ndarray        # their drawn waypoint index
     in_idx: np.ndarray       # piece-point indices that are intermediate points
     xi0: np.ndarray | None = None  # initial sphere coordinates of the interior waypoints
+    Qs: np.ndarray | None = None   # a given start's piece points (its intermediate points off the drawn lines)
 
 
 MAXCOR = 20
@@ -112,19 +114,21 @@ MARGIN = 0.1  # the optimiser keeps this fraction of the corridor and sphere rad
 PIECE_LENGTH = 2.0  # in units of the distance to reach cruise speed from rest
 WARM = True  # initial allocation from planner.warmstart's corner speeds (else the S-curves, stop-and-go)
 STRETCH_ROUNDS = 4
+GIVEN_STRETCH_ROUNDS = 8  # a given start is only stretched locally: a few more rounds, no global factor
+CONV_WINDOW = 5  # the convergence stop compares the objective with the one this many iterations back
+CONV_TOL = 1e-4  # default relative decrease over CONV_WINDOW iterations below which the optimiser stops
+MAX_CUT = 0.95   # a given corner cut is kept this far inside the optimiser's sphere (the map's edge is at infinity)
 
 
-def _split(W, r, start, limits, seg_times=None):
-    """Pieces per drawn segment and the initial allocation (S-curve share per piece); with
-    seg_times (one per drawn segment, a warm start such as a learned allocator's), each
-    segment's pieces share that time in the S-curve's proportions instead."""
+def _pieces(W, moving: bool, limits):
+    """The piece structure of a sub-leg through W: per drawn segment its pieces' end fractions
+    F (n_seg, k) (valid where `valid`), their count, and the lines' figures."""
     d = np.diff(W, axis=0)
     L = np.linalg.norm(d, axis=1)
     v, a, j = line_limits(d, limits)
     _, dacc = _accel_phase(v, a, j)
     ts = scurve_time(L, v, a, j)
     n_seg = len(L)
-    warm = WARM and seg_times is None and n_seg > 1  # one straight line: its S-curve is the optimum's shape
     # pieces no longer than ~2x the distance to reach cruise speed: each piece is short enough
     # in time for its K samples to see the limits, and a long line can cruise
     k = np.maximum(1, np.ceil(L / (PIECE_LENGTH * dacc))).astype(int)
@@ -133,7 +137,7 @@ def _split(W, r, start, limits, seg_times=None):
         # where the leg starts or ends at rest the S-curve has three jerk phases within
         # d_acc: two extra pieces there let the polynomial follow them
         e = min(dacc[s], L[s] / 2)
-        ends = ([0.35 * e, 0.7 * e, e] if s == 0 and not start.any() else []) + \
+        ends = ([0.35 * e, 0.7 * e, e] if s == 0 and not moving else []) + \
                ([L[s] - e, L[s] - 0.7 * e, L[s] - 0.35 * e] if s == n_seg - 1 else [])
         if ends:
             dist = list(np.arange(1, k[s]) / k[s] * L[s])
@@ -150,14 +154,54 @@ def _split(W, r, start, limits, seg_times=None):
     for s, f in fracs.items():
         F[s] = 1.0
         F[s, :len(f)] = f
+    return d, L, v, a, j, ts, cnt, F, valid
+
+
+def leg_pieces(waypoints, acceptance, limits: LegLimits | None = None) -> dict:
+    """The pieces plan_leg cuts a rest-to-rest leg with no holds into, and the hand-made start's
+    time for each: dict(segment (m,) drawn segment of each piece, frac (m,) the fraction of its
+    segment at the piece's end, time (m,) seconds). What a piece-level LegStart must match."""
+    limits = LegLimits() if limits is None else limits
+    W = as_waypoints3(waypoints)
+    r = per_point(acceptance, len(W), "acceptance", 2.0, allow_zero=True)
+    d, L, v, a, j, ts, cnt, F, valid = _pieces(W, False, limits)
+    tq = _profile_times(W, r * (1.0 - MARGIN), np.zeros((3, 3)), limits, L, v, a, j, ts, cnt, F)
+    T = np.diff(np.concatenate([np.zeros((len(L), 1)), tq], axis=1), axis=1)[valid]
+    return dict(segment=np.repeat(np.arange(len(L)), cnt), frac=F[valid], time=np.maximum(T, 1e-2))
+
+
+def _profile_times(W, r_opt, start, limits, L, v, a, j, ts, cnt, F):
+    """Cumulative times (n_seg, k) at the piece ends of the hand-made start's speed profile."""
+    if WARM and len(L) > 1:
+        vc, vl, a_r, _, _ = warmstart.corner_profile(W, r_opt, float(np.linalg.norm(start[0])), limits)
+        return warmstart.segment_times_at(vc, vl, a_r, L, F)
+    tq = scurve_times_at(L, v, a, j, F * L[:, None])
+    tq[np.arange(len(L)), cnt - 1] = ts
+    return tq
+
+
+def _split(W, r, start, limits, given=None):
+    """Pieces per drawn segment and the initial point. given: (segment times (n-1,), corner cuts
+    (n, 3) in acceptance radii or None, corner speeds or None, piece times, piece points or
+    None), a start from outside (a learned model): each segment's pieces share its time in the
+    corner-speed profile's proportions, the waypoints start at the given cuts, the intermediate
+    points on the lines between them (or all pieces as given, when their count matches), and
+    only the pieces whose sampled peaks exceed a limit are stretched."""
+    d, L, v, a, j, ts, cnt, F, valid = _pieces(W, bool(start.any()), limits)
+    n_seg = len(L)
+    warm = WARM and n_seg > 1  # one straight line: its S-curve is the optimum's shape
+    r_opt = r * (1.0 - MARGIN)
+    off = np.zeros((len(W), 3))
     if warm:
-        vc, vl, a_r, _, off = warmstart.corner_profile(W, r * (1.0 - MARGIN), float(np.linalg.norm(start[0])), limits)
-        tq = warmstart.segment_times_at(vc, vl, a_r, L, F)
-    else:
-        tq = scurve_times_at(L, v, a, j, F * L[:, None])
-        tq[np.arange(n_seg), cnt - 1] = ts
-        if seg_times is not None:
-            tq = tq * (seg_times / ts)[:, None]
+        off = warmstart.corner_profile(W, r_opt, float(np.linalg.norm(start[0])), limits)[4]
+    tq = _profile_times(W, r_opt, start, limits, L, v, a, j, ts, cnt, F)
+    Qs, pieces = None, None
+    if given is not None:
+        seg_times, cuts, pieces = given
+        tq = tq * (seg_times / tq[np.arange(n_seg), cnt - 1])[:, None]
+        off = np.zeros((len(W), 3))
+        if cuts is not None:  # acceptance radii -> the optimiser's radii
+            off = cuts * (r / r_opt)[:, None]
     T0 = np.diff(np.concatenate([np.zeros((n_seg, 1)), tq], axis=1), axis=1)[valid]
     Q0 = np.vstack([W[:1], (W[:-1, None, :] + F[:, :, None] * d[:, None, :])[valid]])
     seg = np.repeat(np.arange(n_seg), cnt)
@@ -167,30 +211,67 @@ def _split(W, r, start, limits, seg_times=None):
     in_idx = 1 + np.flatnonzero(~is_wp[:-1])
     T0 = np.maximum(T0, 1e-2)
     wp_of = np.arange(1, n_seg)
+    if pieces is not None and len(pieces[0]) == len(T0):   # every piece given (same structure)
+        T0, Qs = np.maximum(pieces[0], 1e-2), pieces[1].copy()
+        off[wp_of] = (Qs[wp_idx] - W[wp_of]) / r_opt[wp_of, None]
     # start the optimiser within the limits: the polynomial through these points with the
     # S-curve's times overshoots them (much in jerk); one time factor from sampled peaks
     xi0 = None
-    if warm:
+    if given is not None:
+        nrm = np.linalg.norm(off, axis=1, keepdims=True)   # inside the sphere map's reach
+        off = off * np.minimum(1.0, MAX_CUT / np.maximum(nrm, 1e-12))
+        off[0] = off[-1] = 0.0
+        C = W + r_opt[:, None] * off                  # the cut waypoints; the points between on their lines
+        if Qs is None:
+            Qs = np.vstack([W[:1], (C[:-1, None, :] + F[:, :, None] * (C[1:] - C[:-1])[:, None, :])[valid]])
+        Qs[0], Qs[wp_idx], Qs[-1] = W[0], C[wp_of], W[-1]
+        T0 = _local_stretch(Qs, T0, start, limits, GIVEN_STRETCH_ROUNDS, finish=False, end=_end_jerk_state(W, start, limits))
+        xi0 = warmstart.sphere_coordinates(off[wp_of])
+    elif warm:
         Qw = Q0.copy()
-        Qw[wp_idx] = W[wp_of] + (r[wp_of] * (1.0 - MARGIN))[:, None] * off[wp_of]
+        Qw[wp_idx] = W[wp_of] + r_opt[wp_of, None] * off[wp_of]
         T0 = _local_stretch(Qw, T0, start, limits)
         xi0 = warmstart.sphere_coordinates(off[wp_of])
     else:
         a = minsnap.solve_coefficients(Q0, T0, start, np.zeros((3, 3)))
         T0 = T0 * max(1.0, time_factor(sampled_peaks(a, T0), limits))
-    return _SubLeg(W, r, start, seg, Q0, T0, wp_idx, wp_of, in_idx, xi0)
+    return _SubLeg(W, r, start, seg, Q0, T0, wp_idx, wp_of, in_idx, xi0, Qs)
 
 
-def _local_stretch(Q, T, start, limits, rounds=STRETCH_ROUNDS):
+def _end_jerk_state(W, start, limits):
+    """(start, end) states of a given start: at a rest end the S-curve's jerk step, the line's
+    jerk limit along the first (last) line (the optimum's ends follow it; a polynomial started
+    with zero jerk there needs ~5-8 % more time within the same limits). A moving start keeps 0."""
+    d = np.diff(W[[0, 1, -2, -1]], axis=0)[[0, 2]]
+    _, _, j = line_limits(d, limits)
+    e = d / np.linalg.norm(d, axis=1, keepdims=True)
+    st, en = start.copy(), np.zeros((3, 3))
+    if not start[:2].any():
+        st[2] = j[0] * e[0]
+    en[2] = j[1] * e[1]
+    return st, en
+
+
+def _end_jerks(sl: _SubLeg, limits: LegLimits) -> np.ndarray:
+    """The packed end jerks (units of the jerk limit) of _end_jerk_state."""
+    st, en = _end_jerk_state(sl.W, sl.start, limits)
+    return np.clip(np.r_[st[2], en[2]] / limits.jerk, -1.0, 1.0)
+
+
+def _local_stretch(Q, T, start, limits, rounds=STRETCH_ROUNDS, finish=True, end=None):
     """Stretch the pieces whose sampled peaks exceed the limits (each by its own factor, spread
-    to its neighbours), a few rounds, then one global factor for what is left."""
+    to its neighbours), a few rounds, then (finish) one global factor for what is left.
+    end: (start, end) states with the end jerks, else the start and rest with zero jerk."""
+    st, en = (start, np.zeros((3, 3))) if end is None else end
     for _ in range(rounds):
-        a = minsnap.solve_coefficients(Q, T, start, np.zeros((3, 3)))
+        a = minsnap.solve_coefficients(Q, T, st, en)
         f = piece_factors(a, T, limits)
         f = np.maximum(f, np.maximum(np.r_[f[1:], 1.0], np.r_[1.0, f[:-1]]) ** 0.5)
         if f.max() <= 1.0:
             return T
         T = T * np.maximum(f, 1.0)
+    if not finish:
+        return T
     a = minsnap.solve_coefficients(Q, T, start, np.zeros((3, 3)))
     return T * max(1.0, time_factor(sampled_peaks(a, T), limits))
 
@@ -302,14 +383,27 @@ class _Objective:
         return self.m + 3 * (len(self.sl.wp_idx) + len(self.sl.in_idx)) + 6
 
 
-def _optimise(sl, limits, corridor, rho, w_kin, w_cor, K, margin, x0, max_iter, tol):
+def _optimise(sl, limits, corridor, rho, w_kin, w_cor, K, margin, x0, max_iter, tol, conv_tol=0.0):
+    """L-BFGS-B from x0, at most max_iter iterations (0: x0 itself); with conv_tol > 0 it stops
+    once the objective fell by less than conv_tol (relative) over the last CONV_WINDOW iterations."""
     obj = _Objective(sl, limits, corridor, rho, w_kin, w_cor, K, margin)
     x0 = np.zeros(obj.n_vars()) if x0 is None else x0
+    if max_iter == 0:
+        T, Q, _, start, end = obj.unpack(x0)
+        return x0, _trajectory(Q, T, start, end), 0, 0
     lo, hi = np.full(obj.n_vars(), -np.inf), np.full(obj.n_vars(), np.inf)
     lo[:obj.m], hi[:obj.m] = -4.0, 4.0
     lo[-6:], hi[-6:] = -1.0, 1.0
     bounds = Bounds(lo, hi)  # arrays: a list of (lo, hi) pairs costs a Python loop per variable
-    res = minimize(obj, x0, jac=True, method="L-BFGS-B", bounds=bounds,
+    hist = []
+
+    def converged(intermediate_result):
+        hist.append(float(intermediate_result.fun))
+        if conv_tol > 0 and len(hist) > CONV_WINDOW and \
+                hist[-1 - CONV_WINDOW] - hist[-1] <= conv_tol * abs(hist[-1]):
+            raise StopIteration
+
+    res = minimize(obj, x0, jac=True, method="L-BFGS-B", bounds=bounds, callback=converged,
                    options=dict(maxiter=max_iter, ftol=tol, gtol=1e-9, maxcor=MAXCOR))
     T, Q, _, start, end = obj.unpack(res.x)
     return res.x, _trajectory(Q, T, start, end), int(res.nit), obj.evaluations
@@ -409,9 +503,50 @@ def _concat(trajs) -> Trajectory:
     return Trajectory(Q, T, a, trajs[0].start, trajs[-1].end, float(sum(t.cost for t in trajs)))
 
 
+def _plan_subleg(W, r, start, limits, given, corridor, rho, K, max_iter, tol, conv_tol, k, repairs):
+    """Optimise one sub-leg from its start (given or hand-made), verify it exactly and repair:
+    (sub-leg, trajectory, peaks, corridor bound, deviation, accepted, iterations, evaluations)."""
+    try:
+        sl = _split(W, r, start, limits, given)
+    except ArithmeticError:  # a given start so far off that its stretched pieces make the solve singular
+        return None, None, None, np.inf, np.inf, False, 0, 0
+    sets = _piece_sets(sl)
+    x, margin, w_cor, w_kin, ok, nit, nev = None, MARGIN, W_COR, W_KIN, False, 0, 0
+    if sl.xi0 is not None:
+        m, nw = len(sl.T0), len(sl.wp_idx)
+        x = np.zeros(m + 3 * (nw + len(sl.in_idx)) + 6)
+        x[m:m + 3 * nw] = sl.xi0.ravel()
+        if sl.Qs is not None:  # the unpacking measures intermediate points from the drawn lines
+            x[m + 3 * nw:-6] = ((sl.Qs[sl.in_idx] - sl.Q0[sl.in_idx]) / corridor).ravel()
+            x[-6:] = _end_jerks(sl, limits)
+    for attempt in range(3):
+        # a moving start cannot be repaired by one time factor (the start state is fixed):
+        # there the optimiser works to limits 5 % (then 10 %, 15 %) inside the real ones
+        lim_opt = limits.scaled(1.0 - 0.05 * (attempt + 1)) if start[:2].any() else limits
+        x, traj, it, ev = _optimise(sl, lim_opt, corridor, rho, w_kin, w_cor, K, margin, x, max_iter, tol, conv_tol)
+        nit, nev = nit + it, nev + ev
+        traj, peaks = _fit_limits(traj, limits)
+        bound, dev = corridor_check(traj, sets, corridor, vmax=speed_bound(peaks))
+        feasible = time_factor(peaks, limits) <= 1.0 + 1e-9
+        if bound <= 0.0 and feasible:
+            return sl, traj, peaks, bound, dev, True, nit, nev
+        if not feasible:  # only a moving start can leave the limits after time scaling
+            repairs.append(f"sub-leg {k}: limits exceeded near the moving start; re-solved with 10x penalties")
+            w_kin *= 10
+        elif max_iter == 0:  # no iterations to move the points: bring them halfway back to the drawn lines
+            repairs.append(f"sub-leg {k}: corridor exceeded by {bound:.3f} m; start points moved halfway to the lines")
+            x = x.copy()
+            x[len(sl.T0):-6] *= 0.5
+        else:
+            repairs.append(f"sub-leg {k}: corridor exceeded by {bound:.3f} m; re-solved with a 10x corridor weight")
+        margin, w_cor = min(0.3, margin + 0.1), w_cor * 10
+    return sl, traj, peaks, bound, dev, False, nit, nev
+
+
 def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.0, acceptance=2.0, stops=None,
              start_velocity=None, start_acceleration=None, rho: float = 1000.0, max_iter: int = 100,
-             tol: float = 1e-9, samples_per_piece: int = 6, segment_times=None) -> PlannedTrajectory:
+             tol: float = 1e-9, samples_per_piece: int = 6, segment_times=None, start=None,
+             conv_tol: float = CONV_TOL) -> PlannedTrajectory:
     """Time-optimal trajectory through `waypoints` (N, 3) NED, ending at rest at the last one.
 
     limits: planner.LegLimits (PX4 mission defaults). corridor: every point within this many
@@ -420,15 +555,24 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
     the end exactly). stops: (N,) bools, a hold: passed exactly, at rest. start_velocity /
     start_acceleration: a moving start (re-plan hand-over); the start sphere is widened to the
     braking distance so that the vehicle may turn. rho: weight of time against snap (J + rho T).
-    max_iter / tol: L-BFGS-B iterations and relative-decrease stop; samples_per_piece: K, the
-    penalty quadrature's intervals per piece. segment_times: (N-1,) a warm start, seconds per
-    drawn segment (e.g. a learned allocator's); default: the S-curve time of each. Returns a Trajectory with `.report`
-    (planner.PlanReport): total time, stop-and-go time, corridor deviation and certified bound,
-    exact peaks against the limits, iterations, solve ms, repairs made.
+    max_iter: the hard cap on L-BFGS-B iterations per sub-leg (0: the start itself, verified and
+    repaired); conv_tol: stop once the objective fell by less than this share over the last
+    CONV_WINDOW iterations (0: run to the cap or to L-BFGS-B's own tol). samples_per_piece: K,
+    the penalty quadrature's intervals per piece.
+    start: the initial point. None: the hand-made one (planner.warmstart's corner-speed profile);
+    a planner.LegStart (segment times, corner cuts), used as given; or the name of an installed
+    start provider (planner.warmstart.start_provider, e.g. "learned": the models package's
+    network), which falls back to the hand-made start when it is missing or fails (the report's
+    `start` says so). segment_times: (N-1,) seconds per drawn segment, a times-only LegStart.
+    Returns a Trajectory with `.report` (planner.PlanReport): total time, stop-and-go time,
+    corridor deviation and certified bound, exact peaks against the limits, iterations, solve ms
+    (the start provider's time included), the start used, repairs made.
     """
     t_start = time.perf_counter()
-    if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 1):
-        raise ValueError(f"max_iter={max_iter!r} must be a positive integer number of L-BFGS iterations (e.g. 100).")
+    if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 0):
+        raise ValueError(f"max_iter={max_iter!r} must be a non-negative integer number of L-BFGS iterations (e.g. 100).")
+    if not (np.isfinite(conv_tol) and conv_tol >= 0):
+        raise ValueError(f"conv_tol={conv_tol!r} must be a small non-negative share (e.g. 1e-4; 0 disables the stop).")
     if not (isinstance(samples_per_piece, (int, np.integer)) and samples_per_piece >= 2):
         raise ValueError(f"samples_per_piece={samples_per_piece!r} must be an integer >= 2 (e.g. 6).")
     if not (np.isfinite(tol) and tol > 0):
@@ -454,12 +598,18 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
         if val > lim * 1.0001:
             raise ValueError(f"the start state's {name} {val:.3g} exceeds its limit {lim:g}; "
                              "start the plan from a state within the limits (or raise the limit).")
-    seg_t = None
+    if segment_times is not None and start is not None:
+        raise ValueError("pass either start= or segment_times= (a times-only start), not both.")
+    given, start_name = None, "hand-made"
     if segment_times is not None:
-        seg_t = np.asarray(segment_times, dtype=float).reshape(-1)
-        if seg_t.shape != (n - 1,) or not (np.isfinite(seg_t).all() and (seg_t > 0).all()):
-            raise ValueError(f"segment_times must be {n - 1} positive finite seconds, one per drawn segment; "
-                             f"got shape {seg_t.shape}.")
+        given, start_name = warmstart.LegStart(segment_times, source="segment times").check(n), "segment times"
+    elif isinstance(start, warmstart.LegStart):
+        given, start_name = start.check(n), start.source
+    elif isinstance(start, str):
+        given, start_name = _provided_start(start, w, limits, corridor, r, n)
+    elif start is not None:
+        raise ValueError(f"start is a {type(start).__name__}; pass a planner.LegStart, a start provider's name "
+                         "(e.g. 'learned') or None for the hand-made start.")
     r = r.copy()
     if v0.any() or a0.any():
         # room to brake and turn: the start sphere contains the straight-ahead braking manoeuvre
@@ -475,32 +625,18 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
         start = np.zeros((3, 3))
         if k == 0:
             start[0], start[1] = v0, a0
-        sl = _split(w[i0:i1 + 1], r[i0:i1 + 1], start, limits, None if seg_t is None else seg_t[i0:i1])
-        sets = _piece_sets(sl)
-        x, margin, w_cor, w_kin, ok = None, MARGIN, W_COR, W_KIN, False
-        if sl.xi0 is not None:
-            m, nw = len(sl.T0), len(sl.wp_idx)
-            x = np.zeros(m + 3 * (nw + len(sl.in_idx)) + 6)
-            x[m:m + 3 * nw] = sl.xi0.ravel()
-        for attempt in range(3):
-            # a moving start cannot be repaired by one time factor (the start state is fixed):
-            # there the optimiser works to limits 5 % (then 10 %, 15 %) inside the real ones
-            lim_opt = limits.scaled(1.0 - 0.05 * (attempt + 1)) if start[:2].any() else limits
-            x, traj, it, ev = _optimise(sl, lim_opt, corridor, rho, w_kin, w_cor, samples_per_piece, margin, x,
-                                        max_iter, tol)
+        sub = None if given is None else given.part(i0, i1, len(cuts) == 2 and not start.any())
+        for src in ((sub, None) if sub is not None else (None,)):
+            # a given start that the verification cannot accept is planned again from the hand-made one
+            sl, traj, peaks, bound, dev, ok, it, ev = _plan_subleg(w[i0:i1 + 1], r[i0:i1 + 1], start, limits, src,
+                                                                  corridor, rho, samples_per_piece, max_iter, tol,
+                                                                  conv_tol, k, repairs)
             nit, nev = nit + it, nev + ev
-            traj, peaks = _fit_limits(traj, limits)
-            bound, dev = corridor_check(traj, sets, corridor, vmax=speed_bound(peaks))
-            feasible = time_factor(peaks, limits) <= 1.0 + 1e-9
-            if bound <= 0.0 and feasible:
-                ok = True
+            if ok:
                 break
-            if not feasible:  # only a moving start can leave the limits after time scaling
-                repairs.append(f"sub-leg {k}: limits exceeded near the moving start; re-solved with 10x penalties")
-                w_kin *= 10
-            else:
-                repairs.append(f"sub-leg {k}: corridor exceeded by {bound:.3f} m; re-solved with a 10x corridor weight")
-            margin, w_cor = min(0.3, margin + 0.1), w_cor * 10
+            if src is not None:
+                repairs.append(f"sub-leg {k}: the {start_name} start was not accepted; planned again from the "
+                               "hand-made start")
         seg = sl.piece_seg
         if not ok:
             repairs.append(f"sub-leg {k}: flown stopping at every waypoint on the drawn lines")
@@ -517,5 +653,17 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
     out.report = PlanReport(out.total_time, stop_and_go_time(w, limits), corridor, max(c[1] for c in checks),
                             max(c[0] for c in checks), peaks, limits, nit, nev,
                             (time.perf_counter() - t_start) * 1e3, len(trajs), len(out.durations), repairs,
-                            np.concatenate(segs))
+                            np.concatenate(segs), start_name)
     return out
+
+
+def _provided_start(name, w, limits, corridor, r, n):
+    """(LegStart or None, the report's start line) from the provider `name`; any failure falls
+    back to the hand-made start, with the reason."""
+    try:
+        ls = warmstart.start_provider(name)(w, limits, corridor, r)
+        return ls.check(n), getattr(ls, "source", name) or name
+    except Exception as exc:  # a missing or broken model must not stop a plan: the hand-made start flies
+        why = str(exc).split("\n")[0].rstrip(".")
+        return None, f"hand-made ({name} start unavailable: {why})"
+

@@ -77,3 +77,106 @@ def sphere_coordinates(f):
     with np.errstate(divide="ignore", invalid="ignore"):
         k = np.where(phi > 1e-12, (1.0 - np.sqrt(np.maximum(1.0 - phi * phi, 0.0))) / (phi * phi), 0.5)
     return f * k
+
+
+# ---------------------------------------------------------------------------------------------
+# a complete start given from outside (a learned model): plan_leg(start=LegStart(...) or a name)
+
+
+class LegStart:
+    """A complete initial point for plan_leg, used as given (only the pieces whose sampled peaks
+    exceed a limit are stretched, locally; the rest ends start on the S-curve's jerk step).
+
+    segment_times: (N-1,) seconds per drawn segment, shared among its pieces as the hand-made
+    corner-speed profile shares them. corner_cuts: (N, 3) or None, each waypoint's offset from
+    the drawn one in units of its acceptance radius (NED; only the interior waypoints' are used;
+    None: the drawn corners); the intermediate points then start on the straight lines between
+    the cut waypoints. piece_times (m,) and piece_points (m+1, 3): every piece of the leg as
+    planner.timeopt.leg_pieces cuts it (used instead of the above when the leg is planned in one
+    piece structure: no holds, a rest start). source: the name the report gives the start."""
+
+    def __init__(self, segment_times, corner_cuts=None, piece_times=None, piece_points=None, source: str = "given"):
+        self.segment_times = np.asarray(segment_times, dtype=float).reshape(-1)
+        self.corner_cuts = None if corner_cuts is None else np.asarray(corner_cuts, dtype=float).reshape(-1, 3)
+        self.piece_times = None if piece_times is None else np.asarray(piece_times, dtype=float).reshape(-1)
+        self.piece_points = None if piece_points is None else np.asarray(piece_points, dtype=float).reshape(-1, 3)
+        self.source = source
+
+    def check(self, n: int) -> "LegStart":
+        t, c = self.segment_times, self.corner_cuts
+        if t.shape != (n - 1,) or not (np.isfinite(t).all() and (t > 0).all()):
+            raise ValueError(f"segment_times must be {n - 1} positive finite seconds, one per drawn segment; "
+                             f"got shape {t.shape}.")
+        if c is not None and (c.shape != (n, 3) or not np.isfinite(c).all()):
+            raise ValueError(f"corner_cuts must be ({n}, 3) finite offsets in acceptance radii, one per waypoint; "
+                             f"got shape {c.shape}.")
+        pt, pq = self.piece_times, self.piece_points
+        if (pt is None) != (pq is None) or (pt is not None and (
+                pq.shape != (len(pt) + 1, 3) or not (np.isfinite(pt).all() and (pt > 0).all() and np.isfinite(pq).all()))):
+            raise ValueError("piece_times (m,) positive seconds and piece_points (m+1, 3) finite metres go together.")
+        return self
+
+    def part(self, i0: int, i1: int, whole: bool):
+        """(times, cuts, (piece times, points) or None) of the sub-leg through waypoints i0..i1;
+        the pieces only for the whole leg from rest (`whole`)."""
+        pieces = (self.piece_times, self.piece_points) if whole and self.piece_times is not None else None
+        return (self.segment_times[i0:i1], None if self.corner_cuts is None else self.corner_cuts[i0:i1 + 1],
+                pieces)
+
+
+def corner_frames(W) -> np.ndarray:
+    """(n, 3, 3) per waypoint of the polyline W (n, 3): rows b (the bisector, towards the inside
+    of the turn), t (along the travel, in the turn's plane) and c (across the turn's plane), a
+    right-handed orthonormal frame. A straight-through (or end) waypoint takes b horizontal,
+    perpendicular to its direction. The frame depends only on the drawn geometry, so a corner
+    cut expressed in it is invariant to yaw, translation and scale."""
+    W = np.asarray(W, float)
+    d = np.diff(W, axis=0)
+    e = d / np.maximum(np.linalg.norm(d, axis=1), 1e-300)[:, None]
+    e_in = np.vstack([e[:1], e])           # direction into each waypoint (the first: its outgoing one)
+    e_out = np.vstack([e, e[-1:]])
+    t = e_in + e_out
+    t /= np.maximum(np.linalg.norm(t, axis=1), 1e-12)[:, None]
+    b = e_out - e_in
+    nb = np.linalg.norm(b, axis=1)
+    straight = nb < 1e-6
+    # straight through: b horizontal, perpendicular to t (or north when t is vertical)
+    h = np.cross(np.array([0.0, 0.0, 1.0]), t)
+    nh = np.linalg.norm(h, axis=1)
+    h = np.where(nh[:, None] > 1e-9, h / np.maximum(nh, 1e-12)[:, None], np.array([1.0, 0.0, 0.0]))
+    b = np.where(straight[:, None], h, b / np.maximum(nb, 1e-12)[:, None])
+    b -= (b * t).sum(1, keepdims=True) * t  # exactly perpendicular to t
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    c = np.cross(t, b)
+    return np.stack([b, t, c], axis=1)
+
+
+STARTS_GROUP = "planner.starts"
+_STARTS: dict = {}
+
+
+def register_start(name: str, fn) -> None:
+    """fn(waypoints (N, 3), limits, corridor, acceptance (N,)) -> LegStart: a named start for
+    plan_leg(start=name)."""
+    _STARTS[name] = fn
+
+
+def start_provider(name: str):
+    """The start provider called `name`: registered, or an installed plugin (entry point group
+    planner.starts; installs whose metadata predates that group: the planner.allocators plugin
+    of the same name, if its module has `timeopt_start`). Raises LookupError if there is none."""
+    if name in _STARTS:
+        return _STARTS[name]
+    from importlib import import_module
+    from importlib.metadata import entry_points
+    for ep in entry_points(group=STARTS_GROUP):
+        if ep.name == name:
+            _STARTS[name] = ep.load()
+            return _STARTS[name]
+    for ep in entry_points(group="planner.allocators"):
+        if ep.name == name:
+            fn = getattr(import_module(ep.module), "timeopt_start", None)
+            if fn is not None:
+                _STARTS[name] = fn
+                return fn
+    raise LookupError(f"no start called {name!r} is installed")

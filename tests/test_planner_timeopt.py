@@ -274,7 +274,12 @@ def test_stop_and_go_matches_the_s_curve_formula():
     (dict(start_velocity=[0, 0, 2.0]), "descent speed"),
     (dict(limits={"v_horizontal": 5}), "LegLimits"),
     (dict(rho=0.0), "rho"),
-    (dict(max_iter=0), "max_iter"),
+    (dict(max_iter=-1), "max_iter"),
+    (dict(conv_tol=-1.0), "conv_tol"),
+    (dict(start=[1.0]), "LegStart"),
+    (dict(start=planner.LegStart([1.0, 2.0])), "segment_times must be 1"),
+    (dict(start=planner.LegStart([1.0], corner_cuts=[[0, 0, 0]])), "corner_cuts must be"),
+    (dict(segment_times=[1.0], start=planner.LegStart([1.0])), "not both"),
     (dict(samples_per_piece=1), "samples_per_piece"),
 ])
 def test_bad_input_gets_one_clear_sentence(kwargs, match):
