@@ -1,20 +1,26 @@
-"""Does the learned warm start make planner.plan_leg converge sooner? (issue 13, item 4)
+"""Convergence curves of planner.plan_leg from the hand-made (cold) and the learned starts (issue 16).
 
-    OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 python bench/warmstart.py [--sets 12] [--json out/warmstart.json]
+    OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 python bench/warmstart.py [--sets 8] [--models timeopt_conv timeopt_seed]
+        [--json out/warmstart.json]
 
 Held-out legs: handwriting curves of the test writers (never trained on) and generated missions
 (surveys, corridor scans, random 3D routes; another seed than the training data) at 10, 30 and
-100 waypoints, PX4 default limits, corridor 2 m, acceptance 2 m. For each leg plan_leg runs with
-max_iter in GRID from three starts, in the same process and run:
+100 waypoints, PX4 default limits, corridor 2 m, acceptance 2 m. Per leg and start, in the same
+process and run (starts interleaved):
 
-  cold      plan_leg's default (each segment's S-curve time),
-  constant  the S-curve times times one ratio (the mean training label: what any model must beat),
-  learned   models.warmstart.segment_times (the network).
+  curve     plan_leg with max_iter k in K and no convergence stop: flight time T and objective
+            rho T + J (rho 1000) after k iterations, against the cold start's k = 100 (the
+            reference). k = 0 is the start itself, verified and repaired (no iterations);
+  k*        the smallest k in K within 0.5 % of the reference (a miss counts as > 100), and
+            the wall time of that run (the learned start's inference included);
+  default   plan_leg as the companion calls it (convergence stop CONV_TOL, cap 100): its
+            iterations, T against the reference and against the same start's k = 100, ms;
+  tol       the same for each candidate convergence tolerance (what CONV_TOL was chosen from:
+            the largest that keeps T within 0.3 % of the same start's 100-iteration T).
 
-The reference is the cold start's 100-iteration total time. k* is the smallest max_iter of GRID
-whose total_time is within 0.5 % of it (misses count as "> 100"); ms is plan_leg's solve time at
-k* (plus the model's inference for learned). The seed paper's fixed-total-time evaluation (E vs
-BGD) is models.evaluate, unchanged.
+Starts: cold (plan_leg's hand-made corner-speed start) and each model in --models
+(models.warmstart.full_start: every piece's time and end point; a times-only model gives segment
+times). The seed paper's fixed-total-time evaluation (E vs BGD) is bench/models.py, unchanged.
 """
 from __future__ import annotations
 
@@ -33,15 +39,18 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 import planner  # noqa: E402
+from planner.timeopt import CONV_TOL  # noqa: E402
 from models import warmstart  # noqa: E402
 from models.curves import load_curves, split_writers  # noqa: E402
+from models.dataset import ACCEPTANCE, CORRIDOR, handwriting_leg  # noqa: E402
 from models.mission_shapes import mission  # noqa: E402
-from models.timeopt_data import ACCEPTANCE, CORRIDOR, handwriting_leg  # noqa: E402
-from models.timeopt_features import scurve_segment_times  # noqa: E402
 
-GRID = (5, 10, 15, 20, 30, 50, 100)
-TOL = 0.005
+K = (0, 5, 10, 15, 20, 30, 50, 100)
+TOLS = (1e-3, 3e-4, 1e-4, 3e-5)
+TOL = 0.005        # k*: within 0.5 % of the cold 100-iteration flight time
+KEEP = 0.003       # a convergence tolerance must keep T within 0.3 % of the same start's k = 100
 SIZES = (10, 30, 100)
+RHO = 1000.0
 
 
 def held_out_legs(n_sets: int, sizes=SIZES, seed: int = 777):
@@ -61,20 +70,106 @@ def held_out_legs(n_sets: int, sizes=SIZES, seed: int = 777):
     return legs
 
 
-def run_grid(w, lim, seg_times):
-    out = []
-    for k in GRID:
-        t0 = time.perf_counter()
-        tr = planner.plan_leg(w, limits=lim, corridor=CORRIDOR, acceptance=ACCEPTANCE, max_iter=k,
-                              segment_times=seg_times)
-        ms = (time.perf_counter() - t0) * 1e3
-        out.append((tr.report.total_time, ms, tr.report.iterations, tr.report.within_limits))
+def _run(w, lim, start, k, conv_tol, infer_ms):
+    t0 = time.perf_counter()
+    st = start() if callable(start) else start
+    tr = planner.plan_leg(w, limits=lim, corridor=CORRIDOR, acceptance=ACCEPTANCE, max_iter=k, conv_tol=conv_tol,
+                          start=st)
+    ms = (time.perf_counter() - t0) * 1e3
+    rep = tr.report
+    ok = rep.within_limits and rep.corridor_bound <= 0.0
+    return dict(T=rep.total_time, obj=RHO * rep.total_time + float(tr.cost), ms=ms, it=rep.iterations, ok=ok,
+                start=rep.start, fallback=any("every waypoint" in x for x in rep.repairs))
+
+
+def leg_results(w, lim, starts):
+    out = {}
+    for name, make in starts.items():
+        make_start = (lambda: None) if make is None else (lambda m=make: m(w, lim))
+        if make is not None:
+            make_start()  # warm-up: the first call of a size pays torch's allocations
+        out[name] = dict(curve=[_run(w, lim, make_start, k, 0.0, 0) for k in K],
+                         default=_run(w, lim, make_start, 100, CONV_TOL, 0),
+                         tols=[_run(w, lim, make_start, 100, t, 0) for t in TOLS])
     return out
+
+
+def summarise(rows, starts, sizes):
+    ref_k = K.index(100)
+    table = []
+    for src in ("handwriting", "missions"):
+        for n in sizes:
+            grp = [r for r in rows if r["source"] == src and r["n"] == n]
+            for s in starts:
+                ref = np.array([r["res"]["cold"]["curve"][ref_k]["T"] for r in grp])
+                refo = np.array([r["res"]["cold"]["curve"][ref_k]["obj"] for r in grp])
+                cur = [r["res"][s]["curve"] for r in grp]
+                T = np.array([[c[i]["T"] for i in range(len(K))] for c in cur])
+                O = np.array([[c[i]["obj"] for i in range(len(K))] for c in cur])
+                hit = [next((i for i in range(len(K)) if T[j, i] <= ref[j] * (1 + TOL)), None) for j in range(len(grp))]
+                kstar = np.array([K[h] if h is not None else np.inf for h in hit])
+                ms = np.array([cur[j][h]["ms"] if h is not None else np.inf for j, h in enumerate(hit)])
+                d = [r["res"][s]["default"] for r in grp]
+                own100 = T[:, ref_k]
+                tol_dev = [[100 * (r["res"][s]["tols"][t]["T"] / own100[j] - 1) for j, r in enumerate(grp)]
+                           for t in range(len(TOLS))]
+                tol_it = [[r["res"][s]["tols"][t]["it"] for r in grp] for t in range(len(TOLS))]
+                table.append(dict(
+                    source=src, n=n, start=s, sets=len(grp),
+                    T_vs_ref=[float(np.mean(100 * (T[:, i] / ref - 1))) for i in range(len(K))],
+                    obj_vs_ref=[float(np.mean(100 * (O[:, i] / refo - 1))) for i in range(len(K))],
+                    k_med=float(np.median(kstar)), reached=float(np.isfinite(kstar).mean()), ms_med=float(np.median(ms)),
+                    k0_ms=float(np.median([c[0]["ms"] for c in cur])),
+                    ok=float(np.mean([all(x["ok"] for x in c) for c in cur])),
+                    fallbacks=int(sum(x["fallback"] for c in cur for x in c)),
+                    default_it=float(np.median([x["it"] for x in d])), default_ms=float(np.median([x["ms"] for x in d])),
+                    default_T=float(np.mean([100 * (x["T"] / ref[j] - 1) for j, x in enumerate(d)])),
+                    default_own=float(np.max([100 * (x["T"] / own100[j] - 1) for j, x in enumerate(d)])),
+                    tol_mean=[float(np.mean(x)) for x in tol_dev], tol_max=[float(np.max(x)) for x in tol_dev],
+                    tol_it=[float(np.median(x)) for x in tol_it],
+                    starts_used=sorted({x["start"] for c in cur for x in c})))
+    return table
+
+
+def print_tables(table, starts):
+    print(f"\n### Curves: mean flight time T after k iterations vs the cold start's k = 100, % "
+          f"(held-out legs, PX4 limits, corridor {CORRIDOR:g} m; no convergence stop)\n")
+    print("| legs | n wp | start | " + " | ".join(f"k={k}" for k in K) + " | median k* | reached | median ms at k* "
+          "| k=0 ms |")
+    print("|---|---|---|" + "---|" * (len(K) + 4))
+    for t in table:
+        ks = ">100" if not np.isfinite(t["k_med"]) else f"{t['k_med']:.0f}"
+        ms = ">cap" if not np.isfinite(t["ms_med"]) else f"{t['ms_med']:.1f}"
+        print(f"| {t['source']} | {t['n']} | {t['start']} | " + " | ".join(f"{v:+.2f}" for v in t["T_vs_ref"])
+              + f" | {ks} | {100 * t['reached']:.0f}% | {ms} | {t['k0_ms']:.1f} |")
+    print(f"\n### Objective rho T + J after k iterations vs the cold start's k = 100, % (rho {RHO:g})\n")
+    print("| legs | n wp | start | " + " | ".join(f"k={k}" for k in K) + " |")
+    print("|---|---|---|" + "---|" * len(K))
+    for t in table:
+        print(f"| {t['source']} | {t['n']} | {t['start']} | " + " | ".join(f"{v:+.2f}" for v in t["obj_vs_ref"]) + " |")
+    print(f"\n### As flown: convergence stop conv_tol {CONV_TOL:g} over {planner.timeopt.CONV_WINDOW} iterations, "
+          "cap 100\n")
+    print("| legs | n wp | start | median iterations | median ms | T vs cold k=100 % (mean) "
+          "| T vs own k=100 % (max) | all within limits and corridor | stop-everywhere fallbacks |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for t in table:
+        print(f"| {t['source']} | {t['n']} | {t['start']} | {t['default_it']:.0f} | {t['default_ms']:.1f} | "
+              f"{t['default_T']:+.2f} | {t['default_own']:+.2f} | {100 * t['ok']:.0f}% | {t['fallbacks']} |")
+    print(f"\n### Choosing the tolerance: T vs the same start's k = 100 (mean / max %) and median iterations\n")
+    print("| legs | n wp | start | " + " | ".join(f"tol {x:g}" for x in TOLS) + " |")
+    print("|---|---|---|" + "---|" * len(TOLS))
+    for t in table:
+        print(f"| {t['source']} | {t['n']} | {t['start']} | " + " | ".join(
+            f"{a:+.2f} / {b:+.2f} / {c:.0f} it" for a, b, c in zip(t["tol_mean"], t["tol_max"], t["tol_it"])) + " |")
+    worst = {x: max(max(t["tol_mean"][i], 0) for t in table) for i, x in enumerate(TOLS)}
+    ok = [x for x in TOLS if worst[x] <= 100 * KEEP]
+    print(f"\nlargest tolerance whose worst row mean stays within {100 * KEEP:g} % of k = 100: "
+          f"{max(ok) if ok else 'none'} (shipped CONV_TOL = {CONV_TOL:g})")
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--sets", type=int, default=12, help="legs per source and size")
+    ap.add_argument("--sets", type=int, default=8, help="legs per source and size")
     ap.add_argument("--models", nargs="+", default=[warmstart.DEFAULT_MODEL],
                     help="warm-start model names under models/weights/timeopt/, or .pt paths")
     ap.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
@@ -82,70 +177,22 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     lim = planner.LegLimits()
-    nets = {}
+    starts = {"cold": None}
     for m in a.models:
         ws = warmstart.load(weights=m) if m.endswith(".pt") else warmstart.load(m)
-        nets[ws.meta["name"] if not m.endswith(".pt") else Path(m).stem] = ws
-    first = next(iter(nets.values()))
-    c = float(first.meta["metrics"]["val_constant_ratio_baseline"]["log_ratio"])
+        name = Path(m).stem if m.endswith(".pt") else m
+        starts[name] = lambda w, lim, ws=ws: ws.full_start(w, lim, CORRIDOR, ACCEPTANCE)
     sizes = tuple(a.sizes)
     legs = held_out_legs(a.sets, sizes)
-    starts = ["cold", "constant"] + list(nets)
     rows = []
     from tqdm import tqdm
     for src, n, w in tqdm(legs, desc="legs", file=sys.stderr):
-        ts = scurve_segment_times(w, lim)
-        seg = {"cold": None, "constant": ts * np.exp(c)}
-        inf_ms = {"cold": 0.0, "constant": 0.0}
-        for name, ws in nets.items():
-            ws.segment_times(w, lim)  # warm-up (first call of a size)
-            t0 = time.perf_counter()
-            seg[name] = ws.segment_times(w, lim, CORRIDOR, ACCEPTANCE)
-            inf_ms[name] = (time.perf_counter() - t0) * 1e3
-        res = {k: run_grid(w, lim, seg[k]) for k in starts}
-        start_total = {k: float((ts if seg[k] is None else seg[k]).sum()) for k in starts}
-        rows.append(dict(source=src, n=n, n_real=len(w), inference_ms=inf_ms, start_total=start_total, grid=res))
-    ref_i, i10 = GRID.index(100), GRID.index(10)
-    table = []
-    for src in ("handwriting", "missions"):
-        for n in sizes:
-            grp = [r for r in rows if r["source"] == src and r["n"] == n]
-            for start in starts:
-                ks, mss, t100, t10, ok, est = [], [], [], [], [], []
-                for r in grp:
-                    ref = r["grid"]["cold"][ref_i][0]
-                    g = r["grid"][start]
-                    hit = next((i for i, x in enumerate(g) if x[0] <= ref * (1 + TOL)), None)
-                    ks.append(GRID[hit] if hit is not None else np.inf)
-                    mss.append(g[hit][1] + r["inference_ms"][start] if hit is not None else np.inf)
-                    t100.append(100 * (g[ref_i][0] / ref - 1))
-                    t10.append(100 * (g[i10][0] / ref - 1))
-                    ok.append(all(x[3] for x in g))
-                    est.append(100 * abs(r["start_total"][start] / ref - 1))
-                ks, mss = np.array(ks), np.array(mss)
-                table.append(dict(source=src, n=n, start=start, sets=len(grp), reached=float(np.isfinite(ks).mean()),
-                                  k_med=float(np.median(ks)), k_mean=float(np.mean(np.minimum(ks, 150))),
-                                  ms_med=float(np.median(mss)), t100=float(np.mean(t100)), t10=float(np.mean(t10)),
-                                  within=float(np.mean(ok)), est=float(np.mean(est)),
-                                  inf_ms=float(np.median([r["inference_ms"][start] for r in grp]))))
-    fmt = lambda v, d=1: ">100" if not np.isfinite(v) else f"{v:.{d}f}"
-    print(f"\nplan_leg warm starts, PX4 default limits, corridor {CORRIDOR:g} m; reference = cold start at "
-          f"max_iter 100; k* = smallest max_iter in {list(GRID)} within {100 * TOL:g} % of it "
-          f"(mean k* counts a miss as 150); ms at k* includes the model's inference\n")
-    print("| legs | n wp | start | sets | reached | median k* | mean k* | median ms at k* | T@10 vs ref % "
-          "| T@100 vs ref % | start's sum vs ref, mean abs % | infer ms |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for t in table:
-        inf = f"{t['inf_ms']:.2f}" if t["start"] in nets else "—"
-        print(f"| {t['source']} | {t['n']} | {t['start']} | {t['sets']} | {100 * t['reached']:.0f}% | "
-              f"{fmt(t['k_med'], 0)} | {t['k_mean']:.1f} | {fmt(t['ms_med'])} | {t['t10']:+.2f} | {t['t100']:+.2f} | "
-              f"{t['est']:.1f} | {inf} |")
-    if not all(t["within"] == 1.0 for t in table):
-        print("\nnote: some plans were not within the limits:",
-              [(t["source"], t["n"], t["start"]) for t in table if t["within"] < 1])
+        rows.append(dict(source=src, n=n, n_real=len(w), res=leg_results(w, lim, starts)))
+    table = summarise(rows, list(starts), sizes)
+    print_tables(table, list(starts))
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.json).write_text(json.dumps(dict(grid=GRID, tol=TOL, table=table, legs=rows), indent=1, default=float))
+        Path(a.json).write_text(json.dumps(dict(K=K, tols=TOLS, table=table, legs=rows), indent=1, default=float))
     return 0
 
 

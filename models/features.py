@@ -112,7 +112,7 @@ def segment_tokens(waypoints) -> np.ndarray:
 #   9 log(j v_h / a_h^2), 10 log(v_up / v_h), 11 log(v_down / v_h), 12 log(a_up / a_h),
 #   13 log(a_down / a_h), 14 log(corridor / l0), 15 log(acceptance / l0)
 #
-# The label (models.timeopt_data) is log(T_i / ts_i): the converged time of segment i over its
+# The times-only label (issue 13) was log(T_i / ts_i): the converged time of segment i over its
 # S-curve time, dimensionless and invariant in the same way; the warm start is ts_i exp(y_i).
 #
 # Per piece of plan_leg's split (planner.timeopt.leg_pieces), the warm start's head also sees

@@ -211,7 +211,7 @@ def n_parameters(model: nn.Module) -> int:
 # target "timeopt": the time-optimal planner's warm start
 #
 # Networks for the time-optimal warm start: per-segment log time ratios y_i = log(T_i / ts_i)
-# from the dimensionless features of models.timeopt_features (B, m, 16) with a padding mask.
+# from the dimensionless features of models.features.leg_features (B, m, 16) with a padding mask.
 #
 # * TimeoptConv (ours, as models.nets.ConvEncoder): two 1D convolutions give every token its
 #   neighbourhood, pre-LN encoder layers with no absolute positions mix globally (so 100-waypoint

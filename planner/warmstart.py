@@ -126,8 +126,8 @@ class LegStart:
 
 def corner_frames(W) -> np.ndarray:
     """(n, 3, 3) per waypoint of the polyline W (n, 3): rows b (the bisector, towards the inside
-    of the turn), t (along the travel, in the turn's plane) and c (across the turn's plane), a
-    right-handed orthonormal frame. A straight-through (or end) waypoint takes b horizontal,
+    of the turn), t (along the travel, in the turn's plane) and c = t x b (across the turn's
+    plane), orthonormal. A straight-through (or end) waypoint takes b horizontal,
     perpendicular to its direction. The frame depends only on the drawn geometry, so a corner
     cut expressed in it is invariant to yaw, translation and scale."""
     W = np.asarray(W, float)

@@ -505,3 +505,102 @@ def test_compiled_packing_equals_the_numpy_objective(moving):
     f0, g0 = obj(x)
     assert f1 == pytest.approx(f0, rel=1e-9)
     np.testing.assert_allclose(g1, g0, rtol=1e-7, atol=1e-9 * np.abs(g0).max())
+
+
+# ---------------------------------------------------------------------------------------------
+# a complete start (issue 16): used as given, the convergence stop, the start providers
+
+
+def _zigzag(n=9, seed=3):
+    rng = np.random.default_rng(seed)
+    w = np.cumsum(np.c_[rng.uniform(15, 40, n), rng.choice([-1, 1], n) * rng.uniform(10, 30, n), np.zeros(n)], axis=0)
+    return w - [0, 0, 20]
+
+
+def _converged_start(w, traj):
+    rep = traj.report
+    end = np.cumsum(np.bincount(rep.piece_segment))
+    cuts = np.zeros((len(w), 3))
+    cuts[1:-1] = (traj.waypoints[end[:-1]] - w[1:-1]) / 2.0
+    return planner.LegStart(np.bincount(rep.piece_segment, weights=traj.durations), cuts, traj.durations,
+                            traj.waypoints, source="converged")
+
+
+def test_a_converged_start_is_used_as_given_not_rescaled():
+    """Starting from a converged plan's pieces, k = 0 (no iterations) flies that plan: within
+    0.5 % of its time (a global stretch to the drawn-corner polynomial's limits would cost 5-20 %)."""
+    w = _zigzag()
+    ref = plan_leg(w, max_iter=150, conv_tol=0)
+    k0 = plan_leg(w, max_iter=0, start=_converged_start(w, ref))
+    assert k0.report.iterations == 0 and k0.report.start == "converged"
+    assert k0.report.within_limits and k0.report.corridor_bound <= 0.0
+    assert abs(k0.report.total_time / ref.report.total_time - 1) < 0.005
+    # the hand-made start at k = 0 is verified the same way, and is further away
+    cold0 = plan_leg(w, max_iter=0)
+    assert cold0.report.within_limits and cold0.report.total_time > k0.report.total_time
+
+
+def test_pieces_given_match_plan_legs_split():
+    from planner.timeopt import leg_pieces
+    w = _zigzag(6)
+    lp = leg_pieces(w, 2.0)
+    tr = plan_leg(w, max_iter=5)
+    assert len(lp["time"]) == len(tr.durations) and np.array_equal(lp["segment"], tr.report.piece_segment)
+    assert np.all(lp["time"] > 0) and np.allclose(lp["frac"][np.r_[np.diff(lp["segment"]) != 0, True]], 1.0)
+
+
+def test_convergence_stop_ends_early_close_to_the_capped_result():
+    w = _zigzag(7, seed=5)
+    full = plan_leg(w, max_iter=100, conv_tol=0)
+    early = plan_leg(w, max_iter=100, conv_tol=1e-3)
+    assert early.report.iterations < full.report.iterations
+    assert early.report.within_limits and early.report.corridor_bound <= 0
+    assert early.report.total_time >= full.report.total_time * (1 - 0.01)
+    assert early.report.total_time <= full.report.total_time * 1.03
+
+
+def test_segment_level_start_and_corner_cuts_are_used():
+    """Times plus corner cuts (no pieces): the waypoints start cut, and the plan stays verified."""
+    w = _zigzag(6, seed=8)
+    ref = plan_leg(w, max_iter=150, conv_tol=0)
+    st = _converged_start(w, ref)
+    given = planner.LegStart(st.segment_times, st.corner_cuts, source="cuts")
+    tr = plan_leg(w, max_iter=0, start=given)
+    end = np.cumsum(np.bincount(tr.report.piece_segment))
+    moved = np.linalg.norm(tr.waypoints[end[:-1]] - w[1:-1], axis=1)
+    assert tr.report.start == "cuts" and moved.max() > 0.5   # the corners start cut, not on the drawn points
+    assert tr.report.within_limits and tr.report.corridor_bound <= 0.0
+
+
+def test_a_missing_start_provider_falls_back_to_the_hand_made_start_and_says_so():
+    w = _zigzag(5)
+    tr = plan_leg(w, max_iter=5, start="no-such-model")
+    assert tr.report.start.startswith("hand-made (no-such-model start unavailable")
+    assert tr.report.within_limits and "hand-made" in str(tr.report)
+    cold = plan_leg(w, max_iter=5)
+    assert np.isclose(tr.report.total_time, cold.report.total_time)
+
+
+def test_a_registered_start_provider_is_called_with_the_leg():
+    seen = []
+
+    def provider(waypoints, limits, corridor, acceptance):
+        seen.append((len(waypoints), corridor, np.asarray(acceptance).shape))
+        return planner.LegStart(np.full(len(waypoints) - 1, 20.0), source="fixture")
+
+    planner.register_start("fixture", provider)
+    w = _zigzag(5)
+    tr = plan_leg(w, max_iter=3, start="fixture", corridor=1.5)
+    assert seen == [(5, 1.5, (5,))] and tr.report.start == "fixture"
+    assert tr.report.within_limits
+
+
+def test_corner_frames_are_orthonormal_and_point_inside_the_turn():
+    w = np.array([[0, 0, 0], [10, 0, 0], [10, 10, 0], [20, 10, -5], [30, 10, -10.0]])
+    F = planner.corner_frames(w)
+    for f in F:
+        np.testing.assert_allclose(f @ f.T, np.eye(3), atol=1e-12)
+        np.testing.assert_allclose(f[2], np.cross(f[1], f[0]), atol=1e-12)
+    np.testing.assert_allclose(F[1, 0], -np.array([1, -1, 0]) / np.sqrt(2), atol=1e-12)  # towards the inside
+    # the straight-through waypoint 3 gets a horizontal bisector, perpendicular to the travel
+    assert abs(F[3, 0, 2]) < 1e-12 and abs(F[3, 0] @ (w[4] - w[3])) < 1e-9

@@ -60,6 +60,13 @@ def main(args) -> int:
           f"{len(result.route.legs)} leg(s), ends with {result.route.end_action}")
     print(f"limits: {result.limits.describe()}")
     print(result.table())
+    for r in result.results:
+        legs = [pl for pl in r.plan.legs if pl.start is not None] if r.ok and r.plan else []
+        if legs:
+            starts = sorted({pl.start for pl in legs})
+            its = [pl.iterations for pl in legs]
+            print(f"{r.allocator}: {' / '.join(starts)} start, {sum(its)} iterations over {len(legs)} leg(s) "
+                  f"(at most {max(its)}), planning {r.plan.planning_time_s * 1e3:.1f} ms")
     if result.fence:
         print(f"geofence: {result.fence.describe()} (every plan checked with a 2 m margin)")
     acts = result.actions_lines()

@@ -37,6 +37,7 @@ log = logging.getLogger(__name__)
 LEARNED = ("learned", "learned+refine")
 FALLBACK = "tvp"
 TIMEOPT = "timeopt"
+TIMEOPT_START = "learned"  # timeopt starts from the learned model (planner's start provider), else hand-made
 # timeopt: the time-optimal corridor planner (planner.plan_leg): what a mission is flown with.
 # The others: the seed paper's fixed-total-time snap allocation, then one time factor per leg.
 ALLOCATORS = (TIMEOPT, "learned", "learned+refine", "optimal", "bgd", "tvp")
@@ -74,6 +75,9 @@ class PlannedLeg:
     hold_s: float = 0.0
     stop_and_go_s: float | None = None     # the drawn lines flown stopping at every point, same limits
     corridor_deviation: float | None = None  # max distance from the drawn lines outside acceptance spheres
+    start: str | None = None              # timeopt: the optimiser's start (learned, or hand-made and why)
+    iterations: int | None = None         # timeopt: L-BFGS-B iterations (convergence stop, capped)
+    solve_ms: float | None = None         # timeopt: plan_leg's time, the learned start's inference included
 
     def target_breaks(self) -> list[float]:
         """Trajectory time at which each of the leg's targets is passed (its break point)."""
@@ -362,12 +366,14 @@ def _plan_timeopt(i: int, leg: Leg, w: np.ndarray, lim: Limits, corridor: float,
     try:
         traj = planner.plan_leg(w, limits=planner_limits(lim), corridor=planning_corridor(corridor),
                                 acceptance=[ACCEPTANCE_SHARE * t.acceptance_radius for t in leg.targets],
-                                start_velocity=v0, start_acceleration=a0)
+                                start_velocity=v0, start_acceleration=a0, start=TIMEOPT_START)
     except ValueError as exc:
         raise PlanningError(f"leg {i} cannot be planned ({exc}).") from exc
     rep = traj.report
-    return PlannedLeg(leg, traj, TIMEOPT, TIMEOPT, float(traj.cost), None, t_cursor, leg.hold_s,
-                      stop_and_go_s=rep.stop_and_go_time, corridor_deviation=rep.corridor_deviation)
+    flown = TIMEOPT if rep.start == TIMEOPT_START else f"{TIMEOPT} ({rep.start.replace(' (', ' start; ', 1).rstrip(')')})"
+    return PlannedLeg(leg, traj, TIMEOPT, flown, float(traj.cost), None, t_cursor, leg.hold_s,
+                      stop_and_go_s=rep.stop_and_go_time, corridor_deviation=rep.corridor_deviation,
+                      start=rep.start, iterations=rep.iterations, solve_ms=rep.solve_ms)
 
 
 GROUND_CLEARANCE_M = 1.0  # a plan may come no closer to the ground than this, unless a waypoint does
