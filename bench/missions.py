@@ -1,7 +1,8 @@
 """Mission benchmark: the time-optimal planner (planner.plan_leg) against the old path
 (planner.allocate 'optimal' at TVP's total time + planner.scale_to_limits, one factor per leg).
 
-    OPENBLAS_NUM_THREADS=1 python bench/missions.py [--out DIR] [--quick] [--scaling [--ref REV] [--max-iter N]]
+    OPENBLAS_NUM_THREADS=1 python bench/missions.py [--out DIR] [--quick] [--start learned|hand-made]
+                                                    [--scaling [--ref REV] [--max-iter N]]
 
 Missions: every file in /work/shared/data/missions the companion's readers can turn into a
 route (a DO_JUMP loop is flown once: the jump is dropped), the demo mission, and a generated set
@@ -11,8 +12,11 @@ MPC_Z_V_AUTO_DN 1.5, MPC_ACC_UP_MAX 4, MPC_ACC_DOWN_MAX 3), NAV_ACC_RAD 2 m, cor
 Both methods are measured the same way: exact peaks on the polynomials (planner.verify), the
 corridor deviation outside the acceptance spheres with the Lipschitz-bounded sampling of
 planner.verify.corridor_check (each piece against its own drawn segment and the neighbours).
---scaling times plan_leg on surveys of 30/100/300/1000 points (p50 of repeated runs), interleaved
-with the planner at git revision --ref (default: before the issue-13 speed work) in the same run.
+The new method plans from --start (default learned: the companion's default, the model through
+planner's start provider; hand-made: plan_leg's own start), with the convergence stop.
+--scaling times plan_leg on surveys of 30/100/300/1000 points (p50 of repeated runs): the learned
+start, the hand-made one with the same stop, and the hand-made one with today's fixed 100
+iterations, interleaved in the same run (--ref REV: also that git revision's planner).
 """
 from __future__ import annotations
 
@@ -180,6 +184,9 @@ def _groups(legs):
     return groups
 
 
+START = "learned"   # plan_leg's start for the "new" method (--start): the companion's default
+
+
 def plan_new(legs):
     trajs, info = [], []
     for g in _groups(legs):
@@ -190,7 +197,8 @@ def plan_new(legs):
         for leg in g[:-1]:
             k += len(leg.w) - 1
             stops[k] = True
-        tr = plan_leg(w, limits=g[0].limits, corridor=CORRIDOR, acceptance=r, stops=stops)
+        tr = plan_leg(w, limits=g[0].limits, corridor=CORRIDOR, acceptance=r, stops=stops,
+                      start=None if START == "hand-made" else START)
         trajs.append(tr)
         info.append(tr.report)
     return trajs, info
@@ -385,17 +393,24 @@ def reference_plan_leg(rev=REF_REV):
     return plan
 
 
-def scaling(sizes=(30, 100, 300, 1000), ref=REF_REV, max_iter=None):
-    """p50 of plan_leg on 60 m survey lines; with `ref`, the reference revision's plan_leg is
-    timed in the same run, interleaved (one call each, alternately), on the same machine load;
-    with max_iter, the current plan_leg also with that iteration budget."""
+def scaling(sizes=(30, 100, 300, 1000), ref="", max_iter=None):
+    """p50 of plan_leg on 60 m survey lines, the starts interleaved (one call each, alternately)
+    on the same machine load: learned (the companion's default: the learned start, convergence
+    stop), cold (the hand-made start, the same stop) and cold it=100 (the hand-made start, 100
+    iterations, no stop: the planner before issue 16); with max_iter, also the learned start
+    capped there; with `ref`, that git revision's plan_leg too."""
     ref_fn = reference_plan_leg(ref) if ref else None
-    methods = [("new", plan_leg)]
+    methods = [("learned", lambda w, limits: plan_leg(w, limits=limits, start="learned")),
+               ("cold", plan_leg),
+               ("cold it=100", lambda w, limits: plan_leg(w, limits=limits, conv_tol=0.0))]
     if max_iter:
-        methods.append((f"new it={max_iter}", lambda w, limits: plan_leg(w, limits=limits, max_iter=max_iter)))
+        methods.append((f"learned it={max_iter}", lambda w, limits: plan_leg(w, limits=limits, start="learned",
+                                                                           max_iter=max_iter)))
     methods += [(f"ref {ref}", ref_fn)] if ref_fn is not None else []
-    print(f"{'points':>6s} {'method':>12s} {'pieces':>6s} {'p50 ms':>8s} {'us/point':>9s} {'iters':>6s} {'evals':>6s} "
-          f"{'ratio':>6s} {'dev m':>6s} {'speed-up':>8s}")
+    plan_leg(survey(30, length=60.0), limits=PX4, start="learned", max_iter=2)   # load the model, compile
+    base = "cold it=100"
+    print(f"{'points':>6s} {'method':>14s} {'pieces':>6s} {'p50 ms':>8s} {'us/point':>9s} {'iters':>6s} {'evals':>6s} "
+          f"{'ratio':>6s} {'dev m':>6s} {'T vs it=100':>11s} {'speed-up':>8s}  start")
     for n in sizes:
         w = survey(n, length=60.0)
         reps = 7 if n <= 100 else 3
@@ -410,9 +425,10 @@ def scaling(sizes=(30, 100, 300, 1000), ref=REF_REV, max_iter=None):
         p50 = {name: float(np.median(t)) * 1e3 for name, t in times.items()}
         for name, _ in methods:
             rep = reps_out[name]
-            up = f"{p50[methods[-1][0]] / p50[name]:7.2f}x" if ref_fn is not None and name.startswith("new") else ""
-            print(f"{n:6d} {name:>12s} {rep.pieces:6d} {p50[name]:8.1f} {p50[name] * 1e3 / n:9.0f} {rep.iterations:6d} "
-                  f"{rep.evaluations:6d} {rep.ratio:6.3f} {rep.corridor_deviation:6.2f} {up:>8s}", flush=True)
+            dT = 100 * (rep.total_time / reps_out[base].total_time - 1)
+            print(f"{n:6d} {name:>14s} {rep.pieces:6d} {p50[name]:8.1f} {p50[name] * 1e3 / n:9.0f} {rep.iterations:6d} "
+                  f"{rep.evaluations:6d} {rep.ratio:6.3f} {rep.corridor_deviation:6.2f} {dT:+10.2f}% "
+                  f"{p50[base] / p50[name]:7.2f}x  {rep.start}", flush=True)
 
 
 def main(argv=None):
@@ -421,9 +437,13 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="smaller generated set")
     ap.add_argument("--scaling", action="store_true", help="only the plan_leg timing at 30/100/300/1000 points")
     ap.add_argument("--max-iter", type=int, default=None, help="--scaling: also time plan_leg with this max_iter")
-    ap.add_argument("--ref", default=REF_REV, help="git revision whose planner --scaling times alongside "
-                    f"(default {REF_REV}, before the speed work; '' for none)")
+    ap.add_argument("--ref", default="", help="git revision whose planner --scaling times alongside "
+                    f"(e.g. {REF_REV}, before the issue-13 speed work; default none)")
+    ap.add_argument("--start", default="learned", choices=["learned", "hand-made"],
+                    help="plan_leg's start for the mission table (default learned, as the companion flies)")
     args = ap.parse_args(argv)
+    global START
+    START = args.start
     if args.scaling:
         scaling(ref=args.ref, max_iter=args.max_iter)
         return

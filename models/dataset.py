@@ -289,6 +289,7 @@ class TimeoptParams:
     chunk: int = 100
     corpus: str = str(DEFAULT_CORPUS)
     curve_limit: int | None = None
+    draw: int = 0            # another draw of sets with the same writer split (more data, no leak)
     version: int = TIMEOPT_VERSION
     target = "timeopt"
 
@@ -355,7 +356,7 @@ def draw_sets(rng, count: int, n_min: int, n_max: int, hand_share: float, vary: 
 def generate_timeopt_sets(params: TimeoptParams, curves=None) -> dict[str, np.ndarray]:
     curves = curves or load_curves(params.corpus, limit=params.curve_limit)
     groups = split_writers(curves, params.seed)
-    rng = np.random.default_rng(params.seed + 1000)
+    rng = np.random.default_rng(params.seed + 1000 + 7919 * params.draw)
     rows = []
     # validation sets first: a build stopped part-way still has them
     for part, split, size in ((1, "val", params.val), (0, "train", params.train)):
@@ -455,6 +456,25 @@ class TimeoptDataset:
 
 
 
+def merge_timeopt(paths, out: Path | str) -> Path:
+    """One timeopt dataset from several builds (e.g. --draw 0 and 1 of the same writer split):
+    per-set arrays and the concatenated pieces are joined in order; params lists the builds."""
+    parts = [TimeoptDataset(p) for p in paths]
+    keys = [k for k in parts[0].a if k != "params"]
+    merged = {k: np.concatenate([d.a[k] for d in parts]) for k in keys}
+    meta = dict(parts[0].params)
+    if len({(d.params["seed"], d.params["label_iter"]) for d in parts}) != 1:
+        raise ValueError("the datasets to merge differ in writer split or label iterations; build them alike.")
+    meta.update(train=sum(d.params["train"] for d in parts), val=sum(d.params["val"] for d in parts),
+                n_sets=sum(d.params["n_sets"] for d in parts), merged_from=[d.params for d in parts])
+    merged["params"] = np.array(json.dumps(meta))
+    out = Path(out)
+    tmp = out.with_name(out.name + ".tmp.npz")
+    np.savez_compressed(tmp, **merged)
+    tmp.replace(out)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m models.dataset", description=__doc__.split("\n\n")[0])
     ap.add_argument("--target", default="fractions", choices=["fractions", "timeopt"],
@@ -469,12 +489,22 @@ def main(argv=None) -> int:
     ap.add_argument("--frac-3d", type=float, default=0.25, help="fractions: share of sets lifted to 3D")
     ap.add_argument("--label-iter", type=int, default=200, help="timeopt: plan_leg's iteration cap for the labels")
     ap.add_argument("--n-max", type=int, default=30, help="timeopt: most waypoints per leg")
+    ap.add_argument("--draw", type=int, default=0, help="timeopt: another draw of sets (same writer split)")
+    ap.add_argument("--merge", nargs="+", type=Path, default=None, help="timeopt: join these built datasets into --out")
     ap.add_argument("--chunk", type=int, default=None, help="sets per shard (the unit of resumption; 200 / 100)")
     ap.add_argument("--workers", type=int, default=1, help="local worker processes")
     ap.add_argument("--scheduler", default=None, help="Dask scheduler address; labels on that cluster instead")
     ap.add_argument("--corpus", default=str(DEFAULT_CORPUS))
     ap.add_argument("--curve-limit", type=int, default=None, help="use only the first K characters")
     a = ap.parse_args(argv)
+    if a.merge:
+        try:
+            path = merge_timeopt(a.merge, a.out)
+        except (FileNotFoundError, ValueError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        print(f"wrote {path} ({TimeoptDataset(path).params['n_sets']} sets) from {len(a.merge)} datasets")
+        return 0
     if a.target == "fractions":
         train = 16000 if a.train is None else a.train
         p = BuildParams(default_parts(train, a.val, a.test), seed=a.seed, frac_3d=a.frac_3d, chunk=a.chunk or 200,
@@ -482,7 +512,7 @@ def main(argv=None) -> int:
     else:
         p = TimeoptParams(train=2400 if a.train is None else a.train, val=300 if a.val is None else a.val,
                           seed=a.seed, label_iter=a.label_iter, chunk=a.chunk or 100, n_max=a.n_max, corpus=a.corpus,
-                          curve_limit=a.curve_limit)
+                          curve_limit=a.curve_limit, draw=a.draw)
     t0 = time.time()
     try:
         path = build(p, a.out, workers=a.workers, scheduler=a.scheduler)

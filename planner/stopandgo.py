@@ -38,15 +38,13 @@ def scurve_time(d, v, a, j) -> np.ndarray:
     ta, da = _accel_phase(v, a, j)
     cruise = 2.0 * da <= d
     out = np.where(cruise, 2.0 * ta + (d - 2.0 * da) / np.where(v > 0, v, 1.0), 0.0)
-    # no cruise: the peak speed u < v with u * t_acc(u) = d (monotone in u): bisection
-    lo, hi = np.zeros_like(v), v.copy()
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        t, _ = _accel_phase(mid, a, j)
-        big = mid * t > d
-        hi = np.where(big, mid, hi)
-        lo = np.where(big, lo, mid)
-    t, _ = _accel_phase(hi, a, j)
+    # no cruise: the peak speed u < v with u * t_acc(u) = d, in closed form: with a jerk-only
+    # ramp (u j <= a^2) d = 2 u^1.5 / sqrt(j); with a trapezoid ramp d = u^2 / a + u a / j
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u1 = (d * np.sqrt(j) / 2.0) ** (2.0 / 3.0)
+        u2 = 0.5 * a * (np.sqrt((a / j) ** 2 + 4.0 * d / a) - a / j)
+    u = np.minimum(np.where(u1 * j <= a * a, u1, u2), v)
+    t, _ = _accel_phase(u, a, j)
     return np.where(cruise, out, 2.0 * t)
 
 

@@ -1,5 +1,7 @@
-"""The time-optimal warm start: invariant features, the shipped model's output in plan_leg, a tiny
-training run that learns, and the loader's refusals. No timing asserts."""
+"""The time-optimal warm start (target "timeopt" of the one models pipeline): invariant features
+per segment and per piece, the shipped model's full start in plan_leg, a tiny build + training
+run through models.dataset / models.train --target timeopt, and the loader's refusals. No timing
+asserts."""
 import json
 from dataclasses import fields
 
@@ -12,10 +14,10 @@ import planner
 from models import warmstart
 from models.allocator import WEIGHTS_DIR, WeightsError
 from models.mission_shapes import KINDS, mission
-from models.timeopt_data import TimeoptDataset, TimeoptParams, build
-from models.timeopt_features import N_TIMEOPT_FEATURES, leg_features, scurve_segment_times
-from models.timeopt_nets import TimeoptConv, TimeoptSeed
-from models.timeopt_train import main as train_main
+from models.dataset import TimeoptDataset, TimeoptParams, build
+from models.features import N_PIECE_FEATURES, N_TIMEOPT_FEATURES, leg_features, piece_inputs, scurve_segment_times
+from models.nets import TimeoptConv, TimeoptSeed
+from models.train import main as train_main
 
 ODD = planner.LegLimits(v_horizontal=7.0, v_up=2.0, v_down=1.0, a_horizontal=2.0, a_up=3.0, a_down=2.5, jerk=6.0)
 
@@ -75,20 +77,42 @@ def test_generated_missions_have_mission_sized_segments(kind):
 
 
 @pytest.mark.parametrize("limits", [planner.LegLimits(), ODD])
-def test_shipped_warm_start_is_positive_per_segment_and_plan_leg_flies_it(limits):
+def test_shipped_full_start_fits_plan_legs_split_and_is_flown(limits):
     w = leg(4, n=9)
-    t = warmstart.segment_times(w, limits)
-    assert t.shape == (len(w) - 1,) and np.all(np.isfinite(t)) and np.all(t > 0)
-    traj = planner.plan_leg(w, limits=limits, segment_times=t, max_iter=20)
-    assert traj.report.within_limits and traj.report.corridor_bound <= 0.0
-    assert np.isclose(traj.durations.sum(), traj.report.total_time)
+    st = warmstart.full_start(w, limits)
+    n_pieces = len(planner.timeopt.leg_pieces(w, 2.0, limits)["time"])
+    assert st.source == "learned" and st.piece_times.shape == (n_pieces,) and st.piece_points.shape == (n_pieces + 1, 3)
+    assert np.all(st.piece_times > 0) and np.allclose(st.segment_times.sum(), st.piece_times.sum())
+    np.testing.assert_allclose(st.piece_points[[0, -1]], w[[0, -1]])
+    assert np.all(np.linalg.norm(st.corner_cuts, axis=1) < 1.0)   # inside the acceptance spheres
+    for k in (0, 20):
+        traj = planner.plan_leg(w, limits=limits, start=st, max_iter=k)
+        assert traj.report.within_limits and traj.report.corridor_bound <= 0.0
+        assert np.isclose(traj.durations.sum(), traj.report.total_time)
+
+
+def test_the_learned_start_is_reached_through_planners_provider():
+    """planner.plan_leg(start="learned") finds models' provider (planner never imports models)."""
+    w = leg(5, n=7)
+    tr = planner.plan_leg(w, start="learned", max_iter=10)
+    assert tr.report.start == "learned" and tr.report.within_limits
 
 
 def test_shipped_metadata_records_recipe_and_metrics():
     meta = json.loads((warmstart.TIMEOPT_WEIGHTS_DIR / "timeopt_conv.json").read_text())
     assert meta["task"] == "timeopt_warmstart" and meta["architecture"]["kind"] == "timeopt_conv"
+    assert meta["architecture"]["config"]["pieces"] > 0
     assert meta["data"]["n_train"] > 1000 and "plan_leg" in meta["data"]["labels"]
-    assert meta["metrics"]["val"]["seg_rmse_log"] < meta["metrics"]["val_constant_ratio_baseline"]["seg_rmse_log"]
+    val = meta["metrics"]["val"]
+    assert val["piece_rmse_log"] < 0.2 and val["waypoint_offset_rmse"] < 0.5 and val["total_abs_err_percent"] < 10
+
+
+def test_the_times_only_model_of_issue_13_still_loads():
+    ws = warmstart.load("times_conv")
+    t = ws.segment_times(leg(4, n=9))
+    assert not ws.pieces and t.shape == (8,) and np.all(t > 0)
+    st = ws.full_start(leg(4, n=9))
+    assert st.piece_times is None and st.corner_cuts is None
 
 
 def test_a_fixed_time_allocator_is_not_taken_for_a_warm_start():
@@ -111,6 +135,33 @@ def test_networks_map_tokens_to_one_value_per_real_segment():
         assert torch.allclose(net(x2, mask)[1, :5], y[1, :5], atol=1e-5)
 
 
+def test_piece_head_gives_four_values_per_piece_and_ignores_padding():
+    torch.manual_seed(0)
+    for net in (TimeoptConv(pieces=16), TimeoptSeed(pieces=16)):
+        x = torch.randn(2, 6, N_TIMEOPT_FEATURES)
+        mask = torch.ones(2, 6, dtype=torch.bool)
+        mask[1, 4:] = False
+        b, seg = torch.tensor([0, 0, 1, 1]), torch.tensor([0, 5, 1, 3])
+        pf = torch.randn(4, N_PIECE_FEATURES)
+        y = net(x, mask, (b, seg, pf))
+        x2 = x.clone(); x2[1, 4:] = 50.0
+        assert y.shape == (4, 4) and torch.allclose(net(x2, mask, (b, seg, pf))[2:], y[2:], atol=1e-5)
+
+
+def test_piece_offsets_are_invariant_to_yaw_and_translation():
+    """The converged end points measured in the corner frames do not change when the leg is yawed
+    and moved: what the piece head learns is the same problem."""
+    w = leg(7, n=6)
+    p, q = piece_inputs(w), piece_inputs(yaw(w, 1.1, [50.0, 20.0, -3.0]))
+    np.testing.assert_allclose(q["features"], p["features"], atol=1e-5)
+    tr = planner.plan_leg(w, max_iter=30)
+    R = np.array([[np.cos(1.1), -np.sin(1.1), 0], [np.sin(1.1), np.cos(1.1), 0], [0, 0, 1]])
+    moved = tr.waypoints[1:] @ R.T + [50.0, 20.0, -3.0]
+    off_p = np.einsum("mij,mj->mi", p["frames"], tr.waypoints[1:] - p["base"])
+    off_q = np.einsum("mij,mj->mi", q["frames"], moved - q["base"])
+    np.testing.assert_allclose(off_q, off_p, atol=1e-6)
+
+
 @pytest.fixture(scope="module")
 def tiny_timeopt(tmp_path_factory):
     corpus = shared_file("unipen", "unipen_r01_v07_chars.npz")
@@ -120,12 +171,16 @@ def tiny_timeopt(tmp_path_factory):
     return out
 
 
-def test_tiny_build_is_resumable_and_labels_every_segment(tiny_timeopt):
+def test_tiny_build_is_resumable_and_labels_every_segment_and_piece(tiny_timeopt):
     ds = TimeoptDataset(tiny_timeopt)
     assert len(ds.rows("train")) > 15 and len(ds.rows("val")) > 3
+    ptr = np.r_[0, np.cumsum(ds.a["n_pieces"])]
     for i in ds.rows("train")[:5]:
         assert ds.seg_time(i).shape == (len(ds.waypoints(i)) - 1,) and np.all(ds.seg_time(i) > 0)
         assert np.isclose(ds.seg_time(i).sum(), ds.a["total_time"][i])
+        T = ds.a["piece_T"][ptr[i]:ptr[i + 1]]
+        assert np.isclose(T.sum(), ds.a["total_time"][i]) and np.all(np.abs(ds.a["cut"][i]) <= 1.0 + 1e-6)
+        np.testing.assert_allclose(ds.a["piece_Q"][ptr[i + 1] - 1], ds.waypoints(i)[-1], atol=1e-4)
     shards = sorted(tiny_timeopt.with_name(tiny_timeopt.name + ".shards").rglob("*.npz"))
     assert len(shards) == 3   # 30 sets in chunks of 10; a second build reuses them
     before = [p.stat().st_mtime for p in shards]
@@ -134,12 +189,22 @@ def test_tiny_build_is_resumable_and_labels_every_segment(tiny_timeopt):
     assert [p.stat().st_mtime for p in shards] == before
 
 
+def test_a_fractions_dataset_is_not_taken_for_a_timeopt_one(tmp_path):
+    np.savez(tmp_path / "f.npz", params=np.array(json.dumps({"target": "fractions"})), n_waypoints=np.zeros(1))
+    with pytest.raises(ValueError, match="--target timeopt"):
+        TimeoptDataset(tmp_path / "f.npz")
+
+
 def test_tiny_training_run_lowers_the_loss(tiny_timeopt, tmp_path):
     run = tmp_path / "run"
-    assert train_main(["--data", str(tiny_timeopt), "--run", str(run), "--max-steps", "60", "--minutes", "5",
-                       "--batch", "8", "--quiet", "--export", str(tmp_path / "w" / "timeopt_conv")]) == 0
+    assert train_main(["--target", "timeopt", "--data", str(tiny_timeopt), "--run", str(run), "--max-steps", "60",
+                       "--minutes", "5", "--batch", "8", "--quiet", "--eval-every", "0",
+                       "--export", str(tmp_path / "w" / "timeopt_conv")]) == 0
     s = json.loads((run / "summary.json").read_text())
-    assert s["final_loss_ema"] < s["first_loss"]
+    h = s["history"]
+    assert h[-1]["loss"] < h[0]["loss"] and s["steps"] == 60
     ws = warmstart.WarmStart(tmp_path / "w" / "timeopt_conv.pt")
-    t = ws.segment_times(leg(6, n=5))
-    assert t.shape == (4,) and np.all(t > 0)
+    st = ws.full_start(leg(6, n=5))
+    assert st.segment_times.shape == (4,) and np.all(st.piece_times > 0)
+    # a model of the other target is refused by the command line
+    assert train_main(["--target", "timeopt", "--data", str(tiny_timeopt), "--run", str(run), "--model", "seed"]) == 2
