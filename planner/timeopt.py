@@ -114,7 +114,7 @@ MARGIN = 0.1  # the optimiser keeps this fraction of the corridor and sphere rad
 PIECE_LENGTH = 2.0  # in units of the distance to reach cruise speed from rest
 WARM = True  # initial allocation from planner.warmstart's corner speeds (else the S-curves, stop-and-go)
 STRETCH_ROUNDS = 4
-GIVEN_STRETCH_ROUNDS = 8  # a given start is only stretched locally: a few more rounds, no global factor
+GIVEN_STRETCH_ROUNDS = 3  # a given start is only stretched locally (2 rounds do as well as 8), no global factor
 CONV_WINDOW = 5  # the convergence stop compares the objective with the one this many iterations back
 CONV_TOL = 1e-4  # default relative decrease over CONV_WINDOW iterations below which the optimiser stops
 MAX_CUT = 0.95   # a given corner cut is kept this far inside the optimiser's sphere (the map's edge is at infinity)
@@ -344,7 +344,10 @@ class _Objective:
 
     def __call__(self, x):
         with np.errstate(all="ignore"):  # a trial step far out may overflow: it is then rejected
-            return self._evaluate(x)
+            try:
+                return self._evaluate(x)
+            except ZeroDivisionError:  # the compiled kernel's scalar division (a piece time underflowed)
+                return 1e30, np.zeros_like(x)
 
     def _evaluate(self, x):
         self.evaluations += 1
