@@ -1,6 +1,15 @@
-"""Evaluate the allocators on the test writers, the seed paper's way.
+"""Evaluate the learned models, per target (the one pipeline's evaluation step).
 
     python -m models.evaluate --data data/alloc.npz --out out/models-eval [--efficiency runs/eff]
+    python -m models.evaluate --target timeopt --data data/timeopt.npz --out out/timeopt-eval
+
+Target timeopt: every warm-start model under models/weights/timeopt/ (or --weights) on the
+validation legs of a timeopt dataset, by source: RMSE of the piece log time ratios, of the
+waypoints' and intermediate points' offsets, mean |leg time error|; table.md + results.json.
+How much the start saves the planner (curves of T over iterations, held-out writers and
+missions) is bench/warmstart.py.
+
+Target fractions:
 
 For the test parts at 30 and 40 waypoints (40 is longer than any training set) every method
 gets the same total time T (TVP's, vmax 5, amax 2.5) and is scored by
@@ -270,9 +279,37 @@ def plot_efficiency(eff_dir: Path, ds: Dataset, out: Path, summary: dict):
                                                               for k, v in curves.items()]) + "\n")
 
 
+def evaluate_timeopt(args) -> dict:
+    from .dataset import TimeoptDataset
+    from .training_data import TimeoptSplit, timeopt_metrics
+    from .warmstart import TIMEOPT_WEIGHTS_DIR, WarmStart
+    torch.set_num_threads(1)
+    ds = TimeoptDataset(args.data)
+    rows = ds.rows("val")
+    folder = Path(args.weights) if args.weights != str(WEIGHTS_DIR) else TIMEOPT_WEIGHTS_DIR
+    models = {p.stem: WarmStart(p) for p in sorted(folder.glob("*.pt"))}
+    models = {k: m for k, m in models.items() if m.pieces}
+    groups = {"all": rows} | {s: rows[ds.a["source"][rows] == k] for k, s in enumerate(ds.sources)}
+    results = {name: {g: timeopt_metrics(m.model, TimeoptSplit(ds, r)) for g, r in groups.items() if len(r)}
+               for name, m in models.items()}
+    lines = ["| model | legs | piece log-time RMSE | waypoint offset RMSE (radii) | intermediate offset RMSE "
+             "(corridors) | leg time error % |", "|---|---|---|---|---|---|"]
+    for name, res in results.items():
+        for g, m in res.items():
+            lines.append(f"| {name} | {g} ({len(groups[g])}) | {m['piece_rmse_log']:.3f} | {m['waypoint_offset_rmse']:.3f} "
+                         f"| {m['intermediate_offset_rmse']:.3f} | {m['total_abs_err_percent']:.2f} |")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "table.md").write_text("\n".join(lines) + "\n")
+    (out / "results.json").write_text(json.dumps(results, indent=1))
+    print("\n".join(lines))
+    return results
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m models.evaluate", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--data", default="data/alloc.npz")
+    ap.add_argument("--target", default="fractions", choices=["fractions", "timeopt"])
+    ap.add_argument("--data", default=None, help="dataset (default data/alloc.npz / data/timeopt.npz)")
     ap.add_argument("--out", required=True, help="report directory")
     ap.add_argument("--weights", default=str(WEIGHTS_DIR), help="folder of exported models (every .pt is evaluated)")
     ap.add_argument("--default", default=None, help="model refined for learned+refine (default: the shipped default)")
@@ -281,8 +318,9 @@ def main(argv=None) -> int:
     ap.add_argument("--limit", type=int, default=None, help="evaluate only the first K sets of each part")
     ap.add_argument("--latency-sets", type=int, default=100)
     args = ap.parse_args(argv)
+    args.data = args.data or ("data/timeopt.npz" if args.target == "timeopt" else "data/alloc.npz")
     try:
-        evaluate(args)
+        evaluate_timeopt(args) if args.target == "timeopt" else evaluate(args)
     except (FileNotFoundError, ValueError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
