@@ -20,20 +20,12 @@ import numpy as np
 import torch
 
 from .features import segment_tokens
+from .weightfiles import WEIGHTS_DIR, WeightsError, _fail, read_metadata  # noqa: F401 (re-exported)
+from .warmstart import full_start
 from .nets import ARCHITECTURES, PerSizeMLP, build_model
 
-WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 SUPPORTED_VERSIONS = {1}
 REFINE_ITERATIONS = 4   # Newton steps: -4.7 % vs BGD in ~5 ms on the test writers (8: -4.9 %, ~7 ms)
-
-
-class WeightsError(RuntimeError):
-    """A shipped or given weight file cannot be used."""
-
-
-def _fail(path: Path, what: str) -> WeightsError:
-    return WeightsError(f"model weights {path}: {what}; reinstall the package to restore the shipped weights, or "
-                        "retrain and export them with `python -m models.train --export <stem>`.")
 
 
 def _default_name() -> str:
@@ -43,19 +35,6 @@ def _default_name() -> str:
     except (OSError, ValueError, KeyError) as exc:
         raise WeightsError(f"{f} does not name the default model ({exc}); restore it (it holds "
                            '{"model": "<stem>"}) or pass model=<name>.') from None
-
-
-def read_metadata(pt: Path) -> tuple[Path, dict]:
-    """(metadata path, metadata) of a weight file; a missing file or bad JSON is refused in one sentence."""
-    meta_path = pt.with_suffix(".json")
-    if not pt.is_file():
-        raise _fail(pt, "the file is missing")
-    if not meta_path.is_file():
-        raise _fail(meta_path, "the metadata file next to the weights is missing")
-    try:
-        return meta_path, json.loads(meta_path.read_text())
-    except ValueError as exc:
-        raise _fail(meta_path, f"the metadata is not valid JSON ({exc})") from None
 
 
 class LearnedAllocator:
@@ -135,9 +114,7 @@ def learned_refine(waypoints, total_time, *, model=None, weights=None, max_iter=
                             vmax=vmax, amax=amax, **options)
 
 
-def timeopt_start(waypoints, limits=None, corridor: float = 2.0, acceptance=2.0):
-    """The time-optimal planner's learned start (models.warmstart.full_start): planner reaches it
-    through the entry point group planner.starts, or, where an install's metadata predates that
-    group, through this module (the planner.allocators plugin named "learned")."""
-    from .warmstart import full_start
-    return full_start(waypoints, limits, corridor, acceptance)
+# the time-optimal planner's learned start: planner reaches it through the entry point group
+# planner.starts, or, where an install's metadata predates that group, through this module (the
+# planner.allocators plugin named "learned")
+timeopt_start = full_start

@@ -27,6 +27,7 @@ import planner
 from .dataset import Dataset
 from .nets import PerSizeMLP, build_model, n_parameters
 from .training_data import Split, cost_error, load_split
+from .weightfiles import TIMEOPT_TASK
 
 WEIGHTS_VERSION = 1
 
@@ -247,7 +248,6 @@ def export(best: Path, stem: Path, summary: dict, ds: Dataset) -> None:
 # ---------------------------------------------------------------------------------------------
 # target "timeopt": the time-optimal planner's full warm start (plan_leg labels)
 
-TIMEOPT_TASK = "timeopt_warmstart"
 TIMEOPT_MODELS = ("timeopt_conv", "timeopt_seed")
 PIECE_HIDDEN = 64
 

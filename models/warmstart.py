@@ -22,10 +22,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .allocator import WEIGHTS_DIR, WeightsError, _fail, read_metadata
+from .weightfiles import TIMEOPT_TASK as TASK, WEIGHTS_DIR, WeightsError, _fail, read_metadata
 from .features import leg_features, piece_inputs
 from .nets import TIMEOPT_ARCHITECTURES, build_timeopt_model
-from .train import TIMEOPT_TASK as TASK
 
 DEFAULT_MODEL = "timeopt_conv"
 TIMEOPT_WEIGHTS_DIR = WEIGHTS_DIR / "timeopt"

@@ -46,7 +46,8 @@ from companion.flight.autopilots import adapter_for
 from companion.flight.commander import Commander, CompanionError, result_name
 from companion.flight.fence import fence_violation
 from companion.flight.limits import DEFAULT_MARGIN, Limits, default_params, flight_limits, param_names
-from companion.flight.planning import ALLOCATORS, DEFAULT_CORRIDOR, TIMEOPT, FlightPlan, PlanningError, plan_route
+from companion.flight.planning import (ALLOCATORS, DEFAULT_CORRIDOR, TIMEOPT, TIMEOPT_START, FlightPlan, PlanningError,
+                                      plan_route)
 from companion.flight.report import FlightReport, WaypointResult
 from companion.flight.streamer import Streamer
 from companion.flight.watchdog import StallMonitor, Stop
@@ -210,7 +211,7 @@ class Companion:
         w = np.array([[0.0, 0.0, 0.0], [4.0, 0.0, 0.0], [4.0, 3.0, -1.0], [0.0, 5.0, -2.0]])
         try:
             if self.cfg.allocator == TIMEOPT:
-                planner.plan_leg(w)
+                planner.plan_leg(w, start=TIMEOPT_START)   # loads the learned start's model too
             else:
                 planner.allocate(w, None, self.cfg.allocator)
         except Exception as exc:
