@@ -161,9 +161,10 @@ def print_tables(table, starts):
     for t in table:
         print(f"| {t['source']} | {t['n']} | {t['start']} | " + " | ".join(
             f"{a:+.2f} / {b:+.2f} / {c:.0f} it" for a, b, c in zip(t["tol_mean"], t["tol_max"], t["tol_it"])) + " |")
-    worst = {x: max(max(t["tol_mean"][i], 0) for t in table) for i, x in enumerate(TOLS)}
+    shipped = starts[:2]   # cold and the first model (the shipped one)
+    worst = {x: max(max(t["tol_mean"][i], 0) for t in table if t["start"] in shipped) for i, x in enumerate(TOLS)}
     ok = [x for x in TOLS if worst[x] <= 100 * KEEP]
-    print(f"\nlargest tolerance whose worst row mean stays within {100 * KEEP:g} % of k = 100: "
+    print(f"\nlargest tolerance whose worst row mean ({' and '.join(shipped)}) stays within {100 * KEEP:g} % of k = 100: "
           f"{max(ok) if ok else 'none'} (shipped CONV_TOL = {CONV_TOL:g})")
 
 

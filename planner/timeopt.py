@@ -14,8 +14,9 @@ Algorithm (MINCO/GCOPTER, Wang et al. T-RO 2022, on our Hermite banded solve):
 - objective rho * sum T + J + penalties integrated along each piece (planner.penalties); the
   coefficients and the gradient come from one banded Cholesky factorisation used twice (the solve
   and its adjoint; planner.fasteval, compiled by numba when installed, else numpy; the same maths
-  as planner.minsnap + planner.adjoint, which the tests check), O(pieces); L-BFGS-B (memory 20,
-  100 iterations), so the whole plan is linear in N;
+  as planner.minsnap + planner.adjoint, which the tests check), O(pieces); L-BFGS-B (memory 20)
+  until the objective falls by less than CONV_TOL over CONV_WINDOW iterations, at most max_iter
+  (100), so the whole plan is linear in N;
 - the optimiser sees limits as penalties, so afterwards every sub-leg is verified exactly
   (planner.verify) and repaired: a rest-to-rest sub-leg is time-scaled so the binding limit is
   exactly active (the path, hence the corridor, does not change); a corridor failure re-solves
@@ -25,7 +26,11 @@ Initial point (planner.warmstart): a speed profile with a corner speed at every 
 waypoint (the arc that fits its acceptance sphere at a fraction of the acceleration limit) gives
 each piece's time, and each interior waypoint starts moved towards that arc; the pieces whose
 sampled peaks exceed the limits are stretched locally (then one factor for what is left). A
-single straight line, or given segment_times, keeps the S-curve shares (stretched by one factor).
+single straight line keeps the S-curve shares. A given start (planner.LegStart, e.g. the learned
+model's through start="learned": every piece's time and end point, or segment times and corner
+cuts) is used as given: only the pieces whose sampled peaks exceed a limit are stretched, never
+one global factor, and the rest ends start on the S-curve's jerk step; if the verification
+cannot accept its plan, the sub-leg is planned again from the hand-made start.
 Verification costs O(pieces) too: exact peaks from roots only on the pieces whose Bernstein bound
 can reach the peak, the corridor samples in one compiled pass when numba is installed.
 """
@@ -116,7 +121,10 @@ WARM = True  # initial allocation from planner.warmstart's corner speeds (else t
 STRETCH_ROUNDS = 4
 GIVEN_STRETCH_ROUNDS = 3  # a given start is only stretched locally (2 rounds do as well as 8), no global factor
 CONV_WINDOW = 5  # the convergence stop compares the objective with the one this many iterations back
-CONV_TOL = 1e-4  # default relative decrease over CONV_WINDOW iterations below which the optimiser stops
+# default relative decrease of the objective over CONV_WINDOW iterations below which the optimiser
+# stops: the largest of 1e-3 / 3e-4 / 1e-4 / 3e-5 whose plans stay within 0.3 % (mean) of the same
+# start's 100-iteration flight time on bench/warmstart.py's held-out legs, cold and learned
+CONV_TOL = 3e-4
 MAX_CUT = 0.95   # a given corner cut is kept this far inside the optimiser's sphere (the map's edge is at infinity)
 
 
