@@ -208,3 +208,47 @@ def test_tiny_training_run_lowers_the_loss(tiny_timeopt, tmp_path):
     assert st.segment_times.shape == (4,) and np.all(st.piece_times > 0)
     # a model of the other target is refused by the command line
     assert train_main(["--target", "timeopt", "--data", str(tiny_timeopt), "--run", str(run), "--model", "seed"]) == 2
+
+
+# ---------------------------------------------------------------------------------------------
+# the companion's timeopt path (companion.flight.planning): learned start, or hand-made and why
+
+
+def _route():
+    from companion.mission.route import Leg, Route, Target
+    pts = [[0, 0, -20], [40, 0, -20], [40, 30, -22], [0, 30, -25], [0, 60, -25]]
+    targets = [Target(np.array(p, float), k, 2.0, 0.0, None, "waypoint") for k, p in enumerate(pts)]
+    return Route([Leg(targets)], "hold", (47.0, 8.0, 400.0), (47.0, 8.0, 400.0), "px4")
+
+
+def test_the_companions_timeopt_plans_from_the_learned_start():
+    from companion.flight.planning import plan_route
+    plan = plan_route(_route(), "timeopt")
+    pl = plan.legs[-1]
+    assert pl.start == "learned" and pl.allocator_flown == "timeopt" and plan.allocator_flown == "timeopt"
+    assert 0 < pl.iterations <= 100 and pl.solve_ms > 0
+
+
+def test_without_the_model_the_companion_says_it_flies_the_hand_made_start(monkeypatch):
+    from companion.flight.planning import plan_route
+
+    def missing(*_a, **_k):
+        raise FileNotFoundError("model weights models/weights/timeopt/timeopt_conv.pt: the file is missing")
+
+    monkeypatch.setitem(planner.warmstart._STARTS, "learned", missing)
+    plan = plan_route(_route(), "timeopt")
+    pl = plan.legs[-1]
+    assert pl.start.startswith("hand-made (learned start unavailable: model weights")
+    assert plan.allocator_flown.startswith("timeopt (hand-made start; learned start unavailable")
+    assert pl.trajectory.report.within_limits
+
+
+def test_companion_plan_shows_the_start_the_iterations_and_the_planning_time(capsys):
+    from pathlib import Path
+
+    from companion.cli import main
+    demo = Path(__file__).resolve().parents[1] / "companion" / "data" / "demo_mission.plan"
+    assert main(["plan", str(demo), "--allocator", "timeopt"]) == 0
+    out = capsys.readouterr().out
+    line = next(x for x in out.splitlines() if x.startswith("timeopt: "))
+    assert line.startswith("timeopt: learned start, ") and " iterations over " in line and line.endswith(" ms")
