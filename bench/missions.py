@@ -285,7 +285,7 @@ def ideal_time(legs):
 def run(missions, out_dir):
     rows, plots = [], []
     header = (f"{'mission':34s} {'N':>4s} {'method':7s} {'T s':>7s} {'S&G s':>7s} {'ideal':>7s} {'ratio':>5s} {'dev m':>5s} "
-              + " ".join(f"{k[:5]:>5s}" for k in LIMIT_NAMES) + f" {'ms':>7s}")
+              + " ".join(f"{k[:5]:>5s}" for k in LIMIT_NAMES) + f" {'ms':>7s} {'iters':>6s}")
     print("ratio = T / stop-and-go; ideal = every corner at full speed (see ideal_time); peaks are peak/limit "
           "(v_h, v_up, v_down, a_h, a_up, a_down, jerk) on the exact polynomials; dev = max corridor deviation "
           f"outside acceptance spheres (corridor {CORRIDOR} m), Lipschitz-bounded")
@@ -306,11 +306,13 @@ def run(missions, out_dir):
             rows.append(dict(mission=name, method=method, T=T, sg=sg, ratio=T / sg, dev=dev, ratios=ratios, ms=ms, n=n,
                              ideal=ideal))
             print(f"{name[:34]:34s} {n:4d} {method:7s} {T:7.1f} {sg:7.1f} {ideal:7.1f} {T / sg:5.2f} {dev:5.2f} "
-                  + " ".join(f"{ratios[k]:5.2f}" for k in LIMIT_NAMES) + f" {ms:7.0f}", flush=True)
+                  + " ".join(f"{ratios[k]:5.2f}" for k in LIMIT_NAMES) + f" {ms:7.0f} "
+                  + (f"{sum(r.iterations for r in out[1]):6d}" if method == "new" else f"{'-':>6s}"), flush=True)
         plots.append((name, legs, res))
     new = [r for r in rows if r["method"] == "new"]
     old = [r for r in rows if r["method"] == "old"]
     print("-" * len(header))
+    print(f"new = plan_leg from the {START} start")
     for label, rs in (("new", new), ("old", old)):
         worst = max(max(r["ratios"].values()) for r in rs)
         print(f"{label}: mean ratio {np.mean([r['ratio'] for r in rs]):.3f}, max ratio {max(r['ratio'] for r in rs):.3f}, "
