@@ -284,6 +284,8 @@ def ideal_time(legs):
 
 def run(missions, out_dir):
     rows, plots = [], []
+    # the first plan loads the planner (numba's cache) and the learned start's model: not a mission's time
+    plan_leg(survey(30, length=60.0), limits=PX4, start=None if START == "hand-made" else START, max_iter=2)
     header = (f"{'mission':34s} {'N':>4s} {'method':7s} {'T s':>7s} {'S&G s':>7s} {'ideal':>7s} {'ratio':>5s} {'dev m':>5s} "
               + " ".join(f"{k[:5]:>5s}" for k in LIMIT_NAMES) + f" {'ms':>7s} {'iters':>6s}")
     print("ratio = T / stop-and-go; ideal = every corner at full speed (see ideal_time); peaks are peak/limit "

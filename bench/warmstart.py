@@ -16,7 +16,8 @@ process and run (starts interleaved):
   default   plan_leg as the companion calls it (convergence stop CONV_TOL, cap 100): its
             iterations, T against the reference and against the same start's k = 100, ms;
   tol       the same for each candidate convergence tolerance (what CONV_TOL was chosen from:
-            the largest that keeps T within 0.3 % of the same start's 100-iteration T).
+            the largest that keeps every row's mean T within 0.3 % of the cold 100-iteration T,
+            today's flown result; T against the same start's k = 100 is shown beside it).
 
 Starts: cold (plan_leg's hand-made corner-speed start) and each model in --models
 (models.warmstart.full_start: every piece's time and end point; a times-only model gives segment
@@ -114,6 +115,8 @@ def summarise(rows, starts, sizes):
                 tol_dev = [[100 * (r["res"][s]["tols"][t]["T"] / own100[j] - 1) for j, r in enumerate(grp)]
                            for t in range(len(TOLS))]
                 tol_it = [[r["res"][s]["tols"][t]["it"] for r in grp] for t in range(len(TOLS))]
+                tol_ref = [[100 * (r["res"][s]["tols"][t]["T"] / ref[j] - 1) for j, r in enumerate(grp)]
+                           for t in range(len(TOLS))]
                 table.append(dict(
                     source=src, n=n, start=s, sets=len(grp),
                     T_vs_ref=[float(np.mean(100 * (T[:, i] / ref - 1))) for i in range(len(K))],
@@ -126,7 +129,7 @@ def summarise(rows, starts, sizes):
                     default_T=float(np.mean([100 * (x["T"] / ref[j] - 1) for j, x in enumerate(d)])),
                     default_own=float(np.max([100 * (x["T"] / own100[j] - 1) for j, x in enumerate(d)])),
                     tol_mean=[float(np.mean(x)) for x in tol_dev], tol_max=[float(np.max(x)) for x in tol_dev],
-                    tol_it=[float(np.median(x)) for x in tol_it],
+                    tol_it=[float(np.median(x)) for x in tol_it], tol_ref=[float(np.mean(x)) for x in tol_ref],
                     starts_used=sorted({x["start"] for c in cur for x in c})))
     return table
 
@@ -155,17 +158,20 @@ def print_tables(table, starts):
     for t in table:
         print(f"| {t['source']} | {t['n']} | {t['start']} | {t['default_it']:.0f} | {t['default_ms']:.1f} | "
               f"{t['default_T']:+.2f} | {t['default_own']:+.2f} | {100 * t['ok']:.0f}% | {t['fallbacks']} |")
-    print(f"\n### Choosing the tolerance: T vs the same start's k = 100 (mean / max %) and median iterations\n")
+    print(f"\n### Choosing the tolerance: T vs the cold start's k = 100 (mean %), vs the same start's k = 100 "
+          "(mean / max %), median iterations\n")
     print("| legs | n wp | start | " + " | ".join(f"tol {x:g}" for x in TOLS) + " |")
     print("|---|---|---|" + "---|" * len(TOLS))
     for t in table:
         print(f"| {t['source']} | {t['n']} | {t['start']} | " + " | ".join(
-            f"{a:+.2f} / {b:+.2f} / {c:.0f} it" for a, b, c in zip(t["tol_mean"], t["tol_max"], t["tol_it"])) + " |")
+            f"{d:+.2f} ; {a:+.2f} / {b:+.2f} ; {c:.0f} it"
+            for d, a, b, c in zip(t["tol_ref"], t["tol_mean"], t["tol_max"], t["tol_it"])) + " |")
     shipped = starts[:2]   # cold and the first model (the shipped one)
-    worst = {x: max(max(t["tol_mean"][i], 0) for t in table if t["start"] in shipped) for i, x in enumerate(TOLS)}
+    worst = {x: max(t["tol_ref"][i] for t in table if t["start"] in shipped) for i, x in enumerate(TOLS)}
     ok = [x for x in TOLS if worst[x] <= 100 * KEEP]
-    print(f"\nlargest tolerance whose worst row mean ({' and '.join(shipped)}) stays within {100 * KEEP:g} % of k = 100: "
-          f"{max(ok) if ok else 'none'} (shipped CONV_TOL = {CONV_TOL:g})")
+    print(f"\nlargest tolerance whose every row ({' and '.join(shipped)}) keeps the mean flight time within "
+          f"{100 * KEEP:g} % of the cold start's 100-iteration one: {max(ok) if ok else 'none'} "
+          f"(shipped CONV_TOL = {CONV_TOL:g})")
 
 
 def main(argv=None) -> int:
