@@ -51,6 +51,8 @@ def main(args) -> int:
         origin = (log.origin or log.home) if log is not None else None  # LOCAL_NED's zero when logged
         if not 0.1 <= args.corridor <= 1000.0:
             raise OfflinePlanError(f"--corridor {args.corridor:g} is out of range; use 0.1..1000 m.")
+        if "timeopt" in (args.allocator or ALLOCATORS):
+            _warm_up()  # the planning times shown are the plans', not loading the planner and its model
         result = plan_offline(mission, args.allocator or ALLOCATORS, autopilot=autopilot, limits=limits,
                               origin=origin, corridor=args.corridor)
     except (MissionFileError, LogError, OfflinePlanError) as e:
@@ -87,3 +89,14 @@ def main(args) -> int:
         print(f"companion plan: cannot write {e.filename} ({e.strerror}); choose a writable path.", file=sys.stderr)
         return 2
     return 0 if any(r.ok for r in result.results) else 1
+
+
+def _warm_up() -> None:
+    """Load what the first time-optimal plan would otherwise pay for (numba's compiled kernel, the
+    learned start's model), as `companion run` does while it waits for the vehicle."""
+    import numpy as np
+
+    import planner
+    from companion.flight.planning import TIMEOPT_START
+    planner.plan_leg(np.array([[0.0, 0.0, -10.0], [20.0, 0.0, -10.0], [20.0, 15.0, -10.0]]), start=TIMEOPT_START,
+                     max_iter=2)
