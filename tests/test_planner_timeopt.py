@@ -604,3 +604,20 @@ def test_corner_frames_are_orthonormal_and_point_inside_the_turn():
     np.testing.assert_allclose(F[1, 0], -np.array([1, -1, 0]) / np.sqrt(2), atol=1e-12)  # towards the inside
     # the straight-through waypoint 3 gets a horizontal bisector, perpendicular to the travel
     assert abs(F[3, 0, 2]) < 1e-12 and abs(F[3, 0] @ (w[4] - w[3])) < 1e-9
+
+
+def test_scurve_time_closed_form_matches_a_bisection_on_the_peak_speed():
+    """The no-cruise S-curve's peak speed in closed form against an independent bisection of
+    u * t_acc(u) = d (the form scurve_time used before)."""
+    from planner.stopandgo import _accel_phase, scurve_time
+    rng = np.random.default_rng(2)
+    d = np.exp(rng.uniform(-3, 6, 5000))
+    v, a, j = rng.uniform(0.5, 10, d.size), rng.uniform(0.3, 5, d.size), rng.uniform(0.5, 10, d.size)
+    ta, da = _accel_phase(v, a, j)
+    lo, hi = np.zeros_like(v), v.copy()
+    for _ in range(80):
+        mid = (lo + hi) / 2
+        big = mid * _accel_phase(mid, a, j)[0] > d
+        hi, lo = np.where(big, mid, hi), np.where(big, lo, mid)
+    ref = np.where(2 * da <= d, 2 * ta + (d - 2 * da) / v, 2 * _accel_phase(hi, a, j)[0])
+    np.testing.assert_allclose(scurve_time(d, v, a, j), ref, rtol=1e-12)
