@@ -57,6 +57,15 @@ PX4_DEFAULTS = {"MPC_XY_CRUISE": 5.0, "MPC_Z_V_AUTO_UP": 3.0, "MPC_Z_V_AUTO_DN":
                 "MPC_ACC_HOR_MAX": 5.0, "MPC_ACC_UP_MAX": 4.0, "MPC_ACC_DOWN_MAX": 3.0, "MPC_JERK_MAX": 8.0}
 ARDUPILOT_DEFAULTS = {"WPNAV_SPEED": 1000.0, "WPNAV_SPEED_UP": 250.0, "WPNAV_SPEED_DN": 150.0,
                       "WPNAV_ACCEL": 250.0, "WPNAV_ACCEL_Z": 100.0, "WPNAV_JERK": 1.0}
+# The heading rule AUTO follows, and its yaw limits (defaults of PX4 v1.17 / ArduCopter 4.x):
+# PX4 MPC_YAW_MODE (0 towards the next waypoint, 1 towards home, 2 away from home, 3 along the
+# trajectory, 4 towards the waypoint, yaw first), MPC_YAWRAUTO_MAX deg/s, MPC_YAWRAUTO_ACC deg/s^2;
+# ArduPilot WP_YAW_BEHAVIOR (0 never change yaw, 1 face the next waypoint, 2 the same except in RTL,
+# 3 along the GPS course), ATC_SLEW_YAW (centideg/s: how fast AUTO moves the yaw target),
+# ATC_RATE_Y_MAX (deg/s, 0 = no limit), ATC_ACCEL_Y_MAX (centideg/s^2, 0 = no limit).
+PX4_YAW_DEFAULTS = {"MPC_YAW_MODE": 0.0, "MPC_YAWRAUTO_MAX": 60.0, "MPC_YAWRAUTO_ACC": 20.0}
+ARDUPILOT_YAW_DEFAULTS = {"WP_YAW_BEHAVIOR": 2.0, "ATC_SLEW_YAW": 6000.0, "ATC_RATE_Y_MAX": 0.0,
+                          "ATC_ACCEL_Y_MAX": 27000.0}
 
 DEFAULT_MARGIN = 0.9  # never plan above 90% of a hard maximum, so the controller can still correct errors
 LIMIT_FIELDS = ("v_horizontal", "v_up", "v_down", "a_horizontal", "a_up", "a_down", "jerk")
@@ -162,8 +171,9 @@ def param_table(autopilot: str, kind: str = "hard") -> dict:
 
 
 def param_names(autopilot: str) -> list[str]:
-    """Every parameter the limits are read from (mission settings and hard maxima), once each."""
-    return list(dict.fromkeys([*param_table(autopilot, "mission"), *param_table(autopilot, "hard")]))
+    """Every parameter the limits are read from (mission settings, hard maxima, the heading rule), once each."""
+    yaw = PX4_YAW_DEFAULTS if autopilot == "px4" else ARDUPILOT_YAW_DEFAULTS
+    return list(dict.fromkeys([*param_table(autopilot, "mission"), *param_table(autopilot, "hard"), *yaw]))
 
 
 def flight_limits(autopilot: str, params: dict[str, float], user: "Limits | None" = None,
@@ -178,4 +188,56 @@ def flight_limits(autopilot: str, params: dict[str, float], user: "Limits | None
 
 
 def default_params(autopilot: str) -> dict[str, float]:
-    return dict(PX4_DEFAULTS if autopilot == "px4" else ARDUPILOT_DEFAULTS)
+    if autopilot == "px4":
+        return {**PX4_DEFAULTS, **PX4_YAW_DEFAULTS}
+    return {**ARDUPILOT_DEFAULTS, **ARDUPILOT_YAW_DEFAULTS}
+
+
+PX4_YAW_MODES = {0: "next_waypoint", 1: "home", 2: "away_from_home", 3: "along_track", 4: "next_waypoint"}
+ARDUPILOT_YAW_BEHAVIORS = {0: "hold", 1: "next_waypoint", 2: "next_waypoint", 3: "along_track"}
+RULE_WORDS = {"next_waypoint": "towards the next waypoint", "home": "towards home",
+              "away_from_home": "away from home", "along_track": "along the track", "hold": "unchanged"}
+
+
+@dataclass(frozen=True)
+class HeadingRule:
+    """How AUTO chooses the heading on this autopilot, and how fast it may turn.
+
+    mode: next_waypoint | home | away_from_home | along_track | hold; param4: whether a
+    waypoint's param4 (an absolute heading, NaN = the mode) is honoured (PX4 yes, ArduCopter no:
+    it uses CONDITION_YAW); rate in rad/s, acc in rad/s^2."""
+
+    autopilot: str = "px4"
+    mode: str = "next_waypoint"
+    param4: bool = True
+    rate: float = math.radians(60.0)
+    acc: float = math.radians(20.0)
+    source: str = "MPC_YAW_MODE 0, MPC_YAWRAUTO_MAX 60, MPC_YAWRAUTO_ACC 20"
+
+    def describe(self) -> str:
+        p4 = "param4 headings honoured" if self.param4 else "param4 ignored"
+        return (f"{RULE_WORDS.get(self.mode, self.mode)} ({p4}), at most {math.degrees(self.rate):.0f} deg/s and "
+                f"{math.degrees(self.acc):.0f} deg/s^2 ({self.source})")
+
+
+def heading_rule(autopilot: str, params: dict[str, float]) -> HeadingRule:
+    """The heading rule from the autopilot's parameters (documented defaults where absent)."""
+    p = {**default_params(autopilot), **{k: v for k, v in params.items() if v is not None and math.isfinite(v)}}
+    if autopilot == "px4":
+        mode = int(p["MPC_YAW_MODE"])
+        rate, acc = p["MPC_YAWRAUTO_MAX"], p["MPC_YAWRAUTO_ACC"]
+        rate = rate if rate > 0 else PX4_YAW_DEFAULTS["MPC_YAWRAUTO_MAX"]
+        acc = acc if acc > 0 else PX4_YAW_DEFAULTS["MPC_YAWRAUTO_ACC"]
+        return HeadingRule("px4", PX4_YAW_MODES.get(mode, "next_waypoint"), True, math.radians(rate),
+                           math.radians(acc), f"MPC_YAW_MODE {mode}, MPC_YAWRAUTO_MAX {rate:g}, MPC_YAWRAUTO_ACC {acc:g}")
+    beh = int(p["WP_YAW_BEHAVIOR"])
+    slew = p["ATC_SLEW_YAW"] * 0.01
+    rmax = p["ATC_RATE_Y_MAX"]
+    rate = min(slew, rmax) if rmax > 0 else slew
+    acc = p["ATC_ACCEL_Y_MAX"] * 0.01
+    acc_src = f"ATC_ACCEL_Y_MAX {p['ATC_ACCEL_Y_MAX']:g}"
+    if acc <= 0:   # 0 disables ArduPilot's limit: plan at its documented default instead
+        acc, acc_src = ARDUPILOT_YAW_DEFAULTS["ATC_ACCEL_Y_MAX"] * 0.01, "ATC_ACCEL_Y_MAX 0 (off): 27000 assumed"
+    return HeadingRule("ardupilot", ARDUPILOT_YAW_BEHAVIORS.get(beh, "next_waypoint"), False,
+                       math.radians(max(rate, 1.0)), math.radians(acc),
+                       f"WP_YAW_BEHAVIOR {beh}, ATC_SLEW_YAW {p['ATC_SLEW_YAW']:g}, ATC_RATE_Y_MAX {rmax:g}, {acc_src}")

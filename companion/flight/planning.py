@@ -29,8 +29,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import planner
-from companion.flight.limits import Limits
+from companion.flight.limits import HeadingRule, Limits, heading_rule
+from companion.mission.geodesy import LocalProjection
 from companion.mission.route import Leg, Route, Target
+from planner.heading import HeadingProfile, YawLimits, plan_heading, wrap_pi
 
 log = logging.getLogger(__name__)
 
@@ -101,6 +103,8 @@ class PlanState:
     leg: int          # index into plan.legs
     phase: str        # "moving" | "holding" | "done"
     yaw_deg: float | None = None  # the item's yaw while holding at a point that sets one
+    yaw: float | None = None      # the planned heading (rad, NED) and its rate (rad/s), when planned
+    yaw_rate: float = 0.0
 
 
 @dataclass
@@ -112,6 +116,8 @@ class FlightPlan:
     limits: Limits
     notes: list[str] = field(default_factory=list)
     mission_id: int | None = None
+    heading: HeadingProfile | None = None     # the heading planned with the path (attach_heading)
+    heading_rule: HeadingRule | None = None
 
     @property
     def total_time(self) -> float:
@@ -162,7 +168,18 @@ class FlightPlan:
         return max(vals) if vals else None
 
     def state(self, t: float) -> PlanState:
-        """Setpoint at plan time t (clipped to [0, total_time])."""
+        """Setpoint at plan time t (clipped to [0, total_time]), with the planned heading."""
+        s = self._path_state(t)
+        if self.heading is not None:
+            tt = min(max(t, 0.0), max(self.total_time, self.heading.end_time))
+            s.yaw, s.yaw_rate = float(wrap_pi(self.heading(tt))), float(self.heading(tt, 1))
+        return s
+
+    def heading_state(self, t: float) -> tuple[float, float, float] | None:
+        """(heading, rate, acceleration) planned at time t (None: no heading planned)."""
+        return None if self.heading is None else self.heading.state(max(t, 0.0))
+
+    def _path_state(self, t: float) -> PlanState:
         if not self.legs:
             raise PlanningError("the plan has no legs")
         if t >= self.total_time:
@@ -193,6 +210,14 @@ class FlightPlan:
     def summary(self) -> str:
         return (f"{len(self.targets)} points in {len(self.legs)} leg(s), {self.total_time:.1f} s, planned in "
                 f"{self.planning_time_s * 1e3:.1f} ms with {self.allocator_flown}")
+
+    def heading_line(self) -> str:
+        """The heading rule in force and the planned turn rate, for the status line."""
+        if self.heading is None or self.heading_rule is None:
+            return "heading: not planned"
+        rate, acc = self.heading.peaks()
+        return (f"heading {self.heading_rule.describe()}; planned turns up to {math.degrees(rate):.0f} deg/s, "
+                f"{math.degrees(acc):.0f} deg/s^2")
 
     def figures(self) -> str:
         """The pilot's figures: against stop-and-go on the drawn lines, and the corridor."""
@@ -392,6 +417,23 @@ def _check_ground_clearance(i: int, traj: planner.Trajectory, w: np.ndarray, rou
 def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = None, *,
                start: np.ndarray | None = None, start_velocity: np.ndarray | None = None,
                start_acceleration: np.ndarray | None = None, ceiling: Limits | None = None,
+               corridor: float = DEFAULT_CORRIDOR, brake_first: bool = False, heading: HeadingRule | None = None,
+               start_yaw: float | None = None, start_yaw_rate: float = 0.0,
+               start_yaw_acc: float = 0.0) -> FlightPlan:
+    """Plan every leg of `route` (see _plan_path), then the heading with it (see attach_heading):
+    `heading` is the autopilot's rule (None: its defaults for route.autopilot); start_yaw /
+    start_yaw_rate / start_yaw_acc the heading state handed over (None: the first goal's)."""
+    plan = _plan_path(route, allocator, limits, start=start, start_velocity=start_velocity,
+                      start_acceleration=start_acceleration, ceiling=ceiling, corridor=corridor,
+                      brake_first=brake_first)
+    rule = heading if heading is not None else heading_rule(route.autopilot, {})
+    attach_heading(plan, route, rule, start_yaw=start_yaw, start_rate=start_yaw_rate, start_acc=start_yaw_acc)
+    return plan
+
+
+def _plan_path(route: Route, allocator: str = "tvp", limits: Limits | None = None, *,
+               start: np.ndarray | None = None, start_velocity: np.ndarray | None = None,
+               start_acceleration: np.ndarray | None = None, ceiling: Limits | None = None,
                corridor: float = DEFAULT_CORRIDOR, brake_first: bool = False,
                _direct: bool = False) -> FlightPlan:
     """Plan every leg of `route` (see the module docstring).
@@ -428,7 +470,7 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
         # the time-optimal planner starts the first leg from the moving state itself; a state at
         # the limits it cannot bring to rest in time is braked first instead
         try:
-            direct = plan_route(route, allocator, limits, start=start, start_velocity=start_velocity,
+            direct = _plan_path(route, allocator, limits, start=start, start_velocity=start_velocity,
                                 start_acceleration=start_acceleration, ceiling=ceiling, corridor=corridor,
                                 _direct=True)
         except PlanningError as exc:
@@ -440,7 +482,7 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
             # the planner could only fly the moving start by stopping everywhere: braking first may
             # be faster; fly whichever is
             try:
-                braked = plan_route(route, allocator, limits, start=start, start_velocity=start_velocity,
+                braked = _plan_path(route, allocator, limits, start=start, start_velocity=start_velocity,
                                     start_acceleration=start_acceleration, ceiling=ceiling, corridor=corridor,
                                     brake_first=True)
             except PlanningError:
@@ -516,3 +558,94 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
     if not planned:
         raise PlanningError("nothing to fly: every leg of the route is a single point; add waypoints.")
     return FlightPlan(planned, route.end_action, allocator, time.perf_counter() - t0, limits, notes, route.mission_id)
+
+
+HEADING_MIN_LEG_M = 1.0     # a leg shorter than this horizontally (a climb) keeps the heading it has
+HEADING_SAMPLE_S = 0.5      # goal spacing for the rules whose goal moves continuously (home, along track)
+ALONG_TRACK_MIN_SPEED = 0.5
+
+
+def _entry_time(plan: FlightPlan, leg_i: int, tb: float, target: Target) -> float:
+    """When the plan enters `target`'s acceptance radius before passing it at leg time tb: where
+    AUTO switches to the next waypoint (and starts turning), so the heading turns through the
+    corner, not after it."""
+    pl = plan.legs[leg_i]
+    t = np.linspace(max(0.0, tb - 10.0), tb, 101)
+    p = np.asarray(pl.trajectory(t))
+    out = np.linalg.norm(p - target.position, axis=1) > target.acceptance_radius
+    if not out.any():
+        return pl.t_start + float(t[0])
+    k = int(np.flatnonzero(out)[-1])
+    return pl.t_start + float(t[min(k + 1, len(t) - 1)])
+
+
+def heading_goals(plan: FlightPlan, route: Route, rule: HeadingRule, start_yaw: float | None):
+    """(times, headings): the heading goals the autopilot's AUTO would set along this plan.
+
+    next_waypoint: on the way to each target, param4 when the rule honours it and the item sets
+    it, else the bearing from the previous target (a vertical leg keeps the heading), from the
+    moment the previous target's acceptance radius is entered; home / away_from_home /
+    along_track: the bearing to / from home or of the planned velocity every HEADING_SAMPLE_S;
+    hold: none (the heading stays)."""
+    if rule.mode == "hold" or not plan.legs:
+        return np.zeros(0), np.zeros(0)
+    if rule.mode in ("home", "away_from_home", "along_track"):
+        home = None
+        if route.home is not None:
+            home = LocalProjection(*route.origin).to_ned(*route.home)
+        times, goals, last = [], [], start_yaw
+        for pl in plan.legs:
+            tt = np.arange(0.0, pl.trajectory.total_time, HEADING_SAMPLE_S)
+            p, v = np.asarray(pl.trajectory(tt)), np.asarray(pl.trajectory(tt, 1))
+            for k, t in enumerate(tt):
+                if rule.mode == "along_track":
+                    g = math.atan2(v[k, 1], v[k, 0]) if math.hypot(v[k, 0], v[k, 1]) > ALONG_TRACK_MIN_SPEED else last
+                elif home is None:
+                    g = last
+                else:
+                    d = (home[:2] - p[k, :2]) * (1.0 if rule.mode == "home" else -1.0)
+                    g = math.atan2(d[1], d[0]) if math.hypot(*d) > HEADING_MIN_LEG_M else last
+                if g is not None:
+                    times.append(pl.t_start + float(t))
+                    goals.append(g)
+                    last = g
+        return np.array(times), np.array(goals)
+    times, goals = [], []
+    last = start_yaw
+    prev_t, prev_tg = 0.0, None
+    for i, pl in enumerate(plan.legs):
+        for j, (tg, tb) in enumerate(zip(pl.leg.targets, pl.target_breaks())):
+            if prev_tg is None:
+                prev_tg = tg
+                continue
+            if i > 0 and j == 0:
+                continue
+            if rule.param4 and tg.yaw_deg is not None:
+                g = math.radians(tg.yaw_deg)
+            else:
+                d = tg.position[:2] - prev_tg.position[:2]
+                g = math.atan2(d[1], d[0]) if math.hypot(d[0], d[1]) > HEADING_MIN_LEG_M else last
+            if g is not None:
+                times.append(prev_t)
+                goals.append(g)
+                last = g
+            # the next goal starts where this target's radius is entered (AUTO's switch)
+            prev_t = max(prev_t, _entry_time(plan, i, tb, tg))
+            prev_tg = tg
+    return np.array(times), np.array(goals)
+
+
+def attach_heading(plan: FlightPlan, route: Route, rule: HeadingRule, *, start_yaw: float | None = None,
+                   start_rate: float = 0.0, start_acc: float = 0.0) -> FlightPlan:
+    """Plan the heading along `plan` (planner.heading) by `rule`, from the handed-over heading
+    state (start_yaw None: from the first goal, at rest), within the rule's yaw limits."""
+    times, goals = heading_goals(plan, route, rule, start_yaw)
+    if start_yaw is None or not math.isfinite(start_yaw):
+        start_yaw, start_rate, start_acc = (float(goals[0]) if len(goals) else 0.0), 0.0, 0.0
+    try:
+        plan.heading = plan_heading(times, goals, YawLimits(rule.rate, rule.acc), start_yaw=start_yaw,
+                                    start_rate=start_rate, start_acc=start_acc)
+    except ValueError as exc:
+        raise PlanningError(f"the heading cannot be planned ({exc}).") from exc
+    plan.heading_rule = rule
+    return plan
