@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from companion.flight.app import Companion, CompanionConfig
-from companion.flight.streamer import TYPE_MASK_POS_VEL_ACC_YAW
+from companion.flight.streamer import TYPE_MASK_POS_VEL_ACC_YAW_RATE
 from companion.mission.model import MissionItem
 from companion.sim import SimAutopilot
 from companion.sim.gcs import Gcs
@@ -56,7 +56,7 @@ def test_px4_mission_is_flown_in_offboard_with_pos_vel_acc_yaw_setpoints():
     # SITL log); beyond 2 m the companion slows its plan clock, so a followed plan stays under it
     assert report.tracking_rms_m is not None and report.tracking_rms_m < 2.0
     assert report.end_action == "rtl" and not report.failsafe_seen
-    assert {s.type_mask for s in sps} == {TYPE_MASK_POS_VEL_ACC_YAW}
+    assert {s.type_mask for s in sps} == {TYPE_MASK_POS_VEL_ACC_YAW_RATE}
     # setpoints flowed at least 1 s before the offboard switch
     t_offboard = next(t for t, _, d in modes if "->OFFBOARD" in d)
     assert t_offboard - sps[0].t >= 1.0

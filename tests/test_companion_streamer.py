@@ -11,7 +11,7 @@ from companion.flight.planning import plan_route
 from companion.flight.streamer import (
     INTERVALS_KEPT,
     MIN_RATE,
-    TYPE_MASK_POS_VEL_ACC_YAW,
+    TYPE_MASK_POS_VEL_ACC_YAW_RATE,
     Streamer,
     StreamStats,
 )
@@ -71,7 +71,7 @@ def test_hold_stream_is_fixed_rate_with_pos_vel_acc_yaw_mask():
     sps = setpoints(link)
     assert 40 <= len(sps) <= 52  # 50 expected; a loaded CI machine may delay the first ticks
     for _, m in sps:
-        assert m.type_mask == TYPE_MASK_POS_VEL_ACC_YAW and m.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED
+        assert m.type_mask == TYPE_MASK_POS_VEL_ACC_YAW_RATE and m.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED
         assert (m.x, m.y, m.z) == pytest.approx((1.0, 2.0, -3.0)) and (m.vx, m.vy, m.vz) == (0, 0, 0)
         assert m.yaw == pytest.approx(0.5)
         assert (m.target_system, m.target_component) == (1, 1)

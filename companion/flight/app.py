@@ -45,7 +45,7 @@ from companion.flight.actions import ActionRunner
 from companion.flight.autopilots import adapter_for
 from companion.flight.commander import Commander, CompanionError, result_name
 from companion.flight.fence import fence_violation
-from companion.flight.limits import DEFAULT_MARGIN, Limits, default_params, flight_limits, param_names
+from companion.flight.limits import DEFAULT_MARGIN, HeadingRule, Limits, default_params, flight_limits, heading_rule, param_names
 from companion.flight.planning import ALLOCATORS, DEFAULT_CORRIDOR, TIMEOPT, FlightPlan, PlanningError, plan_route
 from companion.flight.report import FlightReport, WaypointResult
 from companion.flight.streamer import Streamer
@@ -123,6 +123,7 @@ class Companion:
         self.plan: FlightPlan | None = None
         self.limits: Limits | None = None   # what the mission is planned at
         self.ceiling: Limits | None = None  # margin x the hard maxima: what DO_CHANGE_SPEED may reach
+        self.heading: HeadingRule | None = None   # AUTO's heading rule and yaw limits (the parameters)
         self._last_progress = -1
         self._allocator = config.allocator   # what we plan with (tvp if the learned one cannot load)
         self._unavailable: str | None = None
@@ -152,6 +153,7 @@ class Companion:
             self._connect()                                   # 1
             self.limits = self._read_limits()                 # 2
             self.status(f"limits: {self.limits.describe()}")
+            self.status(f"heading: {self.heading.describe()}")
             detector = ChangeDetector(self.link, self.adapter.key, poll_s=self.cfg.poll_s)
             self._fence_watch = FenceWatch(self.link, poll_s=self.cfg.poll_s)
             try:
@@ -284,6 +286,7 @@ class Companion:
         user = Limits(**{k: v for k, (_, v) in flags.items()},
                       sources={k: flag for k, (flag, v) in flags.items() if v is not None})
         limits, self.ceiling = flight_limits(st.autopilot, values, user, self.cfg.limit_margin)
+        self.heading = heading_rule(st.autopilot, values)
         return limits
 
     # --- 3: the mission and its plan --------------------------------------------------------
@@ -298,8 +301,10 @@ class Companion:
         return m
 
     def _make_plan(self, mission: Mission, *, start=None, start_velocity=None, start_acceleration=None,
-                   skip_takeoff=False) -> tuple[Route, FlightPlan]:
+                   skip_takeoff=False, start_yaw=None) -> tuple[Route, FlightPlan]:
         st = self.link.state
+        # the heading goes on from the streamed one (a hand-over) or turns from the vehicle's own
+        yaw, yaw_rate, yaw_acc = start_yaw if start_yaw is not None else (st.yaw, 0.0, 0.0)
         route = build_route(mission, origin=st.origin, home=st.home, autopilot=st.autopilot)
         if skip_takeoff:
             route = route.without_takeoff()
@@ -317,7 +322,9 @@ class Companion:
         fut = self._pool.submit(lambda: plan_route(route, self._allocator, self.limits, start=start,
                                                    start_velocity=start_velocity,
                                                    start_acceleration=start_acceleration,
-                                                   ceiling=self.ceiling, corridor=self.cfg.corridor))
+                                                   ceiling=self.ceiling, corridor=self.cfg.corridor,
+                                                   heading=self.heading, start_yaw=yaw, start_yaw_rate=yaw_rate,
+                                                   start_yaw_acc=yaw_acc))
         if self.monitor is not None:
             self.monitor.planning(True)
         try:
@@ -482,6 +489,8 @@ class Companion:
         self.streamer = Streamer(self.link, rate_hz=cfg.rate_hz, stray_m=cfg.stray_m, on_stop=self._halt,
                                  monitor=self.monitor)
         self.streamer.start(st.position, st.yaw)
+        if self.heading is not None:
+            self.streamer.set_yaw_limits(self.heading.rate, self.heading.acc)
         self.status(f"streaming setpoints at {cfg.rate_hz:g} Hz")
         if self._sleep(cfg.prime_s):
             return False
@@ -490,7 +499,7 @@ class Companion:
         # plan again from where the vehicle is now (it may have taken off or drifted)
         try:
             route, plan = self._make_plan(self.mission, start=np.asarray(st.position, float),
-                                          skip_takeoff=took_off)
+                                          skip_takeoff=took_off, start_yaw=self.streamer.yaw_state_at(time.monotonic()))
         except Exception as exc:
             self._halt(Stop(f"planning failed at engagement ({exc}): hold requested.", hold=True))
             return False
@@ -538,8 +547,9 @@ class Companion:
         lead = max(self.cfg.handover_s, min(0.5, 2.0 * last + 0.005))
         handover = time.monotonic() + lead
         pos, vel, acc = self.streamer.state_at(handover)
+        yaw = self.streamer.yaw_state_at(handover)
         try:
-            route, plan = self._make_plan(m, start=pos, start_velocity=vel, start_acceleration=acc)
+            route, plan = self._make_plan(m, start=pos, start_velocity=vel, start_acceleration=acc, start_yaw=yaw)
         except (RouteError, PlanningError, ValueError) as exc:
             self.report.errors.append(f"new mission refused: {exc}")
             self._halt(Stop(f"the new mission cannot be flown ({exc}): hold requested.", hold=True))
@@ -551,7 +561,8 @@ class Companion:
             # planning overran the hand-over: the state it started from is gone; plan from the present
             self.streamer.hold()
             try:
-                route, plan = self._make_plan(m, start=np.asarray(self.link.state.position, float))
+                route, plan = self._make_plan(m, start=np.asarray(self.link.state.position, float),
+                                              start_yaw=self.streamer.yaw_state_at(time.monotonic()))
             except Exception as exc:
                 self._halt(Stop(f"re-planning failed ({exc}): hold requested.", hold=True))
                 return

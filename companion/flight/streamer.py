@@ -3,7 +3,7 @@
 One thread, absolute schedule (tick k at t0 + k / rate, so jitter never accumulates). Each
 tick it takes the current plan (swapped in atomically by the app; the stream never waits
 for planning) and sends its state at the plan's time, in MAV_FRAME_LOCAL_NED with
-type_mask 0x0800 (yaw rate ignored; position, velocity, acceleration and yaw used).
+type_mask 0x0000 (position, velocity, acceleration, yaw and yaw rate used).
 
 Without a plan - priming before the mode switch, or after the end - it sends a hold: the
 held position with zero velocity and acceleration. A new plan can be scheduled to start at
@@ -44,14 +44,15 @@ import numpy as np
 from companion.flight.watchdog import Stop, check_vehicle
 from companion.mavlink.dialect import mavlink
 
-TYPE_MASK_POS_VEL_ACC_YAW = 0x0800
+TYPE_MASK_POS_VEL_ACC_YAW = 0x0800       # yaw rate ignored
+TYPE_MASK_POS_VEL_ACC_YAW_RATE = 0x0000  # yaw and its rate (feed-forward) used: what is sent
 YAW_ALONG_TRACK_MIN_SPEED = 0.5
 INTERVALS_KEPT = 30_000
 MIN_RATE = 0.2          # the plan clock never runs slower than this
 RATE_ACCEL = 1.0        # m/s^2: the most acceleration feed-forward a change of rate may add
 RATE_RECOVER = 0.5      # 1/s: the plan clock returns to real time at most this fast
-YAW_RATE_MAX = math.radians(45.0)   # rad/s: PX4 MPC_YAWRAUTO_MAX default
-YAW_ACC_MAX = math.radians(90.0)    # rad/s^2
+YAW_RATE_MAX = math.radians(60.0)   # rad/s: PX4 MPC_YAWRAUTO_MAX default (v1.17); set_yaw_limits
+YAW_ACC_MAX = math.radians(20.0)    # rad/s^2: PX4 MPC_YAWRAUTO_ACC default
 YAW_GAIN = 2.0                      # 1/s: how fast a yaw error is taken out
 
 
@@ -112,6 +113,7 @@ class Streamer:
         self.yaw_goal = None                    # set by the mission's actions (see the module docstring)
         self.yaw_rate_max, self.yaw_acc_max = YAW_RATE_MAX, YAW_ACC_MAX
         self._yaw_rate, self._yaw_slewing = 0.0, False
+        self._hold_yaw: float | None = None     # where a hold brings the heading to rest
         self._yaw_prev: tuple | None = None     # (time, goal heading, goal) of the last tick
         self._last_sp = None
         self._last_rate_time: float | None = None
@@ -141,9 +143,32 @@ class Streamer:
             self._pending = (plan, time.monotonic() if start_at is None else start_at)
             self._done_event.clear()
 
+    def set_yaw_limits(self, rate: float, acc: float) -> None:
+        """The autopilot's yaw limits (rad/s, rad/s^2) for steering at an ROI / CONDITION_YAW and braking."""
+        self.yaw_rate_max, self.yaw_acc_max = float(rate), float(acc)
+
+    def yaw_state_at(self, when: float) -> tuple[float, float, float]:
+        """(heading, rate, acceleration) the stream will command at monotonic time `when`: what a
+        re-plan's heading continues from (rate and acceleration on the real clock)."""
+        with self._lock:
+            plan, tau, rate = self._plan, self._tau(when), self._rate
+            if self._pending is not None and self._pending[1] <= when:
+                plan, tau, rate = self._pending[0], when - self._pending[1], 1.0
+        steering = self.yaw_goal is not None or self._yaw_slewing
+        hs = getattr(plan, "heading_state", None) if plan is not None else None
+        st = hs(tau) if hs is not None and not steering else None
+        if st is None:
+            return self._yaw, (self._yaw_rate if steering else 0.0), 0.0
+        return st[0], rate * st[1], rate * rate * st[2]
+
     def hold(self, position=None) -> None:
         """Drop the plan and hold `position` (default: the last setpoint's position)."""
         with self._lock:
+            r = self._yaw_rate
+            # a turn in progress is braked at the yaw acceleration limit, not stopped in one tick
+            self._hold_yaw = _wrap_pi(self._yaw + r * abs(r) / (2.0 * self.yaw_acc_max)) if r else self._yaw
+            if r and self.yaw_goal is None:
+                self._yaw_slewing = True
             self._plan, self._pending = None, None
             if position is not None:
                 self._hold_pos = np.asarray(position, float)
@@ -289,7 +314,7 @@ class Streamer:
                 tau, rate, rate_dot = self._tau(now), self._rate, self._rate_dot
         if plan is None:
             z = np.zeros(3)
-            return self._hold_pos, z, z, None, False
+            return self._hold_pos, z, z, None, False, None
         s = plan.state(tau)
         if self.first_plan_setpoint_time is None:
             self.first_plan_setpoint_time = now
@@ -299,20 +324,22 @@ class Streamer:
         if moving and prev is not None:
             self.stats.dilation_s += max(0.0, (now - last) - (tau - prev))
             self.stats.min_rate = min(self.stats.min_rate, rate)
+        planned_yaw = None if getattr(s, "yaw", None) is None else (s.yaw, rate * s.yaw_rate)
         if rate == 1.0 and rate_dot == 0.0:
-            return s.position, s.velocity, s.acceleration, s.yaw_deg, moving
+            return s.position, s.velocity, s.acceleration, s.yaw_deg, moving, planned_yaw
         acc = rate * rate * s.acceleration + rate_dot * s.velocity
-        return s.position, rate * s.velocity, acc, s.yaw_deg, moving
+        return s.position, rate * s.velocity, acc, s.yaw_deg, moving, planned_yaw
 
     @property
     def current_yaw(self) -> float:
         return self._yaw
 
-    def _steer_yaw(self, yaw: float, pos, now: float) -> float:
-        """The yaw to send: `yaw` (the normal rule) unless a goal is set or we are still slewing back."""
+    def _steer_yaw(self, yaw: float, pos, now: float, yaw_rate: float = 0.0) -> float:
+        """The yaw to send: `yaw` (the plan's, turning at `yaw_rate`) unless a goal is set or we
+        are still slewing back; `_yaw_rate` is left at the rate sent with it."""
         goal = self.yaw_goal
         if goal is None and not self._yaw_slewing:
-            self._yaw_rate, self._yaw_prev = 0.0, None
+            self._yaw_rate, self._yaw_prev = yaw_rate, None
             return yaw
         rate_max = self.yaw_rate_max
         target = yaw
@@ -329,8 +356,8 @@ class Streamer:
             ff = max(-rate_max, min(rate_max, _wrap_pi(target - self._yaw_prev[1]) / dt))
         self._yaw_prev = (now, target, goal)
         err = _wrap_pi(target - self._yaw)
-        if goal is None and abs(err) < math.radians(1.0):
-            self._yaw_slewing, self._yaw_rate = False, 0.0
+        if goal is None and abs(err) < math.radians(1.0) and abs(self._yaw_rate - ff) < self.yaw_acc_max * 0.1:
+            self._yaw_slewing, self._yaw_rate = False, yaw_rate
             return target
         self._yaw_slewing = True
         # the most rate that can still be braked to the goal's own rate within the error left
@@ -341,19 +368,24 @@ class Streamer:
         return _wrap_pi(self._yaw + self._yaw_rate * dt)
 
     def _send(self, sp, now: float) -> None:
-        pos, vel, acc, yaw_deg, moving = sp
-        yaw = self._yaw
-        if moving and math.hypot(vel[0], vel[1]) > YAW_ALONG_TRACK_MIN_SPEED:
+        pos, vel, acc, yaw_deg, moving, planned_yaw = sp
+        yaw, yaw_rate = self._yaw, 0.0
+        if planned_yaw is not None:
+            yaw, yaw_rate = planned_yaw
+            self._hold_yaw = None
+        elif self._plan is None and self._hold_yaw is not None:
+            yaw = self._hold_yaw
+        elif moving and math.hypot(vel[0], vel[1]) > YAW_ALONG_TRACK_MIN_SPEED:
             yaw = math.atan2(vel[1], vel[0])
         elif yaw_deg is not None:
             yaw = math.radians(yaw_deg)
-        self._yaw = self._steer_yaw(yaw, pos, now)
+        self._yaw = self._steer_yaw(yaw, pos, now, yaw_rate)
         st = self.link.state
         msg = self.link.mav.set_position_target_local_ned_encode(
             int((now - self._t_boot) * 1000) & 0xFFFFFFFF, st.sysid or 1, st.compid or 1,
-            mavlink.MAV_FRAME_LOCAL_NED, TYPE_MASK_POS_VEL_ACC_YAW,
+            mavlink.MAV_FRAME_LOCAL_NED, TYPE_MASK_POS_VEL_ACC_YAW_RATE,
             float(pos[0]), float(pos[1]), float(pos[2]), float(vel[0]), float(vel[1]), float(vel[2]),
-            float(acc[0]), float(acc[1]), float(acc[2]), self._yaw, 0.0)
+            float(acc[0]), float(acc[1]), float(acc[2]), self._yaw, float(self._yaw_rate))
         self.link.send(msg)
         self.stats.sent += 1
         if self.first_send_time is None:

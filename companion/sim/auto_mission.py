@@ -18,6 +18,15 @@ Two parts, both plain classes stepped in simulated time:
 
 ArduPilot AUTO uses the same generator with WPNAV_SPEED, WPNAV_ACCEL, WPNAV_JERK and
 WPNAV_RADIUS (its S-curves are not re-stated; the corner speed uses the same formula).
+
+Heading (FlightTaskAuto::_set_heading_from_mode + HeadingSmoothing): the goal is the item's
+param4 where PX4 honours it (finite), else by MPC_YAW_MODE: 0/4 the bearing from the vehicle to
+the current waypoint, locked once the vehicle is inside the acceptance radius (no spinning on
+top of the point), 1 towards home, 2 away from home, 3 along the trajectory's velocity.
+ArduPilot: WP_YAW_BEHAVIOR (0 keep, 1/2 the next waypoint, 3 along the course), param4 not used.
+The yaw setpoint turns to the goal with its rate limited to MPC_YAWRAUTO_MAX and its
+acceleration to MPC_YAWRAUTO_ACC (ArduPilot ATC_SLEW_YAW, ATC_ACCEL_Y_MAX), braking in time;
+it goes with its rate (yawspeed) to the vehicle's attitude loop.
 The setpoints feed the same position controller and vehicle as offboard setpoints.
 """
 from __future__ import annotations
@@ -33,6 +42,8 @@ DO_CHANGE_SPEED = 178
 CAMERA_CMDS = {203, 206, 214, 2000, 2001}       # DIGICAM_CONTROL, SET_CAM_TRIGG_DIST, TRIGG_INTERVAL, IMAGE_START/STOP
 POSITION_CMDS = {NAV_WAYPOINT, NAV_LOITER_UNLIM, NAV_LOITER_TIME, NAV_LAND, NAV_TAKEOFF}
 GLOBAL_AMSL_FRAMES, GLOBAL_REL_FRAMES = {0, 5}, {3, 6}
+PX4_YAW_MODES = {0: "next_waypoint", 1: "home", 2: "away_from_home", 3: "along_track", 4: "next_waypoint"}
+AP_YAW_BEHAVIORS = {0: "hold", 1: "next_waypoint", 2: "next_waypoint", 3: "along_track"}
 
 
 @dataclass
@@ -52,6 +63,10 @@ class AutoConfig:
     tko_speed: float = 1.5       # MPC_TKO_SPEED: takeoff climb rate near the ground...
     tko_alt: float = 10.0        # ...up to MPC_LAND_ALT1 above home (as the reference log climbs)
     land_alt2: float = 5.0       # MPC_LAND_ALT2: below it a landing descends at MPC_LAND_SPEED
+    yaw_mode: str = "next_waypoint"   # MPC_YAW_MODE / WP_YAW_BEHAVIOR (see the module docstring)
+    yaw_param4: bool = True      # PX4 honours a finite param4; ArduCopter does not
+    yaw_rate: float = math.radians(60.0)   # MPC_YAWRAUTO_MAX (ATC_SLEW_YAW)
+    yaw_acc: float = math.radians(20.0)    # MPC_YAWRAUTO_ACC (ATC_ACCEL_Y_MAX)
 
     @classmethod
     def from_params(cls, autopilot: str, p: dict) -> "AutoConfig":
@@ -62,14 +77,19 @@ class AutoConfig:
                        z_up=g("MPC_Z_V_AUTO_UP", 3.0), z_dn=g("MPC_Z_V_AUTO_DN", 1.5), acc_up=g("MPC_ACC_UP_MAX", 4.0),
                        acc_dn=g("MPC_ACC_DOWN_MAX", 3.0), land_speed=g("MPC_LAND_SPEED", 0.7),
                        err_max=g("MPC_XY_ERR_MAX", 2.0), tko_speed=g("MPC_TKO_SPEED", 1.5),
-                       tko_alt=g("MPC_LAND_ALT1", 10.0), land_alt2=g("MPC_LAND_ALT2", 5.0))
+                       tko_alt=g("MPC_LAND_ALT1", 10.0), land_alt2=g("MPC_LAND_ALT2", 5.0),
+                       yaw_mode=PX4_YAW_MODES.get(int(g("MPC_YAW_MODE", 0)), "next_waypoint"), yaw_param4=True,
+                       yaw_rate=math.radians(g("MPC_YAWRAUTO_MAX", 60.0)),
+                       yaw_acc=math.radians(g("MPC_YAWRAUTO_ACC", 20.0)))
         cm = 0.01
         return cls(cruise=g("WPNAV_SPEED", 1000.0) * cm, acc_xy=g("WPNAV_ACCEL", 250.0) * cm, jerk=g("WPNAV_JERK", 1.0),
                    traj_p=1.0, accept_rad=g("WPNAV_RADIUS", 200.0) * cm, alt_rad=1.0,
                    z_up=g("WPNAV_SPEED_UP", 250.0) * cm, z_dn=g("WPNAV_SPEED_DN", 150.0) * cm,
                    acc_up=g("WPNAV_ACCEL_Z", 100.0) * cm, acc_dn=g("WPNAV_ACCEL_Z", 100.0) * cm,
                    land_speed=g("LAND_SPEED", 50.0) * cm, tko_speed=g("WPNAV_SPEED_UP", 250.0) * cm, tko_alt=0.0,
-                   land_alt2=10.0)
+                   land_alt2=10.0, yaw_mode=AP_YAW_BEHAVIORS.get(int(g("WP_YAW_BEHAVIOR", 2)), "next_waypoint"),
+                   yaw_param4=False, yaw_rate=math.radians(g("ATC_SLEW_YAW", 6000.0) * cm),
+                   yaw_acc=math.radians((g("ATC_ACCEL_Y_MAX", 27000.0) or 27000.0) * cm))
 
 
 def max_speed_from_distance(jerk: float, accel: float, dist: float, final_speed: float) -> float:
@@ -194,7 +214,7 @@ class AutoMission:
     ("command", cmd, [p1..p7], seq) for DO items executed, ("reached", seq), ("rtl",), ("done",)."""
 
     def __init__(self, items, frame, home_ned, cfg: AutoConfig, *, start_index: int = 0,
-                 vehicle_pos=(0.0, 0.0, 0.0), vehicle_vel=(0.0, 0.0, 0.0)) -> None:
+                 vehicle_pos=(0.0, 0.0, 0.0), vehicle_vel=(0.0, 0.0, 0.0), vehicle_yaw: float = 0.0) -> None:
         self.items = list(items)
         self.frame = frame
         self.home = tuple(home_ned)
@@ -208,6 +228,8 @@ class AutoMission:
         self.landing = False
         self.t = 0.0
         self._target = None
+        self.yaw_sp, self.yaw_rate_sp = float(vehicle_yaw), 0.0     # the heading setpoint and its rate
+        self._yaw_goal: float | None = None
         self._advance(start=True)
 
     # --- geometry ---------------------------------------------------------------------------
@@ -270,10 +292,43 @@ class AutoMission:
                 z = tp[2] if c == NAV_LAND else p[2]
                 self._target = (tp[0] if p[0] is None else p[0], tp[1] if p[1] is None else p[1], z)
                 self.hold_until = None
+                self._yaw_goal = None if self.cfg.yaw_mode == "next_waypoint" else self._yaw_goal
                 return
             self.index += 1
         self.finished = True
         self.actions.append(("done",))
+
+    def _heading_goal(self, est_pos) -> float:
+        """The heading AUTO wants now (see the module docstring)."""
+        cfg, it = self.cfg, self.current_item()
+        if it is not None and cfg.yaw_param4 and it.command in POSITION_CMDS and math.isfinite(it.param4):
+            return math.radians(it.param4)
+        mode, tgt = cfg.yaw_mode, self._target
+        if mode == "next_waypoint" and tgt is not None and not self.finished:
+            dx, dy = tgt[0] - est_pos[0], tgt[1] - est_pos[1]
+            rad = it.param2 if (it is not None and it.command == NAV_WAYPOINT and it.param2 > 0) else cfg.accept_rad
+            if math.hypot(dx, dy) > rad:
+                self._yaw_goal = math.atan2(dy, dx)
+            elif self._yaw_goal is None:
+                self._yaw_goal = self.yaw_sp          # inside the radius: locked where it is
+        elif mode in ("home", "away_from_home"):
+            dx, dy = self.home[0] - est_pos[0], self.home[1] - est_pos[1]
+            if math.hypot(dx, dy) > cfg.accept_rad:
+                self._yaw_goal = math.atan2(dy, dx) + (0.0 if mode == "home" else math.pi)
+        elif mode == "along_track":
+            v = self.traj.v
+            if math.hypot(v[0], v[1]) > 0.5:
+                self._yaw_goal = math.atan2(v[1], v[0])
+        return self.yaw_sp if self._yaw_goal is None else self._yaw_goal
+
+    def _step_heading(self, dt: float, est_pos) -> None:
+        """Turn the heading setpoint to the goal within the yaw rate and acceleration limits."""
+        cfg = self.cfg
+        err = (self._heading_goal(est_pos) - self.yaw_sp + math.pi) % (2.0 * math.pi) - math.pi
+        want = math.copysign(min(cfg.yaw_rate, math.sqrt(2.0 * cfg.yaw_acc * abs(err))), err)
+        step = cfg.yaw_acc * dt
+        self.yaw_rate_sp += max(-step, min(step, want - self.yaw_rate_sp))
+        self.yaw_sp = (self.yaw_sp + self.yaw_rate_sp * dt + math.pi) % (2.0 * math.pi) - math.pi
 
     def current_item(self):
         return self.items[self.index] if self.index < len(self.items) else None
@@ -282,6 +337,7 @@ class AutoMission:
         """One step; returns the trajectory setpoint (pos, vel, acc) for the position controller."""
         self.t += dt
         cfg = self.cfg
+        self._step_heading(dt, est_pos)
         if self.finished or self._target is None:
             self.traj.step(dt, (0.0, 0.0, 0.0), cfg)             # brake to a stop and hold
             return self.traj.setpoint

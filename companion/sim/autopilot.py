@@ -386,7 +386,8 @@ class SimAutopilot:
         tgt = Target(position=np.where(use_pos, pos, np.nan) if any(use_pos) else None,
                      velocity=np.where(use_vel, vel, 0.0) if any(use_vel) else None,
                      acceleration=np.where(use_acc, acc, 0.0) if any(use_acc) else None,
-                     yaw=float(m.yaw) if use_yaw else None)
+                     yaw=float(m.yaw) if use_yaw else None,
+                     yaw_rate=float(m.yaw_rate) if not (mask & 2048) and math.isfinite(m.yaw_rate) else None)
         self._target = tgt
         self._target_has_rates = any(use_vel) or any(use_acc)
         self._sp_times.append(self.now)
@@ -630,7 +631,7 @@ class SimAutopilot:
             up = max(-b.tz, 1e-6)
             roll = math.atan2(-b.tx * math.sin(v.yaw) + b.ty * math.cos(v.yaw), up)
             pitch = -math.atan2(b.tx * math.cos(v.yaw) + b.ty * math.sin(v.yaw), up)
-            return self.msg("attitude", tb, roll, pitch, v.yaw, 0.0, 0.0, 0.0)
+            return self.msg("attitude", tb, roll, pitch, v.yaw, 0.0, 0.0, v.yaw_rate)
         if mid == P.LOCAL_POSITION_NED:
             return self.msg("local_position_ned", tb, *map(float, pos), *map(float, v.est_velocity))
         if mid == P.GLOBAL_POSITION_INT:
@@ -843,7 +844,7 @@ class SimAutopilot:
         v = self.vehicle
         cfg = AutoConfig.from_params(ap.name, self.params)
         return AutoMission(items, self.origin, tuple(self.home_ned), cfg, start_index=start,
-                           vehicle_pos=tuple(v.est_position), vehicle_vel=tuple(v.est_velocity))
+                           vehicle_pos=tuple(v.est_position), vehicle_vel=tuple(v.est_velocity), vehicle_yaw=v.yaw)
 
     def _mission_target(self) -> Target | None:
         v = self.vehicle
@@ -858,7 +859,8 @@ class SimAutopilot:
         a.actions.clear()
         if self.auto is not a:                # an action changed the mode
             return self._mode_target(self.personality.behaviour(self.mode))
-        return Target(position=np.array(pos), velocity=np.array(vel), acceleration=np.array(acc))
+        return Target(position=np.array(pos), velocity=np.array(vel), acceleration=np.array(acc),
+                      yaw=a.yaw_sp, yaw_rate=a.yaw_rate_sp)
 
     def _mission_action(self, act: tuple) -> None:
         kind = act[0]

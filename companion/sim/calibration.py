@@ -42,6 +42,19 @@ class PX4Log:
     reached: list               # (t, seq) from mission_result as seq_reached changes
     truth_t: np.ndarray | None = None     # vehicle_local_position_groundtruth (SIH), when logged
     truth_pos: np.ndarray | None = None
+    rate_t: np.ndarray | None = None      # vehicle_angular_velocity: body yaw rate (rad/s)
+    yaw_rate: np.ndarray | None = None
+    att_t: np.ndarray | None = None       # vehicle_attitude: heading (rad)
+    yaw: np.ndarray | None = None
+    rsp_t: np.ndarray | None = None       # vehicle_rates_setpoint: the attitude loop's yaw rate setpoint
+    rsp_yaw: np.ndarray | None = None
+    sp_yaw: np.ndarray | None = None      # trajectory_setpoint yaw / yawspeed (at sp_t)
+    sp_yawspeed: np.ndarray | None = None
+
+    def window_yaw_rates(self, t0: float, t1: float) -> np.ndarray:
+        """The logged body yaw rates (rad/s) between t0 and t1."""
+        m = (self.rate_t >= t0) & (self.rate_t <= t1)
+        return self.yaw_rate[m]
 
     def estimate_error_rms(self, t0: float, t1: float) -> float:
         """RMS of the log's own estimate minus SIH ground truth over [t0, t1], less its constant
@@ -81,7 +94,8 @@ def load_px4_ulog(path) -> PX4Log:
     from pyulog import ULog
     u = ULog(str(path), ["trajectory_setpoint", "vehicle_local_position", "vehicle_status", "vehicle_command",
                          "hover_thrust_estimate", "mission_result",
-                         "vehicle_local_position_groundtruth"])
+                         "vehicle_local_position_groundtruth", "vehicle_angular_velocity", "vehicle_attitude",
+                         "vehicle_rates_setpoint"])
     d = {x.name: x.data for x in u.data_list if x.multi_id == 0}
     ts, lp, st = d["trajectory_setpoint"], d["vehicle_local_position"], d["vehicle_status"]
     vec = lambda g, k: np.c_[g[f"{k}[0]"], g[f"{k}[1]"], g[f"{k}[2]"]].astype(float)
@@ -103,7 +117,58 @@ def load_px4_ulog(path) -> PX4Log:
         truth_t=d["vehicle_local_position_groundtruth"]["timestamp"] / 1e6 if "vehicle_local_position_groundtruth" in d else None,
         truth_pos=(np.c_[[d["vehicle_local_position_groundtruth"][k] for k in "xyz"]].T.astype(float)
                    if "vehicle_local_position_groundtruth" in d else None),
+        **_yaw_topics(d),
     )
+
+
+def _yaw_topics(d: dict) -> dict:
+    out = {}
+    if "vehicle_angular_velocity" in d:
+        av = d["vehicle_angular_velocity"]
+        out.update(rate_t=av["timestamp"] / 1e6, yaw_rate=av["xyz[2]"].astype(float))
+    if "vehicle_attitude" in d:
+        q = d["vehicle_attitude"]
+        w, x, y, z = (q[f"q[{i}]"].astype(float) for i in range(4))
+        out.update(att_t=q["timestamp"] / 1e6, yaw=np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    if "vehicle_rates_setpoint" in d:
+        r = d["vehicle_rates_setpoint"]
+        out.update(rsp_t=r["timestamp"] / 1e6, rsp_yaw=r["yaw"].astype(float))
+    ts = d["trajectory_setpoint"]
+    if "yaw" in ts:
+        out.update(sp_yaw=ts["yaw"].astype(float), sp_yawspeed=ts["yawspeed"].astype(float))
+    return out
+
+
+def yaw_rate_stats(rates) -> tuple[float, float]:
+    """(p99 of |yaw rate|, RMS), deg/s."""
+    r = np.degrees(np.abs(np.asarray(rates, float)))
+    r = r[np.isfinite(r)]
+    return (float(np.percentile(r, 99)), float(np.sqrt(np.mean(r * r)))) if len(r) else (math.nan, math.nan)
+
+
+def fit_yaw_rate_loop(logs, taus=(0.2, 0.25, 0.3, 0.35, 0.4, 0.5), accs_deg=(120, 180, 210, 240, 270, 300, 360)):
+    """Grid fit of the airframe's yaw-rate lag and acceleration limit: the logged attitude-loop yaw
+    rate setpoint (vehicle_rates_setpoint) replayed into dw/dt = clamp((w_sp - w) / tau, +-acc)
+    against the logged body rate, RMS summed over the logs. Returns (best (tau, acc rad/s^2), rows)."""
+    rows = []
+    for tau in taus:
+        for acc_d in accs_deg:
+            acc = math.radians(acc_d)
+            err = 0.0
+            for log in logs:
+                dt = 0.004
+                tt = np.arange(log.rate_t[0], log.rate_t[-1], dt)
+                sp = np.interp(tt, log.rsp_t, log.rsp_yaw)
+                w, out = float(log.yaw_rate[0]), np.empty(len(tt))
+                k = dt / tau
+                for i in range(len(tt)):     # plain loop: ~25k steps a log
+                    w += max(-acc * dt, min(acc * dt, k * (sp[i] - w)))
+                    out[i] = w
+                sim = np.interp(log.rate_t, tt, out)
+                err += float(np.sqrt(np.mean((sim - log.yaw_rate) ** 2)))
+            rows.append((tau, acc_d, math.degrees(err)))
+    best = min(rows, key=lambda r: r[2])
+    return (best[0], math.radians(best[1])), rows
 
 
 def _reached(mr) -> list:
@@ -292,10 +357,10 @@ def waypoints_ned(items, origin) -> list[tuple[int, tuple[float, float]]]:
 
 
 def fly_mission(autopilot: str, items, origin, *, home=None, timeout: float = 200.0, dt: float = 0.005,
-                params: dict | None = None, sample: float = 0.05):
+                params: dict | None = None, sample: float = 0.05, with_yaw: bool = False):
     """Fly `items` in AUTO in simulated time with a SimAutopilot (no sockets used, no sleeping):
     arm, AUTO, run until the mission hands over to RTL, ends, lands and disarms, or timeout. Returns the sim and
-    its track (t, true NED position)."""
+    its track (t, true NED position); with_yaw also (N, 2) of (heading, body yaw rate) at those times."""
     from companion.sim.autopilot import SimAutopilot
     home_ne = (0.0, 0.0) if home is None else latlon_to_ned(home[0], home[1], origin[0], origin[1])
     sim = SimAutopilot(autopilot, origin=origin, start_ned=home_ne, params=params)
@@ -307,13 +372,16 @@ def fly_mission(autopilot: str, items, origin, *, home=None, timeout: float = 20
         assert sim._arm(True, False) == 0, "arming refused"
         sim._set_mode("AUTO.MISSION" if sim.personality.name == "px4" else "AUTO", source="test")
         auto_mode = sim.mode
-        t, track = [], []
+        t, track, yaw = [], [], []
         while sim.now < timeout and sim.mode == auto_mode and not (sim.auto and sim.auto.finished) \
                 and (sim.armed or sim.now < 1.0):
             sim.step_sim(sample, dt)
             t.append(sim.now)
             track.append(sim.vehicle.position.copy())
+            yaw.append((sim.vehicle.yaw, sim.vehicle.yaw_rate))
     finally:
         for l in sim.links.values():
             l.close()
+    if with_yaw:
+        return sim, np.array(t), np.array(track), np.array(yaw)
     return sim, np.array(t), np.array(track)

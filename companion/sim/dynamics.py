@@ -34,6 +34,11 @@ class Airframe:
     drag_lin: float = 1.0           # N per m/s (SIH_KDV); fitted
     drag_quad: float = 0.0          # N per (m/s)^2; fitted (SIH has none)
     delay: float = 0.0              # s, dead time from thrust command to response; fitted
+    # yaw: the body yaw rate follows the attitude controller's rate setpoint with this lag and at
+    # most this angular acceleration (yaw torque); fitted on both reference ULogs (rates setpoint
+    # -> angular velocity, bench/sim_calibration.py --fit): SIH yaws slowly, a step overshoots ~17 %
+    yaw_tau: float = 0.35           # s
+    yaw_acc: float = math.radians(240.0)   # rad/s^2
 
     @property
     def hover_thrust(self) -> float:

@@ -30,6 +30,7 @@ class Target:
     velocity: np.ndarray | None = None
     acceleration: np.ndarray | None = None
     yaw: float | None = None
+    yaw_rate: float | None = None      # feed-forward (PX4 yawspeed), rad/s
 
 
 @dataclass
@@ -47,6 +48,18 @@ def default_estimator(seed: int = 0) -> Estimator:
     return Estimator(pos_std=0.03, vel_std=0.02, latency=0.02, noise_tau=2.0, seed=seed)
 
 
+# the attitude controller's yaw loop: rate setpoint = P x yaw error + yawspeed feed-forward,
+# limited to the yaw rate maximum (PX4 MC_YAW_P, MC_YAWRATE_MAX; ArduPilot ATC_ANG_YAW_P,
+# ATC_RATE_Y_MAX with 0 = none); the airframe then follows it (Airframe.yaw_tau, yaw_acc)
+YAW_LOOP = {"px4": (("MC_YAW_P", 2.8), ("MC_YAWRATE_MAX", 200.0)),
+            "ardupilot": (("ATC_ANG_YAW_P", 4.5), ("ATC_RATE_Y_MAX", 0.0))}
+UNLIMITED_YAW_RATE = 360.0   # deg/s where the autopilot sets no yaw rate limit
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
 def _tuple(v) -> tuple | None:
     return None if v is None else (float(v[0]), float(v[1]), float(v[2]))
 
@@ -54,7 +67,7 @@ def _tuple(v) -> tuple | None:
 class VehicleModel:
     def __init__(self, position=None, wind_accel=None, *, autopilot: str = "px4", params: dict | None = None,
                  airframe: Airframe | None = None, wind: Wind | None = None, estimator: Estimator | None = None,
-                 seed: int = 0, yaw_rate_max: float = math.radians(60.0)) -> None:
+                 seed: int = 0) -> None:
         pos = (0.0, 0.0, 0.0) if position is None else tuple(float(c) for c in position)
         self.params = params if params is not None else {}        # the autopilot's live parameters
         self.body = Multicopter(airframe or Airframe(), pos, wind or Wind(seed=seed + 1))
@@ -63,8 +76,9 @@ class VehicleModel:
         ctl = PX4PositionControl if autopilot == "px4" else ArduPilotPositionControl
         self.control = ctl(self.params)
         self.control.hover_thrust = self.body.frame.hover_thrust    # hover-thrust estimate converged
+        self.autopilot = autopilot
         self.yaw = 0.0
-        self.yaw_rate_max = yaw_rate_max
+        self.yaw_rate = 0.0                 # body yaw rate, rad/s (true)
         self.position = np.array(pos, float)
         self.velocity = np.zeros(3)
         self.acceleration = np.zeros(3)
@@ -111,12 +125,33 @@ class VehicleModel:
             b.step(dt, thr)
             if b.landed:
                 self.control.reset()          # PX4/ArduPilot hold their integrators at zero on the ground
-            if target.yaw is not None and math.isfinite(target.yaw):
-                err = (target.yaw - self.yaw + math.pi) % (2 * math.pi) - math.pi
-                self.yaw += max(-self.yaw_rate_max * dt, min(self.yaw_rate_max * dt, err))
-                self.yaw = (self.yaw + math.pi) % (2 * math.pi) - math.pi
+            self._step_yaw(dt, target)
         self.estimator.update(dt, b.position, b.velocity, at_rest=b.landed)
         self._sync()
+
+    def yaw_loop(self) -> tuple[float, float]:
+        """(yaw P gain 1/s, yaw rate limit rad/s) from the autopilot's parameters."""
+        (pn, pd), (rn, rd) = YAW_LOOP["px4" if self.autopilot == "px4" else "ardupilot"]
+        kp = self.params.get(pn, pd)
+        rmax = self.params.get(rn, rd)
+        return float(kp), math.radians(rmax if rmax and rmax > 0 else UNLIMITED_YAW_RATE)
+
+    def _step_yaw(self, dt: float, target: Target) -> None:
+        if self.body.landed:
+            self.yaw_rate = 0.0
+            return
+        kp, rmax = self.yaw_loop()
+        ff = target.yaw_rate if target.yaw_rate is not None and math.isfinite(target.yaw_rate) else 0.0
+        if target.yaw is not None and math.isfinite(target.yaw):
+            rate_sp = kp * _wrap(target.yaw - self.yaw) + ff
+        else:
+            rate_sp = ff                       # no heading commanded: hold it (or turn at the rate given)
+        rate_sp = max(-rmax, min(rmax, rate_sp))
+        f = self.body.frame
+        a = (rate_sp - self.yaw_rate) / f.yaw_tau if f.yaw_tau > dt else (rate_sp - self.yaw_rate) / dt
+        a = max(-f.yaw_acc, min(f.yaw_acc, a))
+        self.yaw_rate += a * dt
+        self.yaw = _wrap(self.yaw + self.yaw_rate * dt)
 
     def _sync(self) -> None:
         b, e = self.body, self.estimator
