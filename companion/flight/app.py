@@ -45,7 +45,7 @@ from companion.flight.actions import ActionRunner
 from companion.flight.autopilots import adapter_for
 from companion.flight.commander import Commander, CompanionError, result_name
 from companion.flight.fence import fence_violation
-from companion.flight.limits import DEFAULT_MARGIN, HeadingRule, Limits, default_params, flight_limits, heading_rule, param_names
+from companion.flight.limits import DEFAULT_MARGIN, HeadingRule, Limits, default_params, drag_feedforward, flight_limits, heading_rule, param_names
 from companion.flight.planning import ALLOCATORS, DEFAULT_CORRIDOR, TIMEOPT, FlightPlan, PlanningError, plan_route
 from companion.flight.report import FlightReport, WaypointResult
 from companion.flight.streamer import Streamer
@@ -70,6 +70,7 @@ class CompanionConfig:
     connect: str = "udpin:0.0.0.0:14540"
     allocator: str = TIMEOPT            # timeopt (time-optimal corridor planner) | learned | ... | tvp
     corridor: float = DEFAULT_CORRIDOR  # m either side of the drawn lines (timeopt)
+    drag_ff: float | None = None        # 1/s drag feed-forward (None: SIH_KDV / SIH_MASS where reported, else 0)
     arm: bool = False                   # arm and take off ourselves (off: the pilot arms)
     rate_hz: float = 50.0
     log_path: str | None = None         # .tlog of both directions
@@ -124,6 +125,7 @@ class Companion:
         self.limits: Limits | None = None   # what the mission is planned at
         self.ceiling: Limits | None = None  # margin x the hard maxima: what DO_CHANGE_SPEED may reach
         self.heading: HeadingRule | None = None   # AUTO's heading rule and yaw limits (the parameters)
+        self.drag_ff: tuple[float, str] = (0.0, "none")   # (1/s, source): flight/limits.drag_feedforward
         self._last_progress = -1
         self._allocator = config.allocator   # what we plan with (tvp if the learned one cannot load)
         self._unavailable: str | None = None
@@ -153,7 +155,7 @@ class Companion:
             self._connect()                                   # 1
             self.limits = self._read_limits()                 # 2
             self.status(f"limits: {self.limits.describe()}")
-            self.status(f"heading: {self.heading.describe()}")
+            self.status(f"heading: {self.heading.describe()}; drag feed-forward {self.drag_ff[0]:g}/s ({self.drag_ff[1]})")
             detector = ChangeDetector(self.link, self.adapter.key, poll_s=self.cfg.poll_s)
             self._fence_watch = FenceWatch(self.link, poll_s=self.cfg.poll_s)
             try:
@@ -279,7 +281,8 @@ class Companion:
                                      "documented defaults")
             self.status(self.report.notes[-1])
         for n in names:
-            values.setdefault(n, defaults[n])
+            if n in defaults:
+                values.setdefault(n, defaults[n])
         c = self.cfg
         flags = {"v_horizontal": ("--vmax", c.vmax), "v_up": ("--v-up", c.v_up), "v_down": ("--v-down", c.v_down),
                  "a_horizontal": ("--amax", c.amax), "jerk": ("--jmax", c.jmax)}
@@ -287,6 +290,7 @@ class Companion:
                       sources={k: flag for k, (flag, v) in flags.items() if v is not None})
         limits, self.ceiling = flight_limits(st.autopilot, values, user, self.cfg.limit_margin)
         self.heading = heading_rule(st.autopilot, values)
+        self.drag_ff = drag_feedforward(st.autopilot, values, self.cfg.drag_ff)
         return limits
 
     # --- 3: the mission and its plan --------------------------------------------------------
@@ -487,6 +491,7 @@ class Companion:
         self.monitor = StallMonitor(self._halt, stall_s=cfg.stall_s,
                                     planning_timeout_s=cfg.planning_timeout_s).start()
         self.streamer = Streamer(self.link, rate_hz=cfg.rate_hz, stray_m=cfg.stray_m, on_stop=self._halt,
+                                 drag_ff=self.drag_ff[0],
                                  monitor=self.monitor)
         self.streamer.start(st.position, st.yaw)
         if self.heading is not None:

@@ -35,7 +35,7 @@ class Px4:
         return ((custom_mode >> 16) & 0xFF) == main and (main != self.AUTO or ((custom_mode >> 24) & 0xFF) == sub)
 
     def may_go_unanswered(self, param: str) -> bool:
-        return False
+        return param.startswith("SIH_")   # only PX4's SIH simulator has them (flight/limits.DRAG_PARAMS)
 
     def before_streaming(self, app) -> bool:
         """Arm/take off before the stream starts, if this firmware needs it; True if it took off."""

@@ -170,10 +170,32 @@ def param_table(autopilot: str, kind: str = "hard") -> dict:
     return ARDUPILOT_MISSION if kind == "mission" else ARDUPILOT_HARD
 
 
+# The airframe's linear drag per unit mass, where the autopilot knows it: PX4's SIH simulator
+# (SITL) has SIH_KDV (N s/m) and SIH_MASS (kg). Optional: a real vehicle does not answer them.
+DRAG_PARAMS = {"px4": ("SIH_KDV", "SIH_MASS"), "ardupilot": ()}
+
+
 def param_names(autopilot: str) -> list[str]:
-    """Every parameter the limits are read from (mission settings, hard maxima, the heading rule), once each."""
+    """Every parameter the limits are read from (mission settings, hard maxima, the heading rule,
+    the drag where known), once each."""
     yaw = PX4_YAW_DEFAULTS if autopilot == "px4" else ARDUPILOT_YAW_DEFAULTS
-    return list(dict.fromkeys([*param_table(autopilot, "mission"), *param_table(autopilot, "hard"), *yaw]))
+    return list(dict.fromkeys([*param_table(autopilot, "mission"), *param_table(autopilot, "hard"), *yaw,
+                               *DRAG_PARAMS.get(autopilot, ())]))
+
+
+def drag_feedforward(autopilot: str, params: dict[str, float], user: float | None = None) -> tuple[float, str]:
+    """(c in 1/s, where it came from): the streamer adds c x velocity to the acceleration
+    feed-forward, so the autopilot's velocity integrator need not carry the drag force. Carried,
+    it points along the old leg after a corner and pushes the vehicle off the line for seconds
+    (1.9 m on the survey's crossing leg in the calibrated simulator, 1.1 m with it compensated).
+    The user's value wins; else SIH_KDV / SIH_MASS where the autopilot reports them; else 0."""
+    if user is not None:
+        return float(user), "--drag-ff"
+    names = DRAG_PARAMS.get(autopilot, ())
+    if len(names) == 2 and all(params.get(n) is not None and math.isfinite(params[n]) for n in names) \
+            and params[names[1]] > 0 and params[names[0]] >= 0:
+        return params[names[0]] / params[names[1]], f"{names[0]} / {names[1]}"
+    return 0.0, "unknown drag: none"
 
 
 def flight_limits(autopilot: str, params: dict[str, float], user: "Limits | None" = None,
@@ -188,6 +210,7 @@ def flight_limits(autopilot: str, params: dict[str, float], user: "Limits | None
 
 
 def default_params(autopilot: str) -> dict[str, float]:
+    """Documented defaults of the parameters read (the optional drag parameters have none)."""
     if autopilot == "px4":
         return {**PX4_DEFAULTS, **PX4_YAW_DEFAULTS}
     return {**ARDUPILOT_DEFAULTS, **ARDUPILOT_YAW_DEFAULTS}

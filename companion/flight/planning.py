@@ -31,7 +31,7 @@ import numpy as np
 import planner
 from companion.flight.limits import HeadingRule, Limits, heading_rule
 from companion.mission.geodesy import LocalProjection
-from companion.mission.route import Leg, Route, Target
+from companion.mission.route import Leg, Route, Target, polyline_distance
 from planner.heading import HeadingProfile, YawLimits, plan_heading, wrap_pi
 
 log = logging.getLogger(__name__)
@@ -354,17 +354,9 @@ def polyline_deviation(traj: planner.Trajectory, waypoints: np.ndarray, radii, d
     no knowledge of how the planner split it: an independent check of the planner's own
     certified figure (between samples the error is at most v_max dt / 2).
     """
-    w = np.asarray(waypoints, float)
     t = np.append(np.arange(0.0, traj.total_time, dt), traj.total_time)
-    p = np.asarray(traj(t))
-    a, d = w[:-1], np.diff(w, axis=0)
-    L2 = np.maximum((d * d).sum(axis=1), 1e-12)
-    u = np.clip(((p[:, None, :] - a[None]) * d[None]).sum(axis=2) / L2, 0.0, 1.0)
-    dist = np.linalg.norm(p[:, None, :] - (a[None] + u[..., None] * d[None]), axis=2).min(axis=1)
-    r = np.asarray(radii, float).reshape(-1)
-    inside = (np.linalg.norm(p[:, None, :] - w[None], axis=2) <= r[None]).any(axis=1)
-    out = dist[~inside]
-    return float(out.max()) if out.size else 0.0
+    dist = polyline_distance(np.asarray(traj(t)), waypoints, radii)
+    return float(dist.max()) if dist.size else 0.0
 
 
 def planner_limits(lim: Limits) -> "planner.LegLimits":

@@ -27,6 +27,10 @@ recovers when the lag is gone. The commanded state is that of the dilated path: 
 p(tau), velocity r p'(tau), acceleration r^2 p''(tau) + r' p'(tau). `stats.dilation_s` is how
 many seconds the flight took longer because of it. The stray stop stays the last defence.
 
+Drag feed-forward (`drag_ff`, 1/s, 0 = off): while following a plan, drag_ff x velocity is
+added to the acceleration sent, so the autopilot's velocity integrator does not have to carry
+the airframe's drag (and swing the vehicle wide after each corner when it points the old way).
+
 Before every setpoint the watchdog checks the vehicle (when `guard` is on); a stop ends
 the stream for good: `stopped` is set and nothing is sent afterwards.
 """
@@ -87,12 +91,15 @@ class StreamStats:
 
 class Streamer:
     def __init__(self, link, *, rate_hz: float = 50.0, stray_m: float = 8.0, on_stop=None, monitor=None,
-                 dilate_from_m: float | None = 2.0):
+                 dilate_from_m: float | None = 2.0, drag_ff: float = 0.0):
         if not (math.isfinite(rate_hz) and 2.0 <= rate_hz <= 200.0):
             raise ValueError(f"setpoint rate {rate_hz!r} Hz is out of range; use 2..200 Hz (PX4 needs >= 2 Hz).")
         self.link = link
         self.rate_hz = rate_hz
         self.stray_m = stray_m
+        if not (math.isfinite(drag_ff) and 0.0 <= drag_ff <= 5.0):
+            raise ValueError(f"drag feed-forward {drag_ff!r} 1/s is out of range; use 0..5 (0: off).")
+        self.drag_ff = float(drag_ff)
         # lag at which the plan clock starts to slow (None: never), and where it reaches MIN_RATE
         self.dilate_from_m = dilate_from_m
         self.dilate_full_m = None if dilate_from_m is None else max(dilate_from_m + 1.0, 0.6 * stray_m)
@@ -326,9 +333,12 @@ class Streamer:
             self.stats.min_rate = min(self.stats.min_rate, rate)
         planned_yaw = None if getattr(s, "yaw", None) is None else (s.yaw, rate * s.yaw_rate)
         if rate == 1.0 and rate_dot == 0.0:
-            return s.position, s.velocity, s.acceleration, s.yaw_deg, moving, planned_yaw
-        acc = rate * rate * s.acceleration + rate_dot * s.velocity
-        return s.position, rate * s.velocity, acc, s.yaw_deg, moving, planned_yaw
+            vel, acc = s.velocity, s.acceleration
+        else:
+            vel, acc = rate * s.velocity, rate * rate * s.acceleration + rate_dot * s.velocity
+        if self.drag_ff and moving:
+            acc = acc + self.drag_ff * vel
+        return s.position, vel, acc, s.yaw_deg, moving, planned_yaw
 
     @property
     def current_yaw(self) -> float:

@@ -193,6 +193,31 @@ class Route:
         return None
 
 
+def polyline_distance(points, waypoints, radii=None) -> np.ndarray:
+    """Distance of each point (n, 3) from the drawn polyline through `waypoints` (nearest
+    segment); 0 inside any waypoint's acceptance sphere (`radii`, one per waypoint) - how far a
+    path (planned or flown) strays from the lines the ground station shows."""
+    p = np.asarray(points, float).reshape(-1, 3)
+    w = np.asarray(waypoints, float).reshape(-1, 3)
+    if len(w) == 1:
+        dist = np.linalg.norm(p - w[0], axis=1)
+    else:
+        a, d = w[:-1], np.diff(w, axis=0)
+        L2 = np.maximum((d * d).sum(axis=1), 1e-12)
+        dist = np.empty(len(p))
+        for k in range(0, len(p), 4096):       # chunks bound the (points x segments) temporaries
+            q = p[k:k + 4096]
+            u = np.clip(((q[:, None, :] - a[None]) * d[None]).sum(axis=2) / L2, 0.0, 1.0)
+            dist[k:k + 4096] = np.linalg.norm(q[:, None, :] - (a[None] + u[..., None] * d[None]), axis=2).min(axis=1)
+    if radii is not None:
+        r = np.asarray(radii, float).reshape(-1)
+        for k in range(0, len(p), 4096):
+            q = p[k:k + 4096]
+            inside = (np.linalg.norm(q[:, None, :] - w[None], axis=2) <= r[None]).any(axis=1)
+            dist[k:k + 4096][inside] = 0.0
+    return dist
+
+
 def _finite(*vals) -> bool:
     return all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals)
 

@@ -385,3 +385,93 @@ def fly_mission(autopilot: str, items, origin, *, home=None, timeout: float = 20
     if with_yaw:
         return sim, np.array(t), np.array(track), np.array(yaw)
     return sim, np.array(t), np.array(track)
+
+
+def fly_plan(plan, autopilot: str = "px4", *, params: dict | None = None, rate_hz: float = 50.0,
+             dt: float = 0.004, settle_s: float = 3.0, airframe: Airframe | None = None, seed: int = 0,
+             drag_ff: float = 0.0):
+    """Fly a companion plan (anything with .state(t) -> position, velocity, acceleration, yaw,
+    yaw_rate and .total_time) through the calibrated vehicle in simulated time, the setpoint
+    held between ticks at `rate_hz` as the streamer sends it: the offboard flight without the
+    sockets. Returns (t, true position (n, 3), (n, 2) heading and body yaw rate) at every tick."""
+    from companion.sim.personality import personality
+    from companion.sim.vehicle import Limits as VLimits, Target, VehicleModel
+    prm = {k: v for k, (v, _) in personality(autopilot).params.items()}
+    prm.update(params or {})
+    s0 = plan.state(0.0)
+    v = VehicleModel(position=tuple(s0.position), autopilot=autopilot, params=prm, airframe=airframe, seed=seed)
+    v.yaw = s0.yaw if getattr(s0, "yaw", None) is not None else 0.0
+    lim = VLimits(**personality(autopilot).limits(prm)) if False else VLimits(
+        xy_vel=prm.get("MPC_XY_VEL_MAX", 12.0), z_up=prm.get("MPC_Z_VEL_MAX_UP", 3.0), z_dn=prm.get("MPC_Z_VEL_MAX_DN", 1.5))
+    period = 1.0 / rate_hz
+    t, T = 0.0, plan.total_time + settle_s
+    out_t, out_p, out_y = [], [], []
+    next_tick, tgt = 0.0, None
+    while t < T:
+        if t >= next_tick - 1e-9:
+            s = plan.state(t)
+            tgt = Target(position=np.asarray(s.position, float), velocity=np.asarray(s.velocity, float),
+                         acceleration=np.asarray(s.acceleration, float) + drag_ff * np.asarray(s.velocity, float),
+                         yaw=getattr(s, "yaw", None),
+                         yaw_rate=getattr(s, "yaw_rate", None))
+            next_tick += period
+            out_t.append(t)
+            out_p.append(v.position.copy())
+            out_y.append((v.yaw, v.yaw_rate))
+        v.step(dt, tgt, lim, armed=True)
+        t += dt
+    return np.array(out_t), np.array(out_p), np.array(out_y)
+
+
+def jerk_rms(t, pos, window_s: float = 1.0) -> float:
+    """RMS of the horizontal+vertical jerk of a track: third derivative by a Savitzky-Golay filter
+    (cubic, `window_s` long) on the track resampled at 50 Hz; the same filter for every track
+    compared, so the estimate's noise counts alike."""
+    from scipy.signal import savgol_filter
+    t = np.asarray(t, float)
+    if len(t) < 10:
+        return math.nan
+    tt = np.arange(t[0], t[-1], 0.02)
+    p = np.c_[[np.interp(tt, t, np.asarray(pos)[:, i]) for i in range(3)]].T
+    n = max(5, int(round(window_s / 0.02)) | 1)
+    if len(tt) <= n:
+        return math.nan
+    j = savgol_filter(p, n, 3, deriv=3, delta=0.02, axis=0)
+    return float(np.sqrt(np.mean(np.sum(j * j, axis=1))))
+
+
+@dataclass
+class FlightFigures:
+    """What a pilot compares, between the first and the last waypoint of a flight."""
+
+    first_to_last_s: float
+    corridor_max_m: float          # farthest from the drawn lines, outside the acceptance spheres
+    yaw_rate_p99: float            # deg/s
+    yaw_rate_rms: float
+    jerk_rms: float                # m/s^3
+    headings: list                 # heading (deg) at each waypoint's closest approach
+
+
+def flight_figures(t, pos, yaw_t, yaw, yaw_rate, waypoints, radius: float) -> FlightFigures:
+    """Figures of a track (t, NED positions) and its attitude (yaw_t, heading rad, yaw rate rad/s)
+    against the drawn waypoints (n, 3) with acceptance `radius`: the window runs from entering the
+    first waypoint's radius to entering the last's (entry_times, horizontally)."""
+    from companion.mission.route import polyline_distance
+    t, pos = np.asarray(t, float), np.asarray(pos, float)
+    w = np.asarray(waypoints, float)
+    ins = entry_times(t, pos, w, radius)
+    if ins[0] is None or ins[-1] is None:
+        return FlightFigures(math.nan, math.nan, math.nan, math.nan, math.nan, [])
+    t0, t1 = ins[0], ins[-1]
+    m = (t >= t0) & (t <= t1)
+    dev = polyline_distance(pos[m], w, np.full(len(w), radius))
+    ym = (np.asarray(yaw_t) >= t0) & (np.asarray(yaw_t) <= t1)
+    p99, rms = yaw_rate_stats(np.asarray(yaw_rate)[ym])
+    heads, k0 = [], 0
+    for p in w:      # closest approach, in visiting order
+        d = np.linalg.norm(pos[k0:, :2] - p[:2], axis=1)
+        k = k0 + int(np.argmin(d[: max(1, int(np.argmax(d < radius)) + int(2.0 / max(np.median(np.diff(t)), 1e-3)))]
+                                  if (d < radius).any() else d))
+        k0 = k
+        heads.append(float(np.degrees(np.interp(t[k], yaw_t, np.unwrap(yaw)))) % 360.0)
+    return FlightFigures(t1 - t0, float(dev.max()) if dev.size else 0.0, p99, rms, jerk_rms(t[m], pos[m]), heads)

@@ -213,6 +213,14 @@ for _name, _value in {"MPC_ACC_HOR": 3.0, "MPC_JERK_AUTO": 4.0, "MPC_XY_TRAJ_P":
     PX4.params.setdefault(_name, (_value, PARAM_REAL32))
 for _name, _value in {**AP_CONTROL_DEFAULTS, "WPNAV_JERK": 1.0}.items():
     ARDUPILOT.params.setdefault(_name, (float(_value), PARAM_REAL32))
+# heading: AUTO's rule and yaw limits, the attitude loop's yaw gain and rate limit (v1.17 / 4.x
+# defaults); PX4 SITL's SIH airframe (which the simulated vehicle is) reports its mass and drag
+for _name, _value in {"MPC_YAW_MODE": 0, "MPC_YAWRAUTO_MAX": 60.0, "MPC_YAWRAUTO_ACC": 20.0, "MC_YAW_P": 2.8,
+                      "MC_YAWRATE_MAX": 200.0, "SIH_MASS": 1.0, "SIH_KDV": 1.0}.items():
+    PX4.params.setdefault(_name, (float(_value), PARAM_INT32 if _name == "MPC_YAW_MODE" else PARAM_REAL32))
+for _name, _value in {"WP_YAW_BEHAVIOR": 2, "ATC_SLEW_YAW": 6000.0, "ATC_RATE_Y_MAX": 0.0, "ATC_ACCEL_Y_MAX": 27000.0,
+                      "ATC_ANG_YAW_P": 4.5}.items():
+    ARDUPILOT.params.setdefault(_name, (float(_value), PARAM_INT32 if _name == "WP_YAW_BEHAVIOR" else PARAM_REAL32))
 
 
 def personality(name: str) -> Personality:
