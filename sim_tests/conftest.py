@@ -179,8 +179,14 @@ def flown_deviation(sim: SimAutopilot, items: list[MissionItem]) -> float:
 # - FLOWN_CORRIDOR_M: what the pilot sees. The plan stays within 2 m of the drawn lines (the
 #   corridor) and the lagging vehicle flies inside the planned corners, never outside; 1 m more
 #   for the estimator's wander (0.3 m on the log) and wind.
+# - FLOWN_CORRIDOR_M (issue 18): the ground truth itself within the 2 m corridor, first to last
+#   waypoint: the plan keeps a reserve for the lag and the drag feed-forward takes the corner
+#   swing out (1.1 m on the shared survey in the calibrated simulator, offline).
+# - YAW_RATE_P99: the vehicle's yaw-rate p99 while the companion flies, within PX4's
+#   MPC_YAWRAUTO_MAX (60 deg/s by default): the heading is planned within it, never stepped.
 TRACKING_RMS_M = 2.0
-FLOWN_CORRIDOR_M = 2.0 + 1.0
+FLOWN_CORRIDOR_M = 2.0
+YAW_RATE_P99_DEG = 60.0
 
 
 def assert_flew(sim: SimAutopilot, items: list[MissionItem], report, *, rms_bound: float = TRACKING_RMS_M,
@@ -198,8 +204,17 @@ def assert_flew(sim: SimAutopilot, items: list[MissionItem], report, *, rms_boun
     dev = flown_deviation(sim, items)
     if corridor_bound is not None:
         assert dev <= corridor_bound, f"flew {dev:.2f} m off the drawn lines (bound {corridor_bound} m)"
+    yaw_p99 = followed_yaw_rate_p99(sim)
+    assert yaw_p99 <= YAW_RATE_P99_DEG, f"yaw rate p99 {yaw_p99:.1f} deg/s > {YAW_RATE_P99_DEG} deg/s"
     assert sim.wait_for(lambda s: s.mode in end_modes, timeout=3), f"end mode {sim.mode}"
-    return {"rms": rms, "reported_rms": report.tracking_rms_m, "flown_deviation": dev}
+    return {"rms": rms, "reported_rms": report.tracking_rms_m, "flown_deviation": dev, "yaw_rate_p99": yaw_p99}
+
+
+def followed_yaw_rate_p99(sim: SimAutopilot) -> float:
+    """p99 of the vehicle's |yaw rate| (deg/s, ground truth) while it followed the companion."""
+    r = [abs(s.yaw_rate) for s in list(sim.history) if s.mode in ("OFFBOARD", "GUIDED") and s.armed]
+    assert r, "the vehicle never followed the companion"
+    return float(np.degrees(np.percentile(r, 99)))
 
 
 def assert_not_moved(sim: SimAutopilot) -> None:

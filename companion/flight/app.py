@@ -58,7 +58,7 @@ from companion.mavlink.mission_transfer import DownloadConfig, DownloadError
 from companion.mavlink.signing import load_key
 from companion.mission.geofence import Fence, FenceError, fence_from_items
 from companion.mission.model import Mission
-from companion.mission.route import Route, RouteError, build_route
+from companion.mission.route import Route, RouteError, build_route, flown_deviation
 
 log = logging.getLogger(__name__)
 
@@ -661,6 +661,9 @@ class Companion:
         self.report.setpoints_sent = s.stats.sent
         self.report.time_dilation_s = s.stats.dilation_s
         self.report.clock_rate_min = s.stats.min_rate
+        if self.route is not None and self.route.visits and s.stats.track:
+            w = [v[0] for v in self.route.visits]
+            self.report.flown_deviation_m = flown_deviation(list(s.stats.track), w, [v[1] for v in self.route.visits])
         self.report.waypoints = [WaypointResult(t.seq, tuple(float(v) for v in t.position), t.acceptance_radius,
                                                 float(d), bool(d <= t.acceptance_radius))
                                  for t, d in s.targets if t.seq >= 0]

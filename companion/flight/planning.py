@@ -32,7 +32,7 @@ import planner
 from companion.flight.limits import HeadingRule, Limits, heading_rule
 from companion.mission.geodesy import LocalProjection
 from companion.mission.route import Leg, Route, Target, polyline_distance
-from planner.heading import HeadingProfile, YawLimits, plan_heading, wrap_pi
+from planner.heading import HeadingProfile, YawLimits, plan_heading, turn_time, wrap_pi
 
 log = logging.getLogger(__name__)
 
@@ -602,7 +602,7 @@ def heading_goals(plan: FlightPlan, route: Route, rule: HeadingRule, start_yaw: 
                     goals.append(g)
                     last = g
         return np.array(times), np.array(goals)
-    times, goals = [], []
+    entries, passes, goals = [], [], []
     last = start_yaw
     prev_t, prev_tg = 0.0, None
     for i, pl in enumerate(plan.legs):
@@ -618,12 +618,21 @@ def heading_goals(plan: FlightPlan, route: Route, rule: HeadingRule, start_yaw: 
                 d = tg.position[:2] - prev_tg.position[:2]
                 g = math.atan2(d[1], d[0]) if math.hypot(d[0], d[1]) > HEADING_MIN_LEG_M else last
             if g is not None:
-                times.append(prev_t)
+                entries.append(prev_t)
+                passes.append(pl.t_start + tb)
                 goals.append(g)
                 last = g
             # the next goal starts where this target's radius is entered (AUTO's switch)
             prev_t = max(prev_t, _entry_time(plan, i, tb, tg))
             prev_tg = tg
+    # a turn that could not end before the target it heads for (a short leg after a corner) starts
+    # earlier, so the heading arrives with the vehicle (AUTO, slower through such corners, does)
+    lim = YawLimits(rule.rate, rule.acc)
+    times, prev_start, prev_goal = [], 0.0, start_yaw if start_yaw is not None else (goals[0] if goals else 0.0)
+    for k, (e, p_, g) in enumerate(zip(entries, passes, goals)):
+        t_k = e if k == 0 else max(prev_start, min(e, p_ - turn_time(float(wrap_pi(g - prev_goal)), lim)))
+        times.append(max(0.0, t_k))
+        prev_start, prev_goal = times[-1], g
     return np.array(times), np.array(goals)
 
 

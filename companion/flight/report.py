@@ -53,6 +53,7 @@ class FlightReport:
     planned_duration_s: float | None = None
     stop_and_go_s: float | None = None          # the same route on the drawn lines, stopping at every point
     corridor_deviation_m: float | None = None   # the plan's farthest point from the drawn lines (outside spheres)
+    flown_deviation_m: float | None = None      # the vehicle's (its reported position), first to last waypoint
     allocator_requested: str = ""
     allocator_flown: str = ""
     stop_reason: str = ""
@@ -77,6 +78,7 @@ class FlightReport:
         pt = "-" if self.planning_time_s is None else f"{self.planning_time_s * 1e3:.1f} ms"
         return (f"{'completed' if self.completed else 'stopped'}: {self.stop_reason} | waypoints reached "
                 f"{n_ok}/{len(self.waypoints)} | tracking RMS {rms} | planning {pt} with {self.allocator_flown or '-'}"
+                f"{f' | flew {self.flown_deviation_m:.1f} m off the lines at most' if self.flown_deviation_m is not None else ''}"
                 f"{f' | time dilation {self.time_dilation_s:.1f} s' if self.time_dilation_s >= 0.05 else ''}"
                 f"{f' | actions {sum(a.ok for a in self.actions)}/{len(self.actions)} done' if self.actions else ''}"
                 f"{' | failsafe seen' if self.failsafe_seen else ''}")

@@ -52,6 +52,7 @@ TYPE_MASK_POS_VEL_ACC_YAW = 0x0800       # yaw rate ignored
 TYPE_MASK_POS_VEL_ACC_YAW_RATE = 0x0000  # yaw and its rate (feed-forward) used: what is sent
 YAW_ALONG_TRACK_MIN_SPEED = 0.5
 INTERVALS_KEPT = 30_000
+TRACK_EVERY = 5
 MIN_RATE = 0.2          # the plan clock never runs slower than this
 RATE_ACCEL = 1.0        # m/s^2: the most acceleration feed-forward a change of rate may add
 RATE_RECOVER = 0.5      # 1/s: the plan clock returns to real time at most this fast
@@ -72,6 +73,9 @@ class StreamStats:
     track_n: int = 0
     track_max: float = 0.0
     dilation_s: float = 0.0      # real seconds minus plan seconds while following a plan
+    # the vehicle's reported positions while following a plan, every TRACK_EVERY-th tick (about
+    # 10 Hz; bounded like the intervals): what the report measures the flown path from
+    track: deque = field(default_factory=lambda: deque(maxlen=INTERVALS_KEPT))
     min_rate: float = 1.0        # the slowest the plan clock ran
 
     def add_interval(self, dt: float) -> None:
@@ -412,6 +416,8 @@ class Streamer:
             self.stats.track_sq_sum += err * err
             self.stats.track_n += 1
             self.stats.track_max = max(self.stats.track_max, err)
+            if self.stats.track_n % TRACK_EVERY == 0:
+                self.stats.track.append(p.copy())
         for entry in self.targets:
             d = float(np.linalg.norm(p - entry[0].position))
             if d < entry[1]:

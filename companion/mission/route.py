@@ -218,6 +218,24 @@ def polyline_distance(points, waypoints, radii=None) -> np.ndarray:
     return dist
 
 
+def flown_deviation(points, waypoints, radii) -> float | None:
+    """Farthest a flown track (positions in time order) was from the drawn lines, outside the
+    acceptance spheres, from entering the first waypoint's sphere to entering the last's (None:
+    it never reached the first)."""
+    p = np.asarray(points, float).reshape(-1, 3)
+    w = np.asarray(waypoints, float).reshape(-1, 3)
+    r = np.asarray(radii, float).reshape(-1)
+    if not len(p) or not len(w):
+        return None
+    near0 = np.flatnonzero(np.linalg.norm(p - w[0], axis=1) <= r[0])
+    if not len(near0):
+        return None
+    k0 = int(near0[0])
+    near1 = np.flatnonzero(np.linalg.norm(p[k0:] - w[-1], axis=1) <= r[-1])
+    k1 = k0 + int(near1[0]) if len(near1) and len(w) > 1 else len(p) - 1
+    return float(polyline_distance(p[k0:k1 + 1], w, r).max())
+
+
 def _finite(*vals) -> bool:
     return all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals)
 

@@ -74,6 +74,8 @@ class Sample:
     velocity: np.ndarray
     mode: str
     armed: bool
+    yaw: float = 0.0          # heading (rad) and body yaw rate (rad/s)
+    yaw_rate: float = 0.0
 
 
 class SimAutopilot:
@@ -748,7 +750,7 @@ class SimAutopilot:
         if self.now - self._last_hist >= 0.05:
             self._last_hist = self.now
             self.history.append(Sample(self.now, self.vehicle.position.copy(), self.vehicle.velocity.copy(),
-                                       self.mode, self.armed))
+                                       self.mode, self.armed, self.vehicle.yaw, self.vehicle.yaw_rate))
 
     def _limits_for(self, beh: str) -> Limits:
         lim = self._limits()
