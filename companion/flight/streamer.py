@@ -370,7 +370,7 @@ class Streamer:
             ff = max(-rate_max, min(rate_max, _wrap_pi(target - self._yaw_prev[1]) / dt))
         self._yaw_prev = (now, target, goal)
         err = _wrap_pi(target - self._yaw)
-        if goal is None and abs(err) < math.radians(1.0) and abs(self._yaw_rate - ff) < self.yaw_acc_max * 0.1:
+        if goal is None and abs(err) < math.radians(1.0) and abs(self._yaw_rate - ff) < self.yaw_acc_max * 0.04:
             self._yaw_slewing, self._yaw_rate = False, yaw_rate
             return target
         self._yaw_slewing = True
