@@ -275,3 +275,51 @@ def test_px4_auto_mission_over_mavlink_in_the_real_time_loop():
         assert triggers == list(range(n))                       # each announced, in order
         with sim._lock:
             assert [cmd for _, cmd, _, _ in sim.vehicle_commands] == [206, 206, 20]
+
+
+# ----------------------------------------------------------------------------- AUTO heading (issue 18)
+SQUARE_NE = [(60, 0), (60, 60), (0, 60)]
+
+
+def _square(yaw):
+    items = [MissionItem(0, 3, 22, z=20.0)]
+    for i, (n, e) in enumerate(SQUARE_NE):
+        lat, lon = ned_to_latlon(n, e, ORIGIN[0], ORIGIN[1])
+        items.append(MissionItem(i + 1, 3, 16, param4=yaw, x=lat, y=lon, z=20.0))
+    return items
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_auto_faces_the_next_waypoint_turning_within_the_yaw_limits(autopilot):
+    items = _square(math.nan)
+    if autopilot == "ardupilot":
+        items = [MissionItem(0, 0, 16, x=ORIGIN[0], y=ORIGIN[1], z=ORIGIN[2])] + \
+            [MissionItem(i + 1, it.frame, it.command, it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z)
+             for i, it in enumerate(items)]
+    sim, t, track, yaw = fly_mission(autopilot, items, ORIGIN, timeout=120.0, sample=0.02, with_yaw=True)
+    headings = []
+    for (n0, e0), (n1, e1) in zip(SQUARE_NE, SQUARE_NE[1:]):
+        k = int(np.argmin(np.hypot(track[:, 0] - 0.5 * (n0 + n1), track[:, 1] - 0.5 * (e0 + e1))))
+        headings.append(math.degrees(yaw[k, 0]) % 360.0)
+    assert headings == pytest.approx([90.0, 180.0], abs=5.0)     # mid-leg: the bearing of the leg
+    if autopilot == "px4":   # calibrated on PX4's logs; ArduPilot's yaw loop has no reference log here
+        p99 = math.degrees(np.percentile(np.abs(yaw[:, 1]), 99))
+        assert 20.0 < p99 <= 60.0 * 1.1                            # MPC_YAWRAUTO_MAX, the airframe's overshoot
+
+
+def test_px4_auto_holds_the_param4_heading_the_whole_mission():
+    sim, t, track, yaw = fly_mission("px4", _square(0.0), ORIGIN, timeout=120.0, sample=0.02, with_yaw=True)
+    assert sim.auto is None or sim.auto.finished or sim.mode == "AUTO.RTL"
+    assert math.degrees(np.abs(yaw[:, 0]).max()) < 1.0          # north from takeoff to the last waypoint
+
+
+def test_a_yaw_step_is_flown_at_the_attitude_loops_rate_with_the_fitted_lag():
+    v = VehicleModel(position=(0, 0, -20), params=px4_params())
+    tgt = Target(position=np.array([0.0, 0, -20]), yaw=math.radians(100.0))
+    peak = 0.0
+    for _ in range(int(3.0 / 0.005)):
+        v.step(0.005, tgt, Limits(), armed=True)
+        peak = max(peak, v.yaw_rate)
+    # the real SIH (survey-companion.ulg, a 98 deg step): peak ~144 deg/s, overshoot to ~114 deg
+    assert 120.0 < math.degrees(peak) < 200.0
+    assert math.degrees(v.yaw) == pytest.approx(100.0, abs=5.0)

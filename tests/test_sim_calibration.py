@@ -146,3 +146,41 @@ def test_auto_survey_issues_the_logged_camera_commands_at_the_same_items(auto_lo
     pos = np.array([p for _, p in photos])
     gaps = np.hypot(*np.diff(pos[:, :2], axis=0).T)
     assert gaps.max() < 25.0 + 2.0
+
+
+# ---------------------------------------------------------------- yaw (issue 18)
+from companion.sim.calibration import fit_yaw_rate_loop, yaw_rate_stats  # noqa: E402
+
+
+def test_the_yaw_rate_lag_fit_lands_on_the_airframe_defaults_and_reproduces_the_logged_rates(companion_log, auto_log):
+    (tau, acc), rows = fit_yaw_rate_loop([companion_log, auto_log], taus=(0.2, 0.35, 0.5),
+                                         accs_deg=(120, 240, 360))
+    a = Airframe()
+    assert tau == pytest.approx(a.yaw_tau) and acc == pytest.approx(a.yaw_acc)
+    best = min(r[2] for r in rows)
+    assert best < 6.0                                      # deg/s summed RMS, both logs
+    # a stiffer airframe (shorter lag, more yaw torque) is clearly off the same logs
+    assert max(r[2] for r in rows if r[0] == 0.2 and r[1] == 360) > 1.2 * best
+
+
+def test_auto_survey_yaw_rate_p99_and_rms_within_20_percent_of_px4(auto_log):
+    items = read_qgc_wpl(shared_file("px4-sitl", "survey-px4.txt"))
+    sim, t, track, yaw = fly_mission("px4", items, auto_log.ref, home=(items[0].x, items[0].y), timeout=150.0,
+                                     params={k: auto_log.params[k] for k in ("MPC_XY_CRUISE", "MPC_ACC_HOR",
+                                                                              "MPC_JERK_AUTO", "NAV_ACC_RAD")},
+                                     sample=0.02, with_yaw=True)
+    wps = [p for _, p in waypoints_ned(items, auto_log.ref)]
+    li, si = entry_times(auto_log.t, auto_log.pos, wps, 2.0), entry_times(t, track, wps, 2.0)
+    log_p99, log_rms = yaw_rate_stats(auto_log.window_yaw_rates(li[0], li[-1]))
+    m = (t >= si[0]) & (t <= si[-1])
+    sim_p99, sim_rms = yaw_rate_stats(yaw[m, 1])
+    assert 50.0 < log_p99 < 70.0                          # the issue's 61 deg/s: AUTO turns at MPC_YAWRAUTO_MAX
+    assert abs(sim_p99 - log_p99) <= 0.2 * log_p99, (sim_p99, log_p99)
+    assert abs(sim_rms - log_rms) <= 0.2 * log_rms, (sim_rms, log_rms)
+    # AUTO's heading on each survey line is the line's bearing (MPC_YAW_MODE 0): mid-line, both agree
+    for a, b in ((1, 2), (5, 6)):
+        tm = 0.5 * (si[a] + si[b])
+        d = np.subtract(wps[b], wps[a])
+        k = int(np.searchsorted(t, tm))
+        err = (yaw[k, 0] - math.atan2(d[1], d[0]) + math.pi) % (2 * math.pi) - math.pi
+        assert abs(math.degrees(err)) < 10.0
