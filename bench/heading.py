@@ -69,6 +69,8 @@ def _heading_diff(a: list, b: list, free: list) -> float:
 def compare(name: str, comp, auto, free: list, yaw_limit_deg: float) -> list:
     """Rows (metric, companion, AUTO, target, ok) for one mission."""
     hd = _heading_diff(comp.headings, auto.headings, free) if comp.headings and auto.headings else math.nan
+    hl = (_heading_diff(comp.leg_headings, auto.leg_headings, [True] * len(comp.leg_headings))
+          if comp.leg_headings and auto.leg_headings else math.nan)
     yaw_bound = max(auto.yaw_rate_p99, yaw_limit_deg)
 
     def ok(c):
@@ -83,6 +85,7 @@ def compare(name: str, comp, auto, free: list, yaw_limit_deg: float) -> list:
         ("", "yaw rate RMS (deg/s)", f"{comp.yaw_rate_rms:.1f}", f"{auto.yaw_rate_rms:.1f}", "", ""),
         ("", "jerk RMS (m/s^3)", f"{comp.jerk_rms:.2f}", f"{auto.jerk_rms:.2f}", "<= AUTO", ok(comp.jerk_rms <= auto.jerk_rms)),
         ("", "heading vs AUTO at the waypoints, max (deg)", f"{hd:.1f}", "0", "<= 10", ok(hd <= 10.0)),
+        ("", "heading vs AUTO mid-leg, max (deg)", f"{hl:.1f}", "0", "<= 10", ok(hl <= 10.0)),
     ]
 
 

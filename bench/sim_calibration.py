@@ -6,6 +6,8 @@
    airframe + PX4 position controller; metric, sim, real log, bound;
 2. --fit: the airframe grid fit (thrust lag, drag) behind the defaults in sim/dynamics.py;
 3. AUTO (survey-auto.ulg + survey-px4.txt): our AUTO mode flying the survey vs PX4 flying it;
+   with its heading: body yaw-rate p99 and RMS between the first and last survey waypoint;
+   --fit also fits the yaw-rate lag and acceleration (both logs' vehicle_rates_setpoint -> body rate);
 4. cost of a simulated second (physics + controller; full autopilot in AUTO; the real-time loop).
 """
 from __future__ import annotations
@@ -26,6 +28,7 @@ from companion.sim.calibration import (  # noqa: E402
     closest_approach,
     entry_times,
     fit_airframe,
+    fit_yaw_rate_loop,
     fly_mission,
     load_px4_ulog,
     offboard_window,
@@ -34,6 +37,7 @@ from companion.sim.calibration import (  # noqa: E402
     saturation_speed,
     track_metrics,
     waypoints_ned,
+    yaw_rate_stats,
 )
 from companion.sim.dynamics import Airframe  # noqa: E402
 
@@ -73,14 +77,20 @@ def offboard(data: Path, fit: bool) -> None:
                 "ok" if abs(e - README_SATURATION_SPEED) <= 0.05 * README_SATURATION_SPEED else "")
                for a, b, c, d, e in grid[:12]])
         print(f"best admissible: {best}")
+        (tau, acc), yrows = fit_yaw_rate_loop([log, load_px4_ulog(data / "survey-auto.ulg")])
+        yrows.sort(key=lambda r: r[2])
+        table("yaw-rate loop fit (best 8; body rate RMS vs the logs, summed over both, deg/s)",
+              ("yaw_tau s", "yaw_acc deg/s^2", "RMS"), [(f"{a:.2f}", f"{b:.0f}", f"{c:.2f}") for a, b, c in yrows[:8]])
+        print(f"best: yaw_tau {tau} s, yaw_acc {math.degrees(acc):.0f} deg/s^2 (Airframe: {frame.yaw_tau} s, "
+              f"{math.degrees(frame.yaw_acc):.0f} deg/s^2)")
 
 
 def auto(data: Path) -> None:
     log = load_px4_ulog(data / "survey-auto.ulg")
     items = read_qgc_wpl(data / "survey-px4.txt")
     keys = ("MPC_XY_CRUISE", "MPC_ACC_HOR", "MPC_JERK_AUTO", "NAV_ACC_RAD")
-    sim, t, track = fly_mission("px4", items, log.ref, home=(items[0].x, items[0].y), timeout=150.0,
-                                params={k: log.params[k] for k in keys})
+    sim, t, track, yaw = fly_mission("px4", items, log.ref, home=(items[0].x, items[0].y), timeout=150.0,
+                                     params={k: log.params[k] for k in keys}, sample=0.02, with_yaw=True)
     wps = waypoints_ned(items, log.ref)
     rad = log.params["NAV_ACC_RAD"]
     pts = [p for _, p in wps]
@@ -98,7 +108,16 @@ def auto(data: Path) -> None:
         ("worst waypoint pass (m)", f"{max(sc):.2f}", f"{max(lc):.2f}", f"< NAV_ACC_RAD {rad}"),
         ("DO_SET_CAM_TRIGG_DIST params", str(cam_s), str(cam_l), "equal"),
         ("photos taken", str(len(sim.photos())), "-", ""),
+        *_yaw_rows(log, t, yaw, li, si),
     ])
+
+
+def _yaw_rows(log, t, yaw, li, si) -> list:
+    lp, lr = yaw_rate_stats(log.window_yaw_rates(li[0], li[-1]))
+    m = (t >= si[0]) & (t <= si[-1])
+    sp, sr = yaw_rate_stats(yaw[m, 1])
+    return [("yaw rate p99, first to last (deg/s)", f"{sp:.1f}", f"{lp:.1f}", f"+-20 % ({100 * (sp / lp - 1):+.1f} %)"),
+            ("yaw rate RMS, first to last (deg/s)", f"{sr:.1f}", f"{lr:.1f}", f"+-20 % ({100 * (sr / lr - 1):+.1f} %)")]
 
 
 def perf(seconds: float) -> None:

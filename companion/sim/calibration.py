@@ -450,6 +450,7 @@ class FlightFigures:
     yaw_rate_rms: float
     jerk_rms: float                # m/s^3
     headings: list                 # heading (deg) at each waypoint's closest approach
+    leg_headings: list = None      # heading (deg) at the closest approach to each leg's middle
 
 
 def flight_figures(t, pos, yaw_t, yaw, yaw_rate, waypoints, radius: float) -> FlightFigures:
@@ -467,11 +468,27 @@ def flight_figures(t, pos, yaw_t, yaw, yaw_rate, waypoints, radius: float) -> Fl
     dev = polyline_distance(pos[m], w, np.full(len(w), radius))
     ym = (np.asarray(yaw_t) >= t0) & (np.asarray(yaw_t) <= t1)
     p99, rms = yaw_rate_stats(np.asarray(yaw_rate)[ym])
-    heads, k0 = [], 0
-    for p in w:      # closest approach, in visiting order
-        d = np.linalg.norm(pos[k0:, :2] - p[:2], axis=1)
-        k = k0 + int(np.argmin(d[: max(1, int(np.argmax(d < radius)) + int(2.0 / max(np.median(np.diff(t)), 1e-3)))]
-                                  if (d < radius).any() else d))
-        k0 = k
-        heads.append(float(np.degrees(np.interp(t[k], yaw_t, np.unwrap(yaw)))) % 360.0)
-    return FlightFigures(t1 - t0, float(dev.max()) if dev.size else 0.0, p99, rms, jerk_rms(t[m], pos[m]), heads)
+    heads, legs, k = [], [], int(np.searchsorted(t, t0))
+    for i, p in enumerate(w):
+        h, k = _heading_near(t, pos, yaw_t, yaw, p, radius, k)
+        heads.append(h)
+        if i + 1 < len(w):
+            h, _ = _heading_near(t, pos, yaw_t, yaw, 0.5 * (p + w[i + 1]), radius, k)
+            legs.append(h)
+    return FlightFigures(t1 - t0, float(dev.max()) if dev.size else 0.0, p99, rms, jerk_rms(t[m], pos[m]), heads,
+                         legs)
+
+
+def _heading_near(t, pos, yaw_t, yaw, point, radius: float, k0: int = 0) -> tuple[float, int]:
+    """(heading deg in [0, 360), sample index) at the track's closest approach to `point` on its
+    first visit within `radius` from sample k0 on (the nearest sample after k0 where it never came
+    that close): points are visited in order, as a mission flies them."""
+    d = np.linalg.norm(pos[k0:, :2] - np.asarray(point)[:2], axis=1)
+    inside = d < max(radius, 1e-6)
+    runs = np.flatnonzero(np.diff(np.r_[0, inside.astype(int), 0]))
+    if len(runs):
+        a, b = runs[0], runs[1]
+        k = k0 + a + int(np.argmin(d[a:b]))
+    else:
+        k = k0 + int(np.argmin(d))
+    return float(np.degrees(np.interp(t[k], yaw_t, np.unwrap(yaw)))) % 360.0, k
