@@ -49,16 +49,9 @@ from companion.sim.calibration import (  # noqa: E402
     read_qgc_wpl,
 )
 from companion.sim.personality import personality  # noqa: E402
+from bench.sim_calibration import table  # noqa: E402  (one table printer for the bench scripts)
 
 RADIUS = 2.0
-
-
-def table(title: str, header: tuple, rows: list) -> None:
-    print(f"\n{title}")
-    w = [max(len(str(h)), *(len(str(r[i])) for r in rows)) for i, h in enumerate(header)]
-    print("  ".join(str(h).ljust(w[i]) for i, h in enumerate(header)))
-    for r in rows:
-        print("  ".join(str(c).ljust(w[i]) for i, c in enumerate(r)))
 
 
 def _heading_diff(a: list, b: list, free: list) -> float:
@@ -145,7 +138,7 @@ def ulog_pair(auto_path: Path, comp_path: Path, mission: Path) -> None:
     comp, c_log = _ulog_figures(comp_path, w)
     free = [not math.isfinite(it.param4) for it in items if it.command == 16]
     rows = compare(comp_path.name, comp, auto, free, c_log.params.get("MPC_YAWRAUTO_MAX", 60.0))
-    table(f"ULog pair: {comp_path.name} vs {auto_path.name} (NaN: the flight did not reach the last waypoint)",
+    table(f"ULog pair: {comp_path.name} vs {auto_path.name} (time NaN: the flight did not reach the last waypoint; its figures run to the end of its log)",
           ("log", "metric", "companion", "AUTO", "target", ""), rows)
 
 

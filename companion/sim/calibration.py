@@ -456,14 +456,17 @@ class FlightFigures:
 def flight_figures(t, pos, yaw_t, yaw, yaw_rate, waypoints, radius: float) -> FlightFigures:
     """Figures of a track (t, NED positions) and its attitude (yaw_t, heading rad, yaw rate rad/s)
     against the drawn waypoints (n, 3) with acceptance `radius`: the window runs from entering the
-    first waypoint's radius to entering the last's (entry_times, horizontally)."""
+    first waypoint's radius to entering the last's (entry_times, horizontally); a track that never
+    reached the last is measured to its end against the waypoints it reached (time: NaN)."""
     from companion.mission.route import polyline_distance
     t, pos = np.asarray(t, float), np.asarray(pos, float)
     w = np.asarray(waypoints, float)
     ins = entry_times(t, pos, w, radius)
-    if ins[0] is None or ins[-1] is None:
-        return FlightFigures(math.nan, math.nan, math.nan, math.nan, math.nan, [])
-    t0, t1 = ins[0], ins[-1]
+    if ins[0] is None:
+        return FlightFigures(math.nan, math.nan, math.nan, math.nan, math.nan, [], [])
+    # a flight that stopped short: its figures up to the end of its track, no first-to-last time
+    t0, t1 = ins[0], ins[-1] if ins[-1] is not None else float(t[-1])
+    w_all, w = w, w[: next((i for i, x in enumerate(ins) if x is None), len(w))]
     m = (t >= t0) & (t <= t1)
     dev = polyline_distance(pos[m], w, np.full(len(w), radius))
     ym = (np.asarray(yaw_t) >= t0) & (np.asarray(yaw_t) <= t1)
@@ -475,8 +478,8 @@ def flight_figures(t, pos, yaw_t, yaw, yaw_rate, waypoints, radius: float) -> Fl
         if i + 1 < len(w):
             h, _ = _heading_near(t, pos, yaw_t, yaw, 0.5 * (p + w[i + 1]), radius, k)
             legs.append(h)
-    return FlightFigures(t1 - t0, float(dev.max()) if dev.size else 0.0, p99, rms, jerk_rms(t[m], pos[m]), heads,
-                         legs)
+    return FlightFigures(t1 - t0 if len(w) == len(w_all) else math.nan, float(dev.max()) if dev.size else 0.0,
+                         p99, rms, jerk_rms(t[m], pos[m]), heads, legs)
 
 
 def _heading_near(t, pos, yaw_t, yaw, point, radius: float, k0: int = 0) -> tuple[float, int]:
