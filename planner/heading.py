@@ -90,7 +90,7 @@ class HeadingProfile:
         self.durations = np.asarray(durations, float)
 
     @property
-    def end_time(self) -> float:
+    def end_time(self) -> float:  # noqa: D401
         """When the last turn ends (the heading is constant afterwards)."""
         ends = self.starts + self.durations
         return float(max(self.T0, ends.max() if len(ends) else 0.0))
@@ -105,22 +105,53 @@ class HeadingProfile:
         return np.where((t >= 0.0) & (t < self.T0), np.polynomial.polynomial.polyval(x, dc), 0.0)
 
     def __call__(self, t, nu: int = 0):
+        return self._eval(t, nu, None, True)
+
+    def _eval(self, t, nu: int, idx, with_q0: bool):
+        """The profile (or a derivative) from the turns `idx` only (None: all) and the start quintic."""
         t = np.asarray(t, float)
         flat = np.atleast_1d(t).reshape(-1)
-        out = self._q0(flat, nu) + (self.yaw0 if nu == 0 else 0.0)
-        if len(self.starts):
+        out = (self._q0(flat, nu) if with_q0 else np.zeros(len(flat))) + (self.yaw0 if nu == 0 and with_q0 else 0.0)
+        starts, deltas, dur = self.starts, self.deltas, self.durations
+        if idx is not None:
+            starts, deltas, dur = starts[idx], deltas[idx], dur[idx]
+        if len(starts):
             # only turns that have started matter for the angle; only running ones for its rates
-            u = (flat[:, None] - self.starts[None, :]) / self.durations[None, :]
-            out = out + (_s(u, nu) * (self.deltas / self.durations ** nu)[None, :]).sum(axis=1)
+            u = (flat[:, None] - starts[None, :]) / dur[None, :]
+            out = out + (_s(u, nu) * (deltas / dur ** nu)[None, :]).sum(axis=1)
         return out.reshape(t.shape) if t.ndim else float(out[0])
 
     def state(self, t: float) -> tuple[float, float, float]:
         return float(wrap_pi(self(t))), float(self(t, 1)), float(self(t, 2))
 
-    def peaks(self, t_end: float | None = None, dt: float = CHECK_DT / 2) -> tuple[float, float]:
-        """(max |rate|, max |acceleration|) on a grid of `dt` up to the end of the last turn."""
-        t = np.arange(0.0, (t_end if t_end is not None else self.end_time) + dt, dt)
-        return float(np.abs(self(t, 1)).max()), float(np.abs(self(t, 2)).max())
+    def clusters(self) -> list[tuple[np.ndarray, bool, float, float]]:
+        """Groups of turns that overlap in time: (turn indices, with the start quintic, t0, t1).
+        A turn alone keeps the limits by its own duration; only a group's sum has to be checked."""
+        ends = self.starts + self.durations
+        out, cur, with_q0, t0, t1 = [], [], True, 0.0, self.T0
+        for i in np.argsort(self.starts, kind="stable"):
+            if self.starts[i] < t1:
+                cur.append(i)
+                t1 = max(t1, ends[i])
+            else:
+                out.append((np.array(cur, int), with_q0, t0, t1))
+                cur, with_q0, t0, t1 = [i], False, float(self.starts[i]), float(ends[i])
+        out.append((np.array(cur, int), with_q0, t0, t1))
+        return out
+
+    def peaks(self, dt: float = CHECK_DT / 2) -> tuple[float, float]:
+        """(max |rate|, max |acceleration|): single turns from their closed form, overlapping
+        groups (and the start) on a grid of `dt`."""
+        rate = acc = 0.0
+        for idx, with_q0, t0, t1 in self.clusters():
+            if len(idx) == 1 and not with_q0:
+                d, T = abs(self.deltas[idx[0]]), self.durations[idx[0]]
+                rate, acc = max(rate, RATE_PEAK * d / T), max(acc, ACC_PEAK * d / (T * T))
+                continue
+            t = np.arange(t0, t1 + dt, dt)
+            rate = max(rate, float(np.abs(self._eval(t, 1, idx, with_q0)).max()))
+            acc = max(acc, float(np.abs(self._eval(t, 2, idx, with_q0)).max()))
+        return rate, acc
 
 
 def plan_heading(goal_times, goals, lim: YawLimits, *, start_yaw: float, start_rate: float = 0.0,
@@ -172,19 +203,25 @@ def plan_heading(goal_times, goals, lim: YawLimits, *, start_yaw: float, start_r
 
 
 def _enforce(prof: HeadingProfile, rate_cap: float, acc_cap: float) -> None:
-    """Lengthen the turns that overlap where their sum breaks a limit, until none does."""
+    """Lengthen the turns of an overlapping group where their sum breaks a limit, until none does."""
     if not len(prof.starts):
         return
     for _ in range(MAX_ROUNDS):
-        ends = prof.starts + prof.durations
-        t = np.arange(0.0, ends.max() + CHECK_DT, CHECK_DT)
-        bad = (np.abs(prof(t, 1)) > rate_cap * (1 + 1e-6)) | (np.abs(prof(t, 2)) > acc_cap * (1 + 1e-6))
-        if not bad.any():
+        changed = False
+        for idx, with_q0, t0, t1 in prof.clusters():
+            if len(idx) + with_q0 < 2:
+                continue               # a turn alone was sized to the limits
+            t = np.arange(t0, t1 + CHECK_DT, CHECK_DT)
+            bad = (np.abs(prof._eval(t, 1, idx, with_q0)) > rate_cap * (1 + 1e-6)) | \
+                  (np.abs(prof._eval(t, 2, idx, with_q0)) > acc_cap * (1 + 1e-6))
+            if not bad.any():
+                continue
+            tb = t[bad]
+            s, e = prof.starts[idx], prof.starts[idx] + prof.durations[idx]
+            active = ((tb[:, None] >= s[None, :]) & (tb[:, None] <= e[None, :])).any(axis=0)
+            if active.any():
+                prof.durations[idx[active]] *= STRETCH
+                changed = True
+        if not changed:
             return
-        tb = t[bad]
-        # the turns running at a breaking instant (and the start quintic stays as it is)
-        active = ((tb[:, None] >= prof.starts[None, :]) & (tb[:, None] <= ends[None, :])).any(axis=0)
-        if not active.any():
-            return   # only the start quintic: it was sized on its own and overlaps nothing here
-        prof.durations = np.where(active, prof.durations * STRETCH, prof.durations)
     raise ValueError("the heading turns could not be brought within the yaw limits.")

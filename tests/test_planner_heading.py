@@ -49,6 +49,10 @@ def test_overlapping_turns_are_lengthened_until_their_sum_keeps_the_limits():
     prof = plan_heading([0.0, 10.0, 12.0], goals, LIM, start_yaw=goals[0])
     rate, acc = prof.peaks()
     assert rate <= LIM.rate * (1 + 1e-5) and acc <= LIM.acc * (1 + 1e-5)
+    # the same on a dense grid of the whole profile (peaks() samples only the overlapping group)
+    td = np.arange(0.0, prof.end_time + 1.0, 1e-3)
+    assert np.abs(prof(td, 1)).max() <= LIM.rate * (1 + 1e-4) and np.abs(prof(td, 2)).max() <= LIM.acc * (1 + 1e-3)
+    assert max(np.abs(prof(td, 1)).max() / LIM.rate, np.abs(prof(td, 2)).max() / LIM.acc) > 0.9   # not overdone
     assert prof(prof.end_time + 1) == pytest.approx(math.radians(-90.0))
     _fd_check(prof, np.linspace(1e-3, prof.end_time + 1.0, 777))
     # C^2: no jump in rate or acceleration anywhere (finite differences on a fine grid)
@@ -75,3 +79,16 @@ def test_bad_input_is_refused_with_a_sentence():
         plan_heading([2.0, 1.0], [0.0, 1.0], LIM, start_yaw=0.0)
     with pytest.raises(ValueError, match="positive"):
         YawLimits(0.0, 1.0)
+
+
+def test_a_long_survey_of_isolated_and_overlapping_turns_keeps_the_limits_everywhere():
+    rng = np.random.default_rng(3)
+    times = np.cumsum(rng.uniform(0.5, 12.0, 400))
+    goals = rng.uniform(-math.pi, math.pi, 400)
+    prof = plan_heading(np.r_[0.0, times], np.r_[0.0, goals], LIM, start_yaw=1.0, start_rate=0.3)
+    td = np.arange(0.0, prof.end_time + 1.0, 5e-3)
+    assert np.abs(prof(td, 1)).max() <= LIM.rate * (1 + 1e-3)
+    assert np.abs(prof(td, 2)).max() <= LIM.acc * (1 + 1e-2)
+    rate, acc = prof.peaks()
+    assert rate == pytest.approx(np.abs(prof(td, 1)).max(), rel=1e-2)
+    assert float(wrap_pi(prof(prof.end_time + 1) - goals[-1])) == pytest.approx(0.0, abs=1e-9)
