@@ -182,11 +182,14 @@ def flown_deviation(sim: SimAutopilot, items: list[MissionItem]) -> float:
 # - FLOWN_CORRIDOR_M (issue 18): the ground truth itself within the 2 m corridor, first to last
 #   waypoint: the plan keeps a reserve for the lag and the drag feed-forward takes the corner
 #   swing out (1.1 m on the shared survey in the calibrated simulator, offline).
-# - YAW_RATE_P99: the vehicle's yaw-rate p99 while the companion flies, within PX4's
+# - YAW_RATE_P99_DEG: the vehicle's yaw-rate p99 while the companion flies, within PX4's
 #   MPC_YAWRAUTO_MAX (60 deg/s by default): the heading is planned within it, never stepped.
+#   ArduPilot: ATC_SLEW_YAW (60 deg/s) + 20 %: its turns are planned at ATC_ACCEL_Y_MAX (270 deg/s^2),
+#   which the SIH airframe's fitted yaw (240 deg/s^2, 0.35 s lag) overshoots by ~17 % with
+#   ATC_ANG_YAW_P 4.5 (no ArduPilot log to calibrate its yaw loop against).
 TRACKING_RMS_M = 2.0
 FLOWN_CORRIDOR_M = 2.0
-YAW_RATE_P99_DEG = 60.0
+YAW_RATE_P99_DEG = {"px4": 60.0, "ardupilot": 72.0}
 
 
 def assert_flew(sim: SimAutopilot, items: list[MissionItem], report, *, rms_bound: float = TRACKING_RMS_M,
@@ -204,8 +207,8 @@ def assert_flew(sim: SimAutopilot, items: list[MissionItem], report, *, rms_boun
     dev = flown_deviation(sim, items)
     if corridor_bound is not None:
         assert dev <= corridor_bound, f"flew {dev:.2f} m off the drawn lines (bound {corridor_bound} m)"
-    yaw_p99 = followed_yaw_rate_p99(sim)
-    assert yaw_p99 <= YAW_RATE_P99_DEG, f"yaw rate p99 {yaw_p99:.1f} deg/s > {YAW_RATE_P99_DEG} deg/s"
+    yaw_p99, yaw_bound = followed_yaw_rate_p99(sim), YAW_RATE_P99_DEG[sim.personality.name]
+    assert yaw_p99 <= yaw_bound, f"yaw rate p99 {yaw_p99:.1f} deg/s > {yaw_bound} deg/s"
     assert sim.wait_for(lambda s: s.mode in end_modes, timeout=3), f"end mode {sim.mode}"
     return {"rms": rms, "reported_rms": report.tracking_rms_m, "flown_deviation": dev, "yaw_rate_p99": yaw_p99}
 

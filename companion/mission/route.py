@@ -12,7 +12,9 @@ used by `companion plan`). Its rules, applied in item order:
   relative to - not home) with PX4's azimuthal equidistant projection (companion.mission.geodesy).
 - ArduPilot: item 0 is home; it is skipped (noted) and used as home when none is given.
 - NAV_WAYPOINT (16): param1 hold s, param2 acceptance radius m (0 -> default), param4 yaw deg
-  (NaN -> along the track). NAV_SPLINE_WAYPOINT (82) is flown like a waypoint (min-snap is
+  (NaN -> None: the autopilot's heading rule; NAV_LOITER_TIME and NAV_TAKEOFF keep their param4
+  the same way). Whether a heading is honoured is the autopilot's: PX4 flies it as an absolute
+  heading, ArduCopter ignores it (flight/limits.HeadingRule, flight/planning.heading_goals). NAV_SPLINE_WAYPOINT (82) is flown like a waypoint (min-snap is
   already smooth). NAV_LOITER_TIME (19): hold param1 s at the point. NAV_LOITER_UNLIM (17):
   the route ends holding there. CONDITION_DELAY (112): adds its seconds to the hold at the
   previous point.
@@ -468,7 +470,7 @@ def build_route(mission: Mission | list[MissionItem], *, origin: tuple[float, fl
                 hold = float(it.param1)
             if cmd == NAV_LOITER_TIME:
                 hold = float(it.param1) if _finite(it.param1) and it.param1 > 0 else 0.0
-            yaw = float(it.param4) if cmd == NAV_WAYPOINT and _finite(it.param4) else None
+            yaw = float(it.param4) if cmd in (NAV_WAYPOINT, NAV_LOITER_TIME) and _finite(it.param4) else None
             kind = "loiter" if cmd in (NAV_LOITER_TIME, NAV_LOITER_UNLIM) else "waypoint"
             add(Target(p, it.seq, radius(it) if cmd != NAV_LOITER_TIME else default_acceptance_radius, hold, yaw, kind))
             visit()
