@@ -184,3 +184,35 @@ def test_auto_survey_yaw_rate_p99_and_rms_within_20_percent_of_px4(auto_log):
         k = int(np.searchsorted(t, tm))
         err = (yaw[k, 0] - math.atan2(d[1], d[0]) + math.pi) % (2 * math.pi) - math.pi
         assert abs(math.degrees(err)) < 10.0
+
+
+def test_companion_survey_in_the_calibrated_sim_keeps_corridor_and_yaw_limits_and_beats_auto(auto_log, survey):
+    """The companion's plan of the shared survey flown through the calibrated vehicle (simulated
+    time, the streamer's 50 Hz): ground truth within the 2 m corridor, yaw-rate p99 within
+    MPC_YAWRAUTO_MAX, first to last waypoint no slower than the simulator's AUTO; without the drag
+    feed-forward the vehicle swings wider after the corners."""
+    from companion.flight.limits import drag_feedforward, flight_limits, heading_rule
+    from companion.flight.planning import plan_route
+    from companion.mission.route import build_route
+    from companion.sim.calibration import flight_figures, fly_plan
+    from companion.sim.personality import personality
+    items, sim, t_auto, track_auto = survey
+    params = {k: v for k, (v, _) in personality("px4").params.items()}
+    origin = (items[0].x, items[0].y, auto_log.ref[2])
+    route = build_route(items, origin=origin, home=origin, autopilot="px4")
+    lim, ceil = flight_limits("px4", params)
+    plan = plan_route(route, "timeopt", lim, start=np.zeros(3), ceiling=ceil, heading=heading_rule("px4", params),
+                      start_yaw=0.0)
+    w = np.array([tg.position for tg in route.targets if tg.kind == "waypoint"])
+    c = drag_feedforward("px4", params)[0]
+    assert c == pytest.approx(1.0)                        # SIH_KDV / SIH_MASS of the simulated SIH airframe
+    t, p, y = fly_plan(plan, drag_ff=c)
+    f = flight_figures(t, p, t, y[:, 0], y[:, 1], w, 2.0)
+    wps = [q for _, q in waypoints_ned(items, auto_log.ref)]
+    si = entry_times(t_auto, track_auto, wps, 2.0)
+    assert f.corridor_max_m <= 2.0, f
+    assert f.yaw_rate_p99 <= 60.0, f
+    assert f.first_to_last_s <= si[-1] - si[0], (f, si[-1] - si[0])
+    t0, p0, y0 = fly_plan(plan, drag_ff=0.0)
+    f0 = flight_figures(t0, p0, t0, y0[:, 0], y0[:, 1], w, 2.0)
+    assert f0.corridor_max_m > f.corridor_max_m + 0.4, (f0.corridor_max_m, f.corridor_max_m)

@@ -401,8 +401,8 @@ def fly_plan(plan, autopilot: str = "px4", *, params: dict | None = None, rate_h
     s0 = plan.state(0.0)
     v = VehicleModel(position=tuple(s0.position), autopilot=autopilot, params=prm, airframe=airframe, seed=seed)
     v.yaw = s0.yaw if getattr(s0, "yaw", None) is not None else 0.0
-    lim = VLimits(**personality(autopilot).limits(prm)) if False else VLimits(
-        xy_vel=prm.get("MPC_XY_VEL_MAX", 12.0), z_up=prm.get("MPC_Z_VEL_MAX_UP", 3.0), z_dn=prm.get("MPC_Z_VEL_MAX_DN", 1.5))
+    pl = personality(autopilot).limits(prm)       # what the autopilot clamps an offboard setpoint to
+    lim = VLimits(**{k: pl[k] for k in ("xy_vel", "z_up", "z_dn", "acc_xy", "acc_up", "acc_dn")})
     period = 1.0 / rate_hz
     t, T = 0.0, plan.total_time + settle_s
     out_t, out_p, out_y = [], [], []
