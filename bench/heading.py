@@ -11,7 +11,9 @@
    heading is left to MPC_YAW_MODE), the same survey with param4 = 0 on every waypoint (AUTO
    holds north), and the demo mission.
 2. a ULog pair (default: the shared px4-sitl survey-auto.ulg / survey-companion.ulg): the same
-   figures from PX4's own logs (SIH ground truth where logged, else the estimate).
+   figures from PX4's own logs (SIH ground truth where logged, else the estimate);
+3. (shared logs) the real vehicle's lag behind its setpoint by speed and by turn rate: along the
+   track (metres and seconds behind) and across it (what the corridor reserve is for).
 
 Figures between entering the first and the last waypoint's acceptance radius: first-to-last
 time, farthest distance from the drawn lines outside the acceptance spheres, body yaw-rate p99
@@ -38,7 +40,7 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 
 from companion.flight.limits import drag_feedforward, flight_limits, heading_rule  # noqa: E402
-from companion.flight.planning import DEFAULT_CORRIDOR, plan_route  # noqa: E402
+from companion.flight.planning import DEFAULT_CORRIDOR, corridor_reserve, plan_route  # noqa: E402
 from companion.mission.files import read_mission  # noqa: E402
 from companion.mission.route import build_route  # noqa: E402
 from companion.sim.calibration import (  # noqa: E402
@@ -47,6 +49,7 @@ from companion.sim.calibration import (  # noqa: E402
     fly_plan,
     load_px4_ulog,
     read_qgc_wpl,
+    setpoint_lag,
 )
 from companion.sim.personality import personality  # noqa: E402
 from bench.sim_calibration import table  # noqa: E402  (one table printer for the bench scripts)
@@ -88,8 +91,9 @@ def _sim_mission(items, origin, autopilot="px4"):
     route = build_route(items, origin=origin, home=origin, autopilot=autopilot)
     lim, ceil = flight_limits(autopilot, params)
     rule = heading_rule(autopilot, params)
-    plan = plan_route(route, "timeopt", lim, start=np.zeros(3), ceiling=ceil, heading=rule, start_yaw=0.0)
     c = drag_feedforward(autopilot, params)[0]
+    plan = plan_route(route, "timeopt", lim, start=np.zeros(3), ceiling=ceil, heading=rule, start_yaw=0.0,
+                      corridor_reserve_m=corridor_reserve(c > 0))     # as the app plans it
     t, p, y = fly_plan(plan, autopilot, drag_ff=c)
     wp = [(tg.position, tg.yaw_deg) for tg in route.targets if tg.kind == "waypoint"]
     w = np.array([q for q, _ in wp])
@@ -142,6 +146,26 @@ def ulog_pair(auto_path: Path, comp_path: Path, mission: Path) -> None:
           ("log", "metric", "companion", "AUTO", "target", ""), rows)
 
 
+def lag_tables(data: Path) -> None:
+    """The real vehicle's lag behind its setpoint, by speed and by turn rate (both shared logs)."""
+    for name, nav in (("survey-companion.ulg", 14), ("survey-auto.ulg", 3)):
+        log = load_px4_ulog(data / name)
+        a, b = log.nav_intervals(nav)[0]
+        L = setpoint_lag(log, a + 2.0, b - 1.0)
+        rows = []
+        for key, edges, unit in (("speed", (1, 3, 5, 7, 11), "m/s"), ("turn_rate", (0, 0.05, 0.15, 0.4, 2), "rad/s")):
+            x = np.abs(L[key])
+            for lo, hi in zip(edges, edges[1:]):
+                m = (x >= lo) & (x < hi)
+                if m.sum() < 10:
+                    continue
+                rows.append((f"{key} {lo}-{hi} {unit}", int(m.sum()), f"{np.mean(L['speed'][m]):.1f}",
+                             f"{-np.mean(L['along'][m]):.2f}", f"{np.mean(-L['along'][m] / L['speed'][m]):.2f}",
+                             f"{np.percentile(np.abs(L['cross'][m]), 95):.2f}", f"{np.abs(L['cross'][m]).max():.2f}"))
+        table(f"lag of the real vehicle behind its setpoint, {name} (SIH ground truth)",
+              ("bin", "samples", "speed m/s", "behind m", "behind s", "cross p95 m", "cross max m"), rows)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "px4-sitl")
@@ -157,6 +181,8 @@ def main() -> None:
     mission = a.mission or a.data / "survey-px4.txt"
     if auto.exists() and comp.exists() and mission.exists():
         ulog_pair(auto, comp, mission)
+        if a.ulog_auto is None and a.ulog_companion is None:
+            lag_tables(a.data)
     else:
         print(f"\nno ULog pair ({auto}, {comp}, {mission}): skipped")
 

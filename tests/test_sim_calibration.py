@@ -192,7 +192,7 @@ def test_companion_survey_in_the_calibrated_sim_keeps_corridor_and_yaw_limits_an
     MPC_YAWRAUTO_MAX, first to last waypoint no slower than the simulator's AUTO; without the drag
     feed-forward the vehicle swings wider after the corners."""
     from companion.flight.limits import drag_feedforward, flight_limits, heading_rule
-    from companion.flight.planning import plan_route
+    from companion.flight.planning import corridor_reserve, plan_route
     from companion.mission.route import build_route
     from companion.sim.calibration import flight_figures, fly_plan
     from companion.sim.personality import personality
@@ -201,11 +201,11 @@ def test_companion_survey_in_the_calibrated_sim_keeps_corridor_and_yaw_limits_an
     origin = (items[0].x, items[0].y, auto_log.ref[2])
     route = build_route(items, origin=origin, home=origin, autopilot="px4")
     lim, ceil = flight_limits("px4", params)
-    plan = plan_route(route, "timeopt", lim, start=np.zeros(3), ceiling=ceil, heading=heading_rule("px4", params),
-                      start_yaw=0.0)
-    w = np.array([tg.position for tg in route.targets if tg.kind == "waypoint"])
     c = drag_feedforward("px4", params)[0]
     assert c == pytest.approx(1.0)                        # SIH_KDV / SIH_MASS of the simulated SIH airframe
+    plan = plan_route(route, "timeopt", lim, start=np.zeros(3), ceiling=ceil, heading=heading_rule("px4", params),
+                      start_yaw=0.0, corridor_reserve_m=corridor_reserve(True))
+    w = np.array([tg.position for tg in route.targets if tg.kind == "waypoint"])
     t, p, y = fly_plan(plan, drag_ff=c)
     f = flight_figures(t, p, t, y[:, 0], y[:, 1], w, 2.0)
     wps = [q for _, q in waypoints_ned(items, auto_log.ref)]

@@ -46,7 +46,8 @@ from companion.flight.autopilots import adapter_for
 from companion.flight.commander import Commander, CompanionError, result_name
 from companion.flight.fence import fence_violation
 from companion.flight.limits import DEFAULT_MARGIN, HeadingRule, Limits, default_params, drag_feedforward, flight_limits, heading_rule, param_names
-from companion.flight.planning import ALLOCATORS, DEFAULT_CORRIDOR, TIMEOPT, FlightPlan, PlanningError, plan_route
+from companion.flight.planning import (ALLOCATORS, DEFAULT_CORRIDOR, TIMEOPT, FlightPlan, PlanningError, corridor_reserve,
+                                       plan_route)
 from companion.flight.report import FlightReport, WaypointResult
 from companion.flight.streamer import Streamer
 from companion.flight.watchdog import StallMonitor, Stop
@@ -328,7 +329,8 @@ class Companion:
                                                    start_acceleration=start_acceleration,
                                                    ceiling=self.ceiling, corridor=self.cfg.corridor,
                                                    heading=self.heading, start_yaw=yaw, start_yaw_rate=yaw_rate,
-                                                   start_yaw_acc=yaw_acc))
+                                                   start_yaw_acc=yaw_acc,
+                                                   corridor_reserve_m=corridor_reserve(self.drag_ff[0] > 0)))
         if self.monitor is not None:
             self.monitor.planning(True)
         try:

@@ -49,15 +49,27 @@ DEFAULT_CORRIDOR = 2.0  # m either side of the drawn lines (outside the acceptan
 # log) and a lagging vehicle cuts a corner inside the planned one, so a plan that used the whole
 # sphere was flown 2.4 m past a 2 m waypoint (sim_tests, realistic vehicle).
 ACCEPTANCE_SHARE = 0.5
-# Likewise the corridor: the plan keeps this much of it in reserve for the vehicle, which
-# overshoots a braked corner by about a metre (PX4's velocity integral, built up against drag,
-# carries it on: 3.2 m off the lines for a plan 1.7 m off, sim_tests, realistic vehicle).
-CORRIDOR_RESERVE_M = 1.0
+# Likewise the corridor: the plan keeps a reserve of it for what the vehicle adds to the plan's
+# distance from the lines (ground truth), sized from the measurements (bench/heading.py):
+# - the lag and overshoot round corners, flown minus planned in the calibrated simulator (shared
+#   survey, demo mission): 0.99 m with PX4's velocity integrator carrying the drag, 0.16 m with
+#   the drag feed-forward (streamer.drag_ff) - LAG_RESERVE_M;
+# - the estimate the autopilot tracks against the truth: at most 0.62 / 0.87 m on the shared real
+#   SITL logs (companion / AUTO flight; the simulator's estimator wanders 3 cm) - ESTIMATE_RESERVE_M.
+LAG_RESERVE_M = {False: 1.0, True: 0.3}
+ESTIMATE_RESERVE_M = 0.9
+CORRIDOR_RESERVE_M = LAG_RESERVE_M[False] + ESTIMATE_RESERVE_M   # drag not compensated: the safe default
+MIN_PLANNING_SHARE = 0.25   # the planner always gets at least this share of the corridor
 
 
-def planning_corridor(corridor: float) -> float:
-    """The corridor the planner is given for the user's `corridor` (see CORRIDOR_RESERVE_M)."""
-    return max(0.5 * corridor, corridor - CORRIDOR_RESERVE_M)
+def corridor_reserve(drag_compensated: bool) -> float:
+    """The reserve (m) the plan leaves the vehicle (see LAG_RESERVE_M, ESTIMATE_RESERVE_M)."""
+    return LAG_RESERVE_M[bool(drag_compensated)] + ESTIMATE_RESERVE_M
+
+
+def planning_corridor(corridor: float, reserve: float = CORRIDOR_RESERVE_M) -> float:
+    """The corridor the planner is given for the user's `corridor`, `reserve` kept for the vehicle."""
+    return max(MIN_PLANNING_SHARE * corridor, corridor - reserve)
 
 
 class PlanningError(ValueError):
@@ -373,11 +385,12 @@ def _within(v0: np.ndarray, a0: np.ndarray, lim: Limits) -> bool:
             and math.hypot(a0[0], a0[1]) <= pl.a_horizontal and -a0[2] <= pl.a_up and a0[2] <= pl.a_down)
 
 
-def _plan_timeopt(i: int, leg: Leg, w: np.ndarray, lim: Limits, corridor: float, moving, t_cursor: float) -> PlannedLeg:
+def _plan_timeopt(i: int, leg: Leg, w: np.ndarray, lim: Limits, corridor: float, moving, t_cursor: float,
+                  reserve: float = CORRIDOR_RESERVE_M) -> PlannedLeg:
     """One leg with the time-optimal planner: limits and corridor verified on the polynomials."""
     v0, a0 = moving
     try:
-        traj = planner.plan_leg(w, limits=planner_limits(lim), corridor=planning_corridor(corridor),
+        traj = planner.plan_leg(w, limits=planner_limits(lim), corridor=planning_corridor(corridor, reserve),
                                 acceptance=[ACCEPTANCE_SHARE * t.acceptance_radius for t in leg.targets],
                                 start_velocity=v0, start_acceleration=a0)
     except ValueError as exc:
@@ -411,13 +424,14 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
                start_acceleration: np.ndarray | None = None, ceiling: Limits | None = None,
                corridor: float = DEFAULT_CORRIDOR, brake_first: bool = False, heading: HeadingRule | None = None,
                start_yaw: float | None = None, start_yaw_rate: float = 0.0,
-               start_yaw_acc: float = 0.0) -> FlightPlan:
+               start_yaw_acc: float = 0.0, corridor_reserve_m: float = CORRIDOR_RESERVE_M) -> FlightPlan:
     """Plan every leg of `route` (see _plan_path), then the heading with it (see attach_heading):
     `heading` is the autopilot's rule (None: its defaults for route.autopilot); start_yaw /
-    start_yaw_rate / start_yaw_acc the heading state handed over (None: the first goal's)."""
+    start_yaw_rate / start_yaw_acc the heading state handed over (None: the first goal's);
+    corridor_reserve_m: what of the corridor the vehicle gets (corridor_reserve)."""
     plan = _plan_path(route, allocator, limits, start=start, start_velocity=start_velocity,
                       start_acceleration=start_acceleration, ceiling=ceiling, corridor=corridor,
-                      brake_first=brake_first)
+                      brake_first=brake_first, reserve=corridor_reserve_m)
     rule = heading if heading is not None else heading_rule(route.autopilot, {})
     attach_heading(plan, route, rule, start_yaw=start_yaw, start_rate=start_yaw_rate, start_acc=start_yaw_acc)
     return plan
@@ -427,7 +441,7 @@ def _plan_path(route: Route, allocator: str = "tvp", limits: Limits | None = Non
                start: np.ndarray | None = None, start_velocity: np.ndarray | None = None,
                start_acceleration: np.ndarray | None = None, ceiling: Limits | None = None,
                corridor: float = DEFAULT_CORRIDOR, brake_first: bool = False,
-               _direct: bool = False) -> FlightPlan:
+               _direct: bool = False, reserve: float = CORRIDOR_RESERVE_M) -> FlightPlan:
     """Plan every leg of `route` (see the module docstring).
 
     allocator: "timeopt" (the time-optimal corridor planner, planner.plan_leg) or one of the
@@ -464,7 +478,7 @@ def _plan_path(route: Route, allocator: str = "tvp", limits: Limits | None = Non
         try:
             direct = _plan_path(route, allocator, limits, start=start, start_velocity=start_velocity,
                                 start_acceleration=start_acceleration, ceiling=ceiling, corridor=corridor,
-                                _direct=True)
+                                _direct=True, reserve=reserve)
         except PlanningError as exc:
             log.info("hand-over from the moving state failed (%s); braking first", exc)
         else:
@@ -476,7 +490,7 @@ def _plan_path(route: Route, allocator: str = "tvp", limits: Limits | None = Non
             try:
                 braked = _plan_path(route, allocator, limits, start=start, start_velocity=start_velocity,
                                     start_acceleration=start_acceleration, ceiling=ceiling, corridor=corridor,
-                                    brake_first=True)
+                                    brake_first=True, reserve=reserve)
             except PlanningError:
                 return direct
             return braked if braked.total_time < direct.total_time else direct
@@ -534,7 +548,7 @@ def _plan_path(route: Route, allocator: str = "tvp", limits: Limits | None = Non
         lim = _leg_limits(leg, limits, ceiling)
         if allocator == TIMEOPT:
             moving = (v0, a0) if (i == 0 and brake is None and start is not None) else (None, None)
-            pl = _plan_timeopt(i, leg, w, lim, corridor, moving, t_cursor)
+            pl = _plan_timeopt(i, leg, w, lim, corridor, moving, t_cursor, reserve)
         else:
             durations, flown, cost, tvp_cost = _durations(w, allocator, lim, notes)
             try:

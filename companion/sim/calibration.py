@@ -495,3 +495,26 @@ def _heading_near(t, pos, yaw_t, yaw, point, radius: float, k0: int = 0) -> tupl
     else:
         k = k0 + int(np.argmin(d))
     return float(np.degrees(np.interp(t[k], yaw_t, np.unwrap(yaw)))) % 360.0, k
+
+
+def setpoint_lag(log: PX4Log, t0: float, t1: float, dt: float = 0.02) -> dict:
+    """How the vehicle (SIH ground truth, else the estimate) lags its logged trajectory setpoint
+    (propagated between samples), split along and across the setpoint's velocity: arrays of
+    setpoint speed, along-track error (negative: behind), cross-track error, the setpoint's
+    lateral acceleration and its turn rate (lateral acceleration / speed), where it moves > 1 m/s."""
+    tt = np.arange(t0, t1, dt)
+    i = np.maximum(0, np.searchsorted(log.sp_t, tt, side="right") - 1)
+    tau = (tt - log.sp_t[i])[:, None]
+    v, a = np.nan_to_num(log.sp_vel[i]), np.nan_to_num(log.sp_acc[i])
+    sp = log.sp_pos[i] + v * tau + 0.5 * a * tau * tau
+    vv = v + a * tau
+    src_t, src_p = (log.truth_t, log.truth_pos) if log.truth_t is not None else (log.t, log.pos)
+    veh = np.c_[[np.interp(tt, src_t, src_p[:, k]) for k in range(3)]].T
+    speed = np.hypot(vv[:, 0], vv[:, 1])
+    ok = (speed > 1.0) & np.isfinite(sp).all(axis=1)
+    u = vv[ok, :2] / speed[ok, None]
+    n = np.c_[-u[:, 1], u[:, 0]]
+    e = (veh - sp)[ok, :2]
+    a_lat = (a[ok, :2] * n).sum(axis=1)
+    return dict(speed=speed[ok], along=(e * u).sum(axis=1), cross=(e * n).sum(axis=1), a_lat=a_lat,
+                turn_rate=a_lat / speed[ok])
