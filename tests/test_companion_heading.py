@@ -151,3 +151,7 @@ def test_flown_deviation_measures_the_track_between_first_and_last_waypoint():
     # the first point (before the first sphere) and the last (after the last) do not count
     assert flown_deviation(track, w, [1.0, 1.0, 1.0]) == pytest.approx(3.0)
     assert flown_deviation(track[:1], w, [1.0, 1.0, 1.0]) is None
+    # a loop: the last waypoint is also the first; the window ends on its second visit
+    loop = np.array([[0.0, 0, 0], [10, 0, 0], [0, 0, 0]])
+    out_and_back = np.array([[0.0, 0, 0], [5, 3, 0], [10, 0, 0], [5, -4, 0], [0, 0, 0], [0, 9, 0]])
+    assert flown_deviation(out_and_back, loop, [1.0, 1.0, 1.0]) == pytest.approx(4.0)

@@ -222,19 +222,24 @@ def polyline_distance(points, waypoints, radii=None) -> np.ndarray:
 
 def flown_deviation(points, waypoints, radii) -> float | None:
     """Farthest a flown track (positions in time order) was from the drawn lines, outside the
-    acceptance spheres, from entering the first waypoint's sphere to entering the last's (None:
-    it never reached the first)."""
+    acceptance spheres, from entering the first waypoint's sphere to entering the last's, each
+    entered in turn (to the track's end where it stopped short; None: it never reached the first)."""
     p = np.asarray(points, float).reshape(-1, 3)
     w = np.asarray(waypoints, float).reshape(-1, 3)
     r = np.asarray(radii, float).reshape(-1)
     if not len(p) or not len(w):
         return None
-    near0 = np.flatnonzero(np.linalg.norm(p - w[0], axis=1) <= r[0])
-    if not len(near0):
+    # the spheres are entered in flying order (a loop passes a corner more than once)
+    k, entries = 0, []
+    for q, rq in zip(w, r):
+        near = np.flatnonzero(np.linalg.norm(p[k:] - q, axis=1) <= rq)
+        if not len(near):
+            break
+        k += int(near[0])
+        entries.append(k)
+    if not entries:
         return None
-    k0 = int(near0[0])
-    near1 = np.flatnonzero(np.linalg.norm(p[k0:] - w[-1], axis=1) <= r[-1])
-    k1 = k0 + int(near1[0]) if len(near1) and len(w) > 1 else len(p) - 1
+    k0, k1 = entries[0], (entries[-1] if len(entries) == len(w) and len(w) > 1 else len(p) - 1)
     return float(polyline_distance(p[k0:k1 + 1], w, r).max())
 
 
