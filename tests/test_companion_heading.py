@@ -146,7 +146,7 @@ def test_a_hold_brakes_a_turn_instead_of_stopping_it_dead():
 
 def test_flown_deviation_measures_the_track_between_first_and_last_waypoint():
     w = np.array([[0.0, 0, 0], [10, 0, 0], [10, 10, 0]])
-    track = np.array([[-5.0, 3, 0], [0, 0.5, 0], [5, 1.5, 0], [10, 5, 0], [13, 8, 0], [10, 10, 0], [3, 20, 0]])
+    track = np.array([[-5.0, 3, 0], [0, 0.5, 0], [5, 1.5, 0], [10, 0.5, 0], [13, 5, 0], [10, 10, 0], [3, 20, 0]])
     assert polyline_distance(track[2:3], w).tolist() == [1.5]
     # the first point (before the first sphere) and the last (after the last) do not count
     assert flown_deviation(track, w, [1.0, 1.0, 1.0]) == pytest.approx(3.0)
