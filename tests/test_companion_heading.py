@@ -155,3 +155,34 @@ def test_flown_deviation_measures_the_track_between_first_and_last_waypoint():
     loop = np.array([[0.0, 0, 0], [10, 0, 0], [0, 0, 0]])
     out_and_back = np.array([[0.0, 0, 0], [5, 3, 0], [10, 0, 0], [5, -4, 0], [0, 0, 0], [0, 9, 0]])
     assert flown_deviation(out_and_back, loop, [1.0, 1.0, 1.0]) == pytest.approx(4.0)
+
+
+def test_a_handover_mid_turn_continues_the_streamed_heading_and_rate():
+    """Re-plan while the heading turns: the new plan starts from yaw_state_at(hand-over), as the
+    app does it; the stream shows no step in the heading or its rate at the switch."""
+    link = FakeLink()
+    first, rule = plan_of(mission([(0, 0), (15, 0), (15, 15), (0, 15)]), start=np.array([0.0, 0.0, -20.0]),
+                          start_yaw=0.0)
+    times = {tg.seq: t for tg, t in first.target_times()}
+    s = Streamer(link, rate_hz=50).start((0.0, 0.0, -20.0), yaw=0.0)
+    t0 = time.monotonic() + 0.1
+    s.set_plan(first, t0)
+    turn = times[1] + 1.0                                   # in the middle of the turn at the first corner
+    handover = t0 + turn
+    time.sleep(max(0.0, handover - 0.3 - time.monotonic()))
+    pos, vel, acc = s.state_at(handover)
+    yaw = s.yaw_state_at(handover)
+    assert abs(yaw[1]) > math.radians(5.0)                  # really mid-turn
+    second = plan_route(mission([(15, 0), (15, 15), (30, 15)]), "timeopt", LIM, ceiling=CEIL, heading=rule,
+                        start=pos, start_velocity=vel, start_acceleration=acc, start_yaw=yaw[0],
+                        start_yaw_rate=yaw[1], start_yaw_acc=yaw[2])
+    s.set_plan(second, handover)
+    time.sleep(max(0.0, handover + 1.0 - time.monotonic()))
+    s.stop()
+    s.join()
+    msgs = [(t, m) for t, m in setpoints(link) if handover - 0.5 <= t <= handover + 0.5]
+    yaws = np.unwrap([m.yaw for _, m in msgs])
+    rates = np.array([m.yaw_rate for _, m in msgs])
+    assert len(msgs) > 30
+    assert np.abs(np.diff(yaws)).max() <= rule.rate * 0.02 * 1.6
+    assert np.abs(np.diff(rates)).max() <= rule.acc * 0.02 * 2.5
