@@ -105,7 +105,37 @@ class HeadingProfile:
         return np.where((t >= 0.0) & (t < self.T0), np.polynomial.polynomial.polyval(x, dc), 0.0)
 
     def __call__(self, t, nu: int = 0):
+        if np.ndim(t) == 0 and len(self.starts) > 8:
+            return self._scalar(float(t), nu)
         return self._eval(t, nu, None, True)
+
+    def _index(self):
+        """Turns sorted by start, the cumulative turn of those ended by each end time, the longest turn."""
+        key = (len(self.starts), float(self.durations.sum()))
+        if getattr(self, "_ix_key", None) != key:      # durations change while _enforce lengthens turns
+            by_start = np.argsort(self.starts, kind="stable")
+            ends = self.starts + self.durations
+            by_end = np.argsort(ends, kind="stable")
+            self._ix = (by_start, self.starts[by_start], ends[by_end], np.r_[0.0, np.cumsum(self.deltas[by_end])],
+                        float(self.durations.max()))
+            self._ix_key = key
+        return self._ix
+
+    def _scalar(self, t: float, nu: int) -> float:
+        """One instant in O(log n + turns running then): the turns that ended count whole (angle
+        only), the running ones by s(u); the same sum as _eval (what the streamer calls 50 times a second)."""
+        by_start, starts_sorted, ends_sorted, done_sum, longest = self._index()
+        out = float(self._q0(np.array([t]), nu)[0]) + (self.yaw0 if nu == 0 else 0.0)
+        if nu == 0:
+            out += done_sum[int(np.searchsorted(ends_sorted, t, side="right"))]
+        lo, hi = np.searchsorted(starts_sorted, [t - longest, t], side="right")
+        idx = by_start[lo:hi]
+        if len(idx):
+            u = (t - self.starts[idx]) / self.durations[idx]
+            run = u < 1.0
+            if run.any():
+                out += float((_s(u[run], nu) * self.deltas[idx][run] / self.durations[idx][run] ** nu).sum())
+        return out
 
     def _eval(self, t, nu: int, idx, with_q0: bool):
         """The profile (or a derivative) from the turns `idx` only (None: all) and the start quintic."""

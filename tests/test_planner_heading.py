@@ -92,3 +92,13 @@ def test_a_long_survey_of_isolated_and_overlapping_turns_keeps_the_limits_everyw
     rate, acc = prof.peaks()
     assert rate == pytest.approx(np.abs(prof(td, 1)).max(), rel=1e-2)
     assert float(wrap_pi(prof(prof.end_time + 1) - goals[-1])) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_the_one_instant_path_gives_the_same_sum_as_the_vectorised_one():
+    rng = np.random.default_rng(5)
+    times = np.cumsum(rng.uniform(0.2, 6.0, 300))
+    prof = plan_heading(np.r_[0.0, times], np.r_[0.0, rng.uniform(-math.pi, math.pi, 300)], LIM,
+                        start_yaw=0.2, start_rate=0.1)
+    for t in np.r_[0.0, rng.uniform(0.0, prof.end_time + 2.0, 400), prof.end_time + 5.0]:
+        for nu in (0, 1, 2):
+            assert prof(float(t), nu) == pytest.approx(float(prof(np.array([t]), nu)[0]), abs=1e-9)
