@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from companion.flight.planning import polyline_distance
+from companion.mission.route import polyline_distance
 from companion.logs.flight_view import MISSION_MODES, view_from_log
 from companion.logs.reader import read_log
 from companion.logs.report_html import render_html
@@ -33,8 +33,9 @@ def test_polyline_distance_matches_dense_sampling():
     dense = np.concatenate([a + s * (b - a) for a, b in zip(w[:-1], w[1:])])
     brute = np.array([np.min(np.linalg.norm(dense - q, axis=1)) for q in p])
     step = max(np.linalg.norm(b - a) for a, b in zip(w[:-1], w[1:])) / 20000
-    got = polyline_distance(p, w, chunk=64)   # several chunks
+    got = polyline_distance(p, w)
     assert np.all(got <= brute + 1e-9) and np.all(brute - got <= step)
+    assert np.array_equal(polyline_distance(np.tile(p, (15, 1)), w), np.tile(got, 15))   # across its chunks
 
 
 def _frames(msgs, sysid=1, compid=1):

@@ -45,9 +45,10 @@ from companion.flight.actions import ActionRunner
 from companion.flight.autopilots import adapter_for
 from companion.flight.commander import Commander, CompanionError, result_name
 from companion.flight.fence import fence_violation
-from companion.flight.limits import DEFAULT_MARGIN, Limits, default_params, flight_limits, param_names
+from companion.flight.limits import (DEFAULT_MARGIN, HeadingRule, Limits, default_params, drag_feedforward, flight_limits,
+                                     heading_rule, param_names)
 from companion.flight.planning import (ALLOCATORS, DEFAULT_CORRIDOR, TIMEOPT, TIMEOPT_START, FlightPlan, PlanningError,
-                                      plan_route)
+                                       corridor_reserve, plan_route)
 from companion.flight.report import FlightReport, WaypointResult
 from companion.flight.streamer import Streamer
 from companion.flight.watchdog import StallMonitor, Stop
@@ -59,7 +60,7 @@ from companion.mavlink.mission_transfer import DownloadConfig, DownloadError
 from companion.mavlink.signing import load_key
 from companion.mission.geofence import Fence, FenceError, fence_from_items
 from companion.mission.model import Mission
-from companion.mission.route import Route, RouteError, build_route
+from companion.mission.route import Route, RouteError, build_route, flown_deviation
 
 log = logging.getLogger(__name__)
 
@@ -71,6 +72,7 @@ class CompanionConfig:
     connect: str = "udpin:0.0.0.0:14540"
     allocator: str = TIMEOPT            # timeopt (time-optimal corridor planner) | learned | ... | tvp
     corridor: float = DEFAULT_CORRIDOR  # m either side of the drawn lines (timeopt)
+    drag_ff: float | None = None        # 1/s drag feed-forward (None: SIH_KDV / SIH_MASS where reported, else 0)
     arm: bool = False                   # arm and take off ourselves (off: the pilot arms)
     rate_hz: float = 50.0
     log_path: str | None = None         # .tlog of both directions
@@ -124,6 +126,8 @@ class Companion:
         self.plan: FlightPlan | None = None
         self.limits: Limits | None = None   # what the mission is planned at
         self.ceiling: Limits | None = None  # margin x the hard maxima: what DO_CHANGE_SPEED may reach
+        self.heading: HeadingRule | None = None   # AUTO's heading rule and yaw limits (the parameters)
+        self.drag_ff: tuple[float, str] = (0.0, "none")   # (1/s, source): flight/limits.drag_feedforward
         self._last_progress = -1
         self._allocator = config.allocator   # what we plan with (tvp if the learned one cannot load)
         self._unavailable: str | None = None
@@ -153,6 +157,7 @@ class Companion:
             self._connect()                                   # 1
             self.limits = self._read_limits()                 # 2
             self.status(f"limits: {self.limits.describe()}")
+            self.status(f"heading: {self.heading.describe()}; drag feed-forward {self.drag_ff[0]:g}/s ({self.drag_ff[1]})")
             detector = ChangeDetector(self.link, self.adapter.key, poll_s=self.cfg.poll_s)
             self._fence_watch = FenceWatch(self.link, poll_s=self.cfg.poll_s)
             try:
@@ -278,13 +283,16 @@ class Companion:
                                      "documented defaults")
             self.status(self.report.notes[-1])
         for n in names:
-            values.setdefault(n, defaults[n])
+            if n in defaults:
+                values.setdefault(n, defaults[n])
         c = self.cfg
         flags = {"v_horizontal": ("--vmax", c.vmax), "v_up": ("--v-up", c.v_up), "v_down": ("--v-down", c.v_down),
                  "a_horizontal": ("--amax", c.amax), "jerk": ("--jmax", c.jmax)}
         user = Limits(**{k: v for k, (_, v) in flags.items()},
                       sources={k: flag for k, (flag, v) in flags.items() if v is not None})
         limits, self.ceiling = flight_limits(st.autopilot, values, user, self.cfg.limit_margin)
+        self.heading = heading_rule(st.autopilot, values)
+        self.drag_ff = drag_feedforward(st.autopilot, values, self.cfg.drag_ff)
         return limits
 
     # --- 3: the mission and its plan --------------------------------------------------------
@@ -299,8 +307,10 @@ class Companion:
         return m
 
     def _make_plan(self, mission: Mission, *, start=None, start_velocity=None, start_acceleration=None,
-                   skip_takeoff=False) -> tuple[Route, FlightPlan]:
+                   skip_takeoff=False, start_yaw=None) -> tuple[Route, FlightPlan]:
         st = self.link.state
+        # the heading goes on from the streamed one (a hand-over) or turns from the vehicle's own
+        yaw, yaw_rate, yaw_acc = start_yaw if start_yaw is not None else (st.yaw, 0.0, 0.0)
         route = build_route(mission, origin=st.origin, home=st.home, autopilot=st.autopilot)
         if skip_takeoff:
             route = route.without_takeoff()
@@ -318,7 +328,10 @@ class Companion:
         fut = self._pool.submit(lambda: plan_route(route, self._allocator, self.limits, start=start,
                                                    start_velocity=start_velocity,
                                                    start_acceleration=start_acceleration,
-                                                   ceiling=self.ceiling, corridor=self.cfg.corridor))
+                                                   ceiling=self.ceiling, corridor=self.cfg.corridor,
+                                                   heading=self.heading, start_yaw=yaw, start_yaw_rate=yaw_rate,
+                                                   start_yaw_acc=yaw_acc,
+                                                   corridor_reserve_m=corridor_reserve(self.drag_ff[0] > 0)))
         if self.monitor is not None:
             self.monitor.planning(True)
         try:
@@ -481,8 +494,11 @@ class Companion:
         self.monitor = StallMonitor(self._halt, stall_s=cfg.stall_s,
                                     planning_timeout_s=cfg.planning_timeout_s).start()
         self.streamer = Streamer(self.link, rate_hz=cfg.rate_hz, stray_m=cfg.stray_m, on_stop=self._halt,
+                                 drag_ff=self.drag_ff[0],
                                  monitor=self.monitor)
         self.streamer.start(st.position, st.yaw)
+        if self.heading is not None:
+            self.streamer.set_yaw_limits(self.heading.rate, self.heading.acc)
         self.status(f"streaming setpoints at {cfg.rate_hz:g} Hz")
         if self._sleep(cfg.prime_s):
             return False
@@ -491,7 +507,7 @@ class Companion:
         # plan again from where the vehicle is now (it may have taken off or drifted)
         try:
             route, plan = self._make_plan(self.mission, start=np.asarray(st.position, float),
-                                          skip_takeoff=took_off)
+                                          skip_takeoff=took_off, start_yaw=self.streamer.yaw_state_at(time.monotonic()))
         except Exception as exc:
             self._halt(Stop(f"planning failed at engagement ({exc}): hold requested.", hold=True))
             return False
@@ -539,8 +555,9 @@ class Companion:
         lead = max(self.cfg.handover_s, min(0.5, 2.0 * last + 0.005))
         handover = time.monotonic() + lead
         pos, vel, acc = self.streamer.state_at(handover)
+        yaw = self.streamer.yaw_state_at(handover)
         try:
-            route, plan = self._make_plan(m, start=pos, start_velocity=vel, start_acceleration=acc)
+            route, plan = self._make_plan(m, start=pos, start_velocity=vel, start_acceleration=acc, start_yaw=yaw)
         except (RouteError, PlanningError, ValueError) as exc:
             self.report.errors.append(f"new mission refused: {exc}")
             self._halt(Stop(f"the new mission cannot be flown ({exc}): hold requested.", hold=True))
@@ -552,7 +569,8 @@ class Companion:
             # planning overran the hand-over: the state it started from is gone; plan from the present
             self.streamer.hold()
             try:
-                route, plan = self._make_plan(m, start=np.asarray(self.link.state.position, float))
+                route, plan = self._make_plan(m, start=np.asarray(self.link.state.position, float),
+                                              start_yaw=self.streamer.yaw_state_at(time.monotonic()))
             except Exception as exc:
                 self._halt(Stop(f"re-planning failed ({exc}): hold requested.", hold=True))
                 return
@@ -646,6 +664,9 @@ class Companion:
         self.report.setpoints_sent = s.stats.sent
         self.report.time_dilation_s = s.stats.dilation_s
         self.report.clock_rate_min = s.stats.min_rate
+        if self.route is not None and self.route.visits and s.stats.track:
+            w = [v[0] for v in self.route.visits]
+            self.report.flown_deviation_m = flown_deviation(list(s.stats.track), w, [v[1] for v in self.route.visits])
         self.report.waypoints = [WaypointResult(t.seq, tuple(float(v) for v in t.position), t.acceptance_radius,
                                                 float(d), bool(d <= t.acceptance_radius))
                                  for t, d in s.targets if t.seq >= 0]

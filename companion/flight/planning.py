@@ -29,8 +29,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import planner
-from companion.flight.limits import Limits
-from companion.mission.route import Leg, Route, Target
+from companion.flight.limits import HeadingRule, Limits, heading_rule
+from companion.mission.geodesy import LocalProjection
+from companion.mission.route import Leg, Route, Target, polyline_distance
+from planner.heading import HeadingProfile, YawLimits, plan_heading, turn_time, wrap_pi
 
 log = logging.getLogger(__name__)
 
@@ -48,15 +50,27 @@ DEFAULT_CORRIDOR = 2.0  # m either side of the drawn lines (outside the acceptan
 # log) and a lagging vehicle cuts a corner inside the planned one, so a plan that used the whole
 # sphere was flown 2.4 m past a 2 m waypoint (sim_tests, realistic vehicle).
 ACCEPTANCE_SHARE = 0.5
-# Likewise the corridor: the plan keeps this much of it in reserve for the vehicle, which
-# overshoots a braked corner by about a metre (PX4's velocity integral, built up against drag,
-# carries it on: 3.2 m off the lines for a plan 1.7 m off, sim_tests, realistic vehicle).
-CORRIDOR_RESERVE_M = 1.0
+# Likewise the corridor: the plan keeps a reserve of it for what the vehicle adds to the plan's
+# distance from the lines (ground truth), sized from the measurements (bench/heading.py):
+# - the lag and overshoot round corners, flown minus planned in the calibrated simulator (shared
+#   survey, demo mission): 0.99 m with PX4's velocity integrator carrying the drag, 0.16 m with
+#   the drag feed-forward (streamer.drag_ff) - LAG_RESERVE_M;
+# - the estimate the autopilot tracks against the truth: at most 0.62 / 0.87 m on the shared real
+#   SITL logs (companion / AUTO flight; the simulator's estimator wanders 3 cm) - ESTIMATE_RESERVE_M.
+LAG_RESERVE_M = {False: 1.0, True: 0.3}
+ESTIMATE_RESERVE_M = 0.9
+CORRIDOR_RESERVE_M = LAG_RESERVE_M[False] + ESTIMATE_RESERVE_M   # drag not compensated: the safe default
+MIN_PLANNING_SHARE = 0.25   # the planner always gets at least this share of the corridor
 
 
-def planning_corridor(corridor: float) -> float:
-    """The corridor the planner is given for the user's `corridor` (see CORRIDOR_RESERVE_M)."""
-    return max(0.5 * corridor, corridor - CORRIDOR_RESERVE_M)
+def corridor_reserve(drag_compensated: bool) -> float:
+    """The reserve (m) the plan leaves the vehicle (see LAG_RESERVE_M, ESTIMATE_RESERVE_M)."""
+    return LAG_RESERVE_M[bool(drag_compensated)] + ESTIMATE_RESERVE_M
+
+
+def planning_corridor(corridor: float, reserve: float = CORRIDOR_RESERVE_M) -> float:
+    """The corridor the planner is given for the user's `corridor`, `reserve` kept for the vehicle."""
+    return max(MIN_PLANNING_SHARE * corridor, corridor - reserve)
 
 
 class PlanningError(ValueError):
@@ -105,6 +119,8 @@ class PlanState:
     leg: int          # index into plan.legs
     phase: str        # "moving" | "holding" | "done"
     yaw_deg: float | None = None  # the item's yaw while holding at a point that sets one
+    yaw: float | None = None      # the planned heading (rad, NED) and its rate (rad/s), when planned
+    yaw_rate: float = 0.0
 
 
 @dataclass
@@ -116,6 +132,8 @@ class FlightPlan:
     limits: Limits
     notes: list[str] = field(default_factory=list)
     mission_id: int | None = None
+    heading: HeadingProfile | None = None     # the heading planned with the path (attach_heading)
+    heading_rule: HeadingRule | None = None
 
     @property
     def total_time(self) -> float:
@@ -166,7 +184,18 @@ class FlightPlan:
         return max(vals) if vals else None
 
     def state(self, t: float) -> PlanState:
-        """Setpoint at plan time t (clipped to [0, total_time])."""
+        """Setpoint at plan time t (clipped to [0, total_time]), with the planned heading."""
+        s = self._path_state(t)
+        if self.heading is not None:
+            tt = min(max(t, 0.0), max(self.total_time, self.heading.end_time))
+            s.yaw, s.yaw_rate = float(wrap_pi(self.heading(tt))), float(self.heading(tt, 1))
+        return s
+
+    def heading_state(self, t: float) -> tuple[float, float, float] | None:
+        """(heading, rate, acceleration) planned at time t (None: no heading planned)."""
+        return None if self.heading is None else self.heading.state(max(t, 0.0))
+
+    def _path_state(self, t: float) -> PlanState:
         if not self.legs:
             raise PlanningError("the plan has no legs")
         if t >= self.total_time:
@@ -197,6 +226,14 @@ class FlightPlan:
     def summary(self) -> str:
         return (f"{len(self.targets)} points in {len(self.legs)} leg(s), {self.total_time:.1f} s, planned in "
                 f"{self.planning_time_s * 1e3:.1f} ms with {self.allocator_flown}")
+
+    def heading_line(self) -> str:
+        """The heading rule in force and the planned turn rate, for the status line."""
+        if self.heading is None or self.heading_rule is None:
+            return "heading: not planned"
+        rate, acc = self.heading.peaks()
+        return (f"heading {self.heading_rule.describe()}; planned turns up to {math.degrees(rate):.0f} deg/s, "
+                f"{math.degrees(acc):.0f} deg/s^2")
 
     def figures(self) -> str:
         """The pilot's figures: against stop-and-go on the drawn lines, and the corridor."""
@@ -326,19 +363,6 @@ def _durations(w: np.ndarray, method: str, lim: Limits, notes: list[str]) -> tup
     return t, method, cost, None
 
 
-def polyline_distance(points: np.ndarray, waypoints: np.ndarray, chunk: int = 4096) -> np.ndarray:
-    """Distance of each point (K, D) from the polyline through `waypoints` (N, D): its nearest segment."""
-    p, w = np.asarray(points, float), np.asarray(waypoints, float)
-    a, d = w[:-1], np.diff(w, axis=0)
-    L2 = np.maximum((d * d).sum(axis=1), 1e-12)
-    out = np.empty(len(p))
-    for s in range(0, len(p), chunk):   # K x segments at a time, bounded memory on long flights
-        q = p[s:s + chunk]
-        u = np.clip(((q[:, None, :] - a[None]) * d[None]).sum(axis=2) / L2, 0.0, 1.0)
-        out[s:s + chunk] = np.linalg.norm(q[:, None, :] - (a[None] + u[..., None] * d[None]), axis=2).min(axis=1)
-    return out
-
-
 def polyline_deviation(traj: planner.Trajectory, waypoints: np.ndarray, radii, dt: float = 0.02) -> float:
     """Largest distance of the path from the drawn polyline, outside every acceptance sphere.
 
@@ -346,14 +370,9 @@ def polyline_deviation(traj: planner.Trajectory, waypoints: np.ndarray, radii, d
     no knowledge of how the planner split it: an independent check of the planner's own
     certified figure (between samples the error is at most v_max dt / 2).
     """
-    w = np.asarray(waypoints, float)
     t = np.append(np.arange(0.0, traj.total_time, dt), traj.total_time)
-    p = np.asarray(traj(t))
-    dist = polyline_distance(p, w)
-    r = np.asarray(radii, float).reshape(-1)
-    inside = (np.linalg.norm(p[:, None, :] - w[None], axis=2) <= r[None]).any(axis=1)
-    out = dist[~inside]
-    return float(out.max()) if out.size else 0.0
+    dist = polyline_distance(np.asarray(traj(t)), waypoints, radii)
+    return float(dist.max()) if dist.size else 0.0
 
 
 def planner_limits(lim: Limits) -> "planner.LegLimits":
@@ -370,11 +389,12 @@ def _within(v0: np.ndarray, a0: np.ndarray, lim: Limits) -> bool:
             and math.hypot(a0[0], a0[1]) <= pl.a_horizontal and -a0[2] <= pl.a_up and a0[2] <= pl.a_down)
 
 
-def _plan_timeopt(i: int, leg: Leg, w: np.ndarray, lim: Limits, corridor: float, moving, t_cursor: float) -> PlannedLeg:
+def _plan_timeopt(i: int, leg: Leg, w: np.ndarray, lim: Limits, corridor: float, moving, t_cursor: float,
+                  reserve: float = CORRIDOR_RESERVE_M) -> PlannedLeg:
     """One leg with the time-optimal planner: limits and corridor verified on the polynomials."""
     v0, a0 = moving
     try:
-        traj = planner.plan_leg(w, limits=planner_limits(lim), corridor=planning_corridor(corridor),
+        traj = planner.plan_leg(w, limits=planner_limits(lim), corridor=planning_corridor(corridor, reserve),
                                 acceptance=[ACCEPTANCE_SHARE * t.acceptance_radius for t in leg.targets],
                                 start_velocity=v0, start_acceleration=a0, start=TIMEOPT_START)
     except ValueError as exc:
@@ -408,8 +428,26 @@ def _check_ground_clearance(i: int, traj: planner.Trajectory, w: np.ndarray, rou
 def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = None, *,
                start: np.ndarray | None = None, start_velocity: np.ndarray | None = None,
                start_acceleration: np.ndarray | None = None, ceiling: Limits | None = None,
+               corridor: float = DEFAULT_CORRIDOR, brake_first: bool = False, heading: HeadingRule | None = None,
+               start_yaw: float | None = None, start_yaw_rate: float = 0.0,
+               start_yaw_acc: float = 0.0, corridor_reserve_m: float = CORRIDOR_RESERVE_M) -> FlightPlan:
+    """Plan every leg of `route` (see _plan_path), then the heading with it (see attach_heading):
+    `heading` is the autopilot's rule (None: its defaults for route.autopilot); start_yaw /
+    start_yaw_rate / start_yaw_acc the heading state handed over (None: the first goal's);
+    corridor_reserve_m: what of the corridor the vehicle gets (corridor_reserve)."""
+    plan = _plan_path(route, allocator, limits, start=start, start_velocity=start_velocity,
+                      start_acceleration=start_acceleration, ceiling=ceiling, corridor=corridor,
+                      brake_first=brake_first, reserve=corridor_reserve_m)
+    rule = heading if heading is not None else heading_rule(route.autopilot, {})
+    attach_heading(plan, route, rule, start_yaw=start_yaw, start_rate=start_yaw_rate, start_acc=start_yaw_acc)
+    return plan
+
+
+def _plan_path(route: Route, allocator: str = "tvp", limits: Limits | None = None, *,
+               start: np.ndarray | None = None, start_velocity: np.ndarray | None = None,
+               start_acceleration: np.ndarray | None = None, ceiling: Limits | None = None,
                corridor: float = DEFAULT_CORRIDOR, brake_first: bool = False,
-               _direct: bool = False) -> FlightPlan:
+               _direct: bool = False, reserve: float = CORRIDOR_RESERVE_M) -> FlightPlan:
     """Plan every leg of `route` (see the module docstring).
 
     allocator: "timeopt" (the time-optimal corridor planner, planner.plan_leg) or one of the
@@ -444,9 +482,9 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
         # the time-optimal planner starts the first leg from the moving state itself; a state at
         # the limits it cannot bring to rest in time is braked first instead
         try:
-            direct = plan_route(route, allocator, limits, start=start, start_velocity=start_velocity,
+            direct = _plan_path(route, allocator, limits, start=start, start_velocity=start_velocity,
                                 start_acceleration=start_acceleration, ceiling=ceiling, corridor=corridor,
-                                _direct=True)
+                                _direct=True, reserve=reserve)
         except PlanningError as exc:
             log.info("hand-over from the moving state failed (%s); braking first", exc)
         else:
@@ -456,9 +494,9 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
             # the planner could only fly the moving start by stopping everywhere: braking first may
             # be faster; fly whichever is
             try:
-                braked = plan_route(route, allocator, limits, start=start, start_velocity=start_velocity,
+                braked = _plan_path(route, allocator, limits, start=start, start_velocity=start_velocity,
                                     start_acceleration=start_acceleration, ceiling=ceiling, corridor=corridor,
-                                    brake_first=True)
+                                    brake_first=True, reserve=reserve)
             except PlanningError:
                 return direct
             return braked if braked.total_time < direct.total_time else direct
@@ -516,7 +554,7 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
         lim = _leg_limits(leg, limits, ceiling)
         if allocator == TIMEOPT:
             moving = (v0, a0) if (i == 0 and brake is None and start is not None) else (None, None)
-            pl = _plan_timeopt(i, leg, w, lim, corridor, moving, t_cursor)
+            pl = _plan_timeopt(i, leg, w, lim, corridor, moving, t_cursor, reserve)
         else:
             durations, flown, cost, tvp_cost = _durations(w, allocator, lim, notes)
             try:
@@ -532,3 +570,103 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
     if not planned:
         raise PlanningError("nothing to fly: every leg of the route is a single point; add waypoints.")
     return FlightPlan(planned, route.end_action, allocator, time.perf_counter() - t0, limits, notes, route.mission_id)
+
+
+HEADING_MIN_LEG_M = 1.0     # a leg shorter than this horizontally (a climb) keeps the heading it has
+HEADING_SAMPLE_S = 0.5      # goal spacing for the rules whose goal moves continuously (home, along track)
+ALONG_TRACK_MIN_SPEED = 0.5
+
+
+def _entry_time(plan: FlightPlan, leg_i: int, tb: float, target: Target) -> float:
+    """When the plan enters `target`'s acceptance radius before passing it at leg time tb: where
+    AUTO switches to the next waypoint (and starts turning), so the heading turns through the
+    corner, not after it."""
+    pl = plan.legs[leg_i]
+    t = np.linspace(max(0.0, tb - 10.0), tb, 101)
+    p = np.asarray(pl.trajectory(t))
+    out = np.linalg.norm(p - target.position, axis=1) > target.acceptance_radius
+    if not out.any():
+        return pl.t_start + float(t[0])
+    k = int(np.flatnonzero(out)[-1])
+    return pl.t_start + float(t[min(k + 1, len(t) - 1)])
+
+
+def heading_goals(plan: FlightPlan, route: Route, rule: HeadingRule, start_yaw: float | None):
+    """(times, headings): the heading goals the autopilot's AUTO would set along this plan.
+
+    next_waypoint: on the way to each target, param4 when the rule honours it and the item sets
+    it, else the bearing from the previous target (a vertical leg keeps the heading), from the
+    moment the previous target's acceptance radius is entered; home / away_from_home /
+    along_track: the bearing to / from home or of the planned velocity every HEADING_SAMPLE_S;
+    hold: none (the heading stays)."""
+    if rule.mode == "hold" or not plan.legs:
+        return np.zeros(0), np.zeros(0)
+    if rule.mode in ("home", "away_from_home", "along_track"):
+        home = None
+        if route.home is not None:
+            home = LocalProjection(*route.origin).to_ned(*route.home)
+        times, goals, last = [], [], start_yaw
+        for pl in plan.legs:
+            tt = np.arange(0.0, pl.trajectory.total_time, HEADING_SAMPLE_S)
+            p, v = np.asarray(pl.trajectory(tt)), np.asarray(pl.trajectory(tt, 1))
+            for k, t in enumerate(tt):
+                if rule.mode == "along_track":
+                    g = math.atan2(v[k, 1], v[k, 0]) if math.hypot(v[k, 0], v[k, 1]) > ALONG_TRACK_MIN_SPEED else last
+                elif home is None:
+                    g = last
+                else:
+                    d = (home[:2] - p[k, :2]) * (1.0 if rule.mode == "home" else -1.0)
+                    g = math.atan2(d[1], d[0]) if math.hypot(*d) > HEADING_MIN_LEG_M else last
+                if g is not None:
+                    times.append(pl.t_start + float(t))
+                    goals.append(g)
+                    last = g
+        return np.array(times), np.array(goals)
+    entries, passes, goals = [], [], []
+    last = start_yaw
+    prev_t, prev_tg = 0.0, None
+    for i, pl in enumerate(plan.legs):
+        for j, (tg, tb) in enumerate(zip(pl.leg.targets, pl.target_breaks())):
+            if prev_tg is None:
+                prev_tg = tg
+                continue
+            if i > 0 and j == 0:
+                continue
+            if rule.param4 and tg.yaw_deg is not None:
+                g = math.radians(tg.yaw_deg)
+            else:
+                d = tg.position[:2] - prev_tg.position[:2]
+                g = math.atan2(d[1], d[0]) if math.hypot(d[0], d[1]) > HEADING_MIN_LEG_M else last
+            if g is not None:
+                entries.append(prev_t)
+                passes.append(pl.t_start + tb)
+                goals.append(g)
+                last = g
+            # the next goal starts where this target's radius is entered (AUTO's switch)
+            prev_t = max(prev_t, _entry_time(plan, i, tb, tg))
+            prev_tg = tg
+    # a turn that could not end before the target it heads for (a short leg after a corner) starts
+    # earlier, so the heading arrives with the vehicle (AUTO, slower through such corners, does)
+    lim = YawLimits(rule.rate, rule.acc)
+    times, prev_start, prev_goal = [], 0.0, start_yaw if start_yaw is not None else (goals[0] if goals else 0.0)
+    for k, (e, p_, g) in enumerate(zip(entries, passes, goals)):
+        t_k = e if k == 0 else max(prev_start, min(e, p_ - turn_time(float(wrap_pi(g - prev_goal)), lim)))
+        times.append(max(0.0, t_k))
+        prev_start, prev_goal = times[-1], g
+    return np.array(times), np.array(goals)
+
+
+def attach_heading(plan: FlightPlan, route: Route, rule: HeadingRule, *, start_yaw: float | None = None,
+                   start_rate: float = 0.0, start_acc: float = 0.0) -> FlightPlan:
+    """Plan the heading along `plan` (planner.heading) by `rule`, from the handed-over heading
+    state (start_yaw None: from the first goal, at rest), within the rule's yaw limits."""
+    times, goals = heading_goals(plan, route, rule, start_yaw)
+    if start_yaw is None or not math.isfinite(start_yaw):
+        start_yaw, start_rate, start_acc = (float(goals[0]) if len(goals) else 0.0), 0.0, 0.0
+    try:
+        plan.heading = plan_heading(times, goals, YawLimits(rule.rate, rule.acc), start_yaw=start_yaw,
+                                    start_rate=start_rate, start_acc=start_acc)
+    except ValueError as exc:
+        raise PlanningError(f"the heading cannot be planned ({exc}).") from exc
+    plan.heading_rule = rule
+    return plan

@@ -20,10 +20,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.flight.planning import DEFAULT_CORRIDOR, polyline_distance
+from companion.flight.planning import DEFAULT_CORRIDOR
 from companion.flight.streamer import YAW_RATE_MAX
 from companion.logs.flightlog import FlightLog, LogError
 from companion.mission.geodesy import LocalProjection
+from companion.mission.route import polyline_distance
 
 MISSION_MODES = {"AUTO", "MISSION", "OFFBOARD", "GUIDED"}
 SAMPLE_HZ = 10.0          # paths are resampled to this for the page (keeps it small and fast)

@@ -12,7 +12,9 @@ used by `companion plan`). Its rules, applied in item order:
   relative to - not home) with PX4's azimuthal equidistant projection (companion.mission.geodesy).
 - ArduPilot: item 0 is home; it is skipped (noted) and used as home when none is given.
 - NAV_WAYPOINT (16): param1 hold s, param2 acceptance radius m (0 -> default), param4 yaw deg
-  (NaN -> along the track). NAV_SPLINE_WAYPOINT (82) is flown like a waypoint (min-snap is
+  (NaN -> None: the autopilot's heading rule; NAV_LOITER_TIME and NAV_TAKEOFF keep their param4
+  the same way). Whether a heading is honoured is the autopilot's: PX4 flies it as an absolute
+  heading, ArduCopter ignores it (flight/limits.HeadingRule, flight/planning.heading_goals). NAV_SPLINE_WAYPOINT (82) is flown like a waypoint (min-snap is
   already smooth). NAV_LOITER_TIME (19): hold param1 s at the point. NAV_LOITER_UNLIM (17):
   the route ends holding there. CONDITION_DELAY (112): adds its seconds to the hold at the
   previous point.
@@ -191,6 +193,54 @@ class Route:
             w = self.legs[0].waypoints
             return float(w[0, 2] - w[-1, 2])
         return None
+
+
+def polyline_distance(points, waypoints, radii=None) -> np.ndarray:
+    """Distance of each point (n, 3) from the drawn polyline through `waypoints` (nearest
+    segment); 0 inside any waypoint's acceptance sphere (`radii`, one per waypoint) - how far a
+    path (planned or flown) strays from the lines the ground station shows."""
+    p = np.asarray(points, float).reshape(-1, 3)
+    w = np.asarray(waypoints, float).reshape(-1, 3)
+    if len(w) == 1:
+        dist = np.linalg.norm(p - w[0], axis=1)
+    else:
+        a, d = w[:-1], np.diff(w, axis=0)
+        L2 = np.maximum((d * d).sum(axis=1), 1e-12)
+        dist = np.empty(len(p))
+        for k in range(0, len(p), 4096):       # chunks bound the (points x segments) temporaries
+            q = p[k:k + 4096]
+            u = np.clip(((q[:, None, :] - a[None]) * d[None]).sum(axis=2) / L2, 0.0, 1.0)
+            dist[k:k + 4096] = np.linalg.norm(q[:, None, :] - (a[None] + u[..., None] * d[None]), axis=2).min(axis=1)
+    if radii is not None:
+        r = np.asarray(radii, float).reshape(-1)
+        for k in range(0, len(p), 4096):
+            q = p[k:k + 4096]
+            inside = (np.linalg.norm(q[:, None, :] - w[None], axis=2) <= r[None]).any(axis=1)
+            dist[k:k + 4096][inside] = 0.0
+    return dist
+
+
+def flown_deviation(points, waypoints, radii) -> float | None:
+    """Farthest a flown track (positions in time order) was from the drawn lines, outside the
+    acceptance spheres, from entering the first waypoint's sphere to entering the last's, each
+    entered in turn (to the track's end where it stopped short; None: it never reached the first)."""
+    p = np.asarray(points, float).reshape(-1, 3)
+    w = np.asarray(waypoints, float).reshape(-1, 3)
+    r = np.asarray(radii, float).reshape(-1)
+    if not len(p) or not len(w):
+        return None
+    # the spheres are entered in flying order (a loop passes a corner more than once)
+    k, entries = 0, []
+    for q, rq in zip(w, r):
+        near = np.flatnonzero(np.linalg.norm(p[k:] - q, axis=1) <= rq)
+        if not len(near):
+            break
+        k += int(near[0])
+        entries.append(k)
+    if not entries:
+        return None
+    k0, k1 = entries[0], (entries[-1] if len(entries) == len(w) and len(w) > 1 else len(p) - 1)
+    return float(polyline_distance(p[k0:k1 + 1], w, r).max())
 
 
 def _finite(*vals) -> bool:
@@ -425,7 +475,7 @@ def build_route(mission: Mission | list[MissionItem], *, origin: tuple[float, fl
                 hold = float(it.param1)
             if cmd == NAV_LOITER_TIME:
                 hold = float(it.param1) if _finite(it.param1) and it.param1 > 0 else 0.0
-            yaw = float(it.param4) if cmd == NAV_WAYPOINT and _finite(it.param4) else None
+            yaw = float(it.param4) if cmd in (NAV_WAYPOINT, NAV_LOITER_TIME) and _finite(it.param4) else None
             kind = "loiter" if cmd in (NAV_LOITER_TIME, NAV_LOITER_UNLIM) else "waypoint"
             add(Target(p, it.seq, radius(it) if cmd != NAV_LOITER_TIME else default_acceptance_radius, hold, yaw, kind))
             visit()

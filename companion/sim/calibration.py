@@ -42,6 +42,19 @@ class PX4Log:
     reached: list               # (t, seq) from mission_result as seq_reached changes
     truth_t: np.ndarray | None = None     # vehicle_local_position_groundtruth (SIH), when logged
     truth_pos: np.ndarray | None = None
+    rate_t: np.ndarray | None = None      # vehicle_angular_velocity: body yaw rate (rad/s)
+    yaw_rate: np.ndarray | None = None
+    att_t: np.ndarray | None = None       # vehicle_attitude: heading (rad)
+    yaw: np.ndarray | None = None
+    rsp_t: np.ndarray | None = None       # vehicle_rates_setpoint: the attitude loop's yaw rate setpoint
+    rsp_yaw: np.ndarray | None = None
+    sp_yaw: np.ndarray | None = None      # trajectory_setpoint yaw / yawspeed (at sp_t)
+    sp_yawspeed: np.ndarray | None = None
+
+    def window_yaw_rates(self, t0: float, t1: float) -> np.ndarray:
+        """The logged body yaw rates (rad/s) between t0 and t1."""
+        m = (self.rate_t >= t0) & (self.rate_t <= t1)
+        return self.yaw_rate[m]
 
     def estimate_error_rms(self, t0: float, t1: float) -> float:
         """RMS of the log's own estimate minus SIH ground truth over [t0, t1], less its constant
@@ -81,7 +94,8 @@ def load_px4_ulog(path) -> PX4Log:
     from pyulog import ULog
     u = ULog(str(path), ["trajectory_setpoint", "vehicle_local_position", "vehicle_status", "vehicle_command",
                          "hover_thrust_estimate", "mission_result",
-                         "vehicle_local_position_groundtruth"])
+                         "vehicle_local_position_groundtruth", "vehicle_angular_velocity", "vehicle_attitude",
+                         "vehicle_rates_setpoint"])
     d = {x.name: x.data for x in u.data_list if x.multi_id == 0}
     ts, lp, st = d["trajectory_setpoint"], d["vehicle_local_position"], d["vehicle_status"]
     vec = lambda g, k: np.c_[g[f"{k}[0]"], g[f"{k}[1]"], g[f"{k}[2]"]].astype(float)
@@ -103,7 +117,58 @@ def load_px4_ulog(path) -> PX4Log:
         truth_t=d["vehicle_local_position_groundtruth"]["timestamp"] / 1e6 if "vehicle_local_position_groundtruth" in d else None,
         truth_pos=(np.c_[[d["vehicle_local_position_groundtruth"][k] for k in "xyz"]].T.astype(float)
                    if "vehicle_local_position_groundtruth" in d else None),
+        **_yaw_topics(d),
     )
+
+
+def _yaw_topics(d: dict) -> dict:
+    out = {}
+    if "vehicle_angular_velocity" in d:
+        av = d["vehicle_angular_velocity"]
+        out.update(rate_t=av["timestamp"] / 1e6, yaw_rate=av["xyz[2]"].astype(float))
+    if "vehicle_attitude" in d:
+        q = d["vehicle_attitude"]
+        w, x, y, z = (q[f"q[{i}]"].astype(float) for i in range(4))
+        out.update(att_t=q["timestamp"] / 1e6, yaw=np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    if "vehicle_rates_setpoint" in d:
+        r = d["vehicle_rates_setpoint"]
+        out.update(rsp_t=r["timestamp"] / 1e6, rsp_yaw=r["yaw"].astype(float))
+    ts = d["trajectory_setpoint"]
+    if "yaw" in ts:
+        out.update(sp_yaw=ts["yaw"].astype(float), sp_yawspeed=ts["yawspeed"].astype(float))
+    return out
+
+
+def yaw_rate_stats(rates) -> tuple[float, float]:
+    """(p99 of |yaw rate|, RMS), deg/s."""
+    r = np.degrees(np.abs(np.asarray(rates, float)))
+    r = r[np.isfinite(r)]
+    return (float(np.percentile(r, 99)), float(np.sqrt(np.mean(r * r)))) if len(r) else (math.nan, math.nan)
+
+
+def fit_yaw_rate_loop(logs, taus=(0.2, 0.25, 0.3, 0.35, 0.4, 0.5), accs_deg=(120, 180, 210, 240, 270, 300, 360)):
+    """Grid fit of the airframe's yaw-rate lag and acceleration limit: the logged attitude-loop yaw
+    rate setpoint (vehicle_rates_setpoint) replayed into dw/dt = clamp((w_sp - w) / tau, +-acc)
+    against the logged body rate, RMS summed over the logs. Returns (best (tau, acc rad/s^2), rows)."""
+    rows = []
+    for tau in taus:
+        for acc_d in accs_deg:
+            acc = math.radians(acc_d)
+            err = 0.0
+            for log in logs:
+                dt = 0.004
+                tt = np.arange(log.rate_t[0], log.rate_t[-1], dt)
+                sp = np.interp(tt, log.rsp_t, log.rsp_yaw)
+                w, out = float(log.yaw_rate[0]), np.empty(len(tt))
+                k = dt / tau
+                for i in range(len(tt)):     # plain loop: ~25k steps a log
+                    w += max(-acc * dt, min(acc * dt, k * (sp[i] - w)))
+                    out[i] = w
+                sim = np.interp(log.rate_t, tt, out)
+                err += float(np.sqrt(np.mean((sim - log.yaw_rate) ** 2)))
+            rows.append((tau, acc_d, math.degrees(err)))
+    best = min(rows, key=lambda r: r[2])
+    return (best[0], math.radians(best[1])), rows
 
 
 def _reached(mr) -> list:
@@ -292,10 +357,10 @@ def waypoints_ned(items, origin) -> list[tuple[int, tuple[float, float]]]:
 
 
 def fly_mission(autopilot: str, items, origin, *, home=None, timeout: float = 200.0, dt: float = 0.005,
-                params: dict | None = None, sample: float = 0.05):
+                params: dict | None = None, sample: float = 0.05, with_yaw: bool = False):
     """Fly `items` in AUTO in simulated time with a SimAutopilot (no sockets used, no sleeping):
     arm, AUTO, run until the mission hands over to RTL, ends, lands and disarms, or timeout. Returns the sim and
-    its track (t, true NED position)."""
+    its track (t, true NED position); with_yaw also (N, 2) of (heading, body yaw rate) at those times."""
     from companion.sim.autopilot import SimAutopilot
     home_ne = (0.0, 0.0) if home is None else latlon_to_ned(home[0], home[1], origin[0], origin[1])
     sim = SimAutopilot(autopilot, origin=origin, start_ned=home_ne, params=params)
@@ -307,13 +372,149 @@ def fly_mission(autopilot: str, items, origin, *, home=None, timeout: float = 20
         assert sim._arm(True, False) == 0, "arming refused"
         sim._set_mode("AUTO.MISSION" if sim.personality.name == "px4" else "AUTO", source="test")
         auto_mode = sim.mode
-        t, track = [], []
+        t, track, yaw = [], [], []
         while sim.now < timeout and sim.mode == auto_mode and not (sim.auto and sim.auto.finished) \
                 and (sim.armed or sim.now < 1.0):
             sim.step_sim(sample, dt)
             t.append(sim.now)
             track.append(sim.vehicle.position.copy())
+            yaw.append((sim.vehicle.yaw, sim.vehicle.yaw_rate))
     finally:
         for l in sim.links.values():
             l.close()
+    if with_yaw:
+        return sim, np.array(t), np.array(track), np.array(yaw)
     return sim, np.array(t), np.array(track)
+
+
+def fly_plan(plan, autopilot: str = "px4", *, params: dict | None = None, rate_hz: float = 50.0,
+             dt: float = 0.004, settle_s: float = 3.0, airframe: Airframe | None = None, seed: int = 0,
+             drag_ff: float = 0.0):
+    """Fly a companion plan (anything with .state(t) -> position, velocity, acceleration, yaw,
+    yaw_rate and .total_time) through the calibrated vehicle in simulated time, the setpoint
+    held between ticks at `rate_hz` as the streamer sends it: the offboard flight without the
+    sockets. Returns (t, true position (n, 3), (n, 2) heading and body yaw rate) at every tick."""
+    from companion.sim.personality import personality
+    from companion.sim.vehicle import Limits as VLimits, Target, VehicleModel
+    prm = {k: v for k, (v, _) in personality(autopilot).params.items()}
+    prm.update(params or {})
+    s0 = plan.state(0.0)
+    v = VehicleModel(position=tuple(s0.position), autopilot=autopilot, params=prm, airframe=airframe, seed=seed)
+    v.yaw = s0.yaw if getattr(s0, "yaw", None) is not None else 0.0
+    pl = personality(autopilot).limits(prm)       # what the autopilot clamps an offboard setpoint to
+    lim = VLimits(**{k: pl[k] for k in ("xy_vel", "z_up", "z_dn", "acc_xy", "acc_up", "acc_dn")})
+    period = 1.0 / rate_hz
+    t, T = 0.0, plan.total_time + settle_s
+    out_t, out_p, out_y = [], [], []
+    next_tick, tgt = 0.0, None
+    while t < T:
+        if t >= next_tick - 1e-9:
+            s = plan.state(t)
+            tgt = Target(position=np.asarray(s.position, float), velocity=np.asarray(s.velocity, float),
+                         acceleration=np.asarray(s.acceleration, float) + drag_ff * np.asarray(s.velocity, float),
+                         yaw=getattr(s, "yaw", None),
+                         yaw_rate=getattr(s, "yaw_rate", None))
+            next_tick += period
+            out_t.append(t)
+            out_p.append(v.position.copy())
+            out_y.append((v.yaw, v.yaw_rate))
+        v.step(dt, tgt, lim, armed=True)
+        t += dt
+    return np.array(out_t), np.array(out_p), np.array(out_y)
+
+
+def jerk_rms(t, pos, window_s: float = 1.0) -> float:
+    """RMS of the horizontal+vertical jerk of a track: third derivative by a Savitzky-Golay filter
+    (cubic, `window_s` long) on the track resampled at 50 Hz; the same filter for every track
+    compared, so the estimate's noise counts alike."""
+    from scipy.signal import savgol_filter
+    t = np.asarray(t, float)
+    if len(t) < 10:
+        return math.nan
+    tt = np.arange(t[0], t[-1], 0.02)
+    p = np.c_[[np.interp(tt, t, np.asarray(pos)[:, i]) for i in range(3)]].T
+    n = max(5, int(round(window_s / 0.02)) | 1)
+    if len(tt) <= n:
+        return math.nan
+    j = savgol_filter(p, n, 3, deriv=3, delta=0.02, axis=0)
+    return float(np.sqrt(np.mean(np.sum(j * j, axis=1))))
+
+
+@dataclass
+class FlightFigures:
+    """What a pilot compares, between the first and the last waypoint of a flight."""
+
+    first_to_last_s: float
+    corridor_max_m: float          # farthest from the drawn lines, outside the acceptance spheres
+    yaw_rate_p99: float            # deg/s
+    yaw_rate_rms: float
+    jerk_rms: float                # m/s^3
+    headings: list                 # heading (deg) at each waypoint's closest approach
+    leg_headings: list = None      # heading (deg) at the closest approach to each leg's middle
+
+
+def flight_figures(t, pos, yaw_t, yaw, yaw_rate, waypoints, radius: float) -> FlightFigures:
+    """Figures of a track (t, NED positions) and its attitude (yaw_t, heading rad, yaw rate rad/s)
+    against the drawn waypoints (n, 3) with acceptance `radius`: the window runs from entering the
+    first waypoint's radius to entering the last's (entry_times, horizontally); a track that never
+    reached the last is measured to its end against the waypoints it reached (time: NaN)."""
+    from companion.mission.route import polyline_distance
+    t, pos = np.asarray(t, float), np.asarray(pos, float)
+    w = np.asarray(waypoints, float)
+    ins = entry_times(t, pos, w, radius)
+    if ins[0] is None:
+        return FlightFigures(math.nan, math.nan, math.nan, math.nan, math.nan, [], [])
+    # a flight that stopped short: its figures up to the end of its track, no first-to-last time
+    t0, t1 = ins[0], ins[-1] if ins[-1] is not None else float(t[-1])
+    w_all, w = w, w[: next((i for i, x in enumerate(ins) if x is None), len(w))]
+    m = (t >= t0) & (t <= t1)
+    dev = polyline_distance(pos[m], w, np.full(len(w), radius))
+    ym = (np.asarray(yaw_t) >= t0) & (np.asarray(yaw_t) <= t1)
+    p99, rms = yaw_rate_stats(np.asarray(yaw_rate)[ym])
+    heads, legs, k = [], [], int(np.searchsorted(t, t0))
+    for i, p in enumerate(w):
+        h, k = _heading_near(t, pos, yaw_t, yaw, p, radius, k)
+        heads.append(h)
+        if i + 1 < len(w):
+            h, _ = _heading_near(t, pos, yaw_t, yaw, 0.5 * (p + w[i + 1]), radius, k)
+            legs.append(h)
+    return FlightFigures(t1 - t0 if len(w) == len(w_all) else math.nan, float(dev.max()) if dev.size else 0.0,
+                         p99, rms, jerk_rms(t[m], pos[m]), heads, legs)
+
+
+def _heading_near(t, pos, yaw_t, yaw, point, radius: float, k0: int = 0) -> tuple[float, int]:
+    """(heading deg in [0, 360), sample index) at the track's closest approach to `point` on its
+    first visit within `radius` from sample k0 on (the nearest sample after k0 where it never came
+    that close): points are visited in order, as a mission flies them."""
+    d = np.linalg.norm(pos[k0:, :2] - np.asarray(point)[:2], axis=1)
+    inside = d < max(radius, 1e-6)
+    runs = np.flatnonzero(np.diff(np.r_[0, inside.astype(int), 0]))
+    if len(runs):
+        a, b = runs[0], runs[1]
+        k = k0 + a + int(np.argmin(d[a:b]))
+    else:
+        k = k0 + int(np.argmin(d))
+    return float(np.degrees(np.interp(t[k], yaw_t, np.unwrap(yaw)))) % 360.0, k
+
+
+def setpoint_lag(log: PX4Log, t0: float, t1: float, dt: float = 0.02) -> dict:
+    """How the vehicle (SIH ground truth, else the estimate) lags its logged trajectory setpoint
+    (propagated between samples), split along and across the setpoint's velocity: arrays of
+    setpoint speed, along-track error (negative: behind), cross-track error, the setpoint's
+    lateral acceleration and its turn rate (lateral acceleration / speed), where it moves > 1 m/s."""
+    tt = np.arange(t0, t1, dt)
+    i = np.maximum(0, np.searchsorted(log.sp_t, tt, side="right") - 1)
+    tau = (tt - log.sp_t[i])[:, None]
+    v, a = np.nan_to_num(log.sp_vel[i]), np.nan_to_num(log.sp_acc[i])
+    sp = log.sp_pos[i] + v * tau + 0.5 * a * tau * tau
+    vv = v + a * tau
+    src_t, src_p = (log.truth_t, log.truth_pos) if log.truth_t is not None else (log.t, log.pos)
+    veh = np.c_[[np.interp(tt, src_t, src_p[:, k]) for k in range(3)]].T
+    speed = np.hypot(vv[:, 0], vv[:, 1])
+    ok = (speed > 1.0) & np.isfinite(sp).all(axis=1)
+    u = vv[ok, :2] / speed[ok, None]
+    n = np.c_[-u[:, 1], u[:, 0]]
+    e = (veh - sp)[ok, :2]
+    a_lat = (a[ok, :2] * n).sum(axis=1)
+    return dict(speed=speed[ok], along=(e * u).sum(axis=1), cross=(e * n).sum(axis=1), a_lat=a_lat,
+                turn_rate=a_lat / speed[ok])
