@@ -128,7 +128,7 @@ def test_stream_follows_the_plan_and_yaws_along_the_track():
 
 @pytest.mark.parametrize("change,needle", [
     (lambda st: (setattr(st, "heartbeat_time", time.monotonic() - 2.0),
-                 setattr(st, "last_rx_time", time.monotonic() - 0.6)), "no heartbeat"),
+                 setattr(st, "last_rx_time", time.monotonic() - 1.6)), "no heartbeat"),
     (lambda st: setattr(st, "custom_mode", 3 << 16), "left offboard"),
     (lambda st: setattr(st, "armed", False), "disarmed"),
     (lambda st: setattr(st, "position", (30.0, 0.0, -5.0)), "from its setpoint"),
@@ -159,8 +159,27 @@ def test_a_heartbeat_gap_on_a_lossy_but_live_link_is_not_a_link_loss():
     st = VehicleState(sysid=1, compid=1, autopilot="px4", base_mode=CUSTOM | ARMED, custom_mode=PX4_OFFBOARD,
                       armed=True, position=(0, 0, -5), heartbeat_time=now - 2.5, position_time=now, last_rx_time=now)
     assert check_vehicle(st, (0, 0, -5), engaged_since=now - 10, stray_m=8, now=now) is None
-    st.heartbeat_time = now - 5.5  # but not forever
-    assert "no heartbeat" in check_vehicle(st, (0, 0, -5), engaged_since=now - 10, stray_m=8, now=now).reason
+    st.heartbeat_time = now - 8.0  # however long: the mode is only not known for that long
+    assert check_vehicle(st, (0, 0, -5), engaged_since=now - 10, stray_m=8, now=now) is None
+    st.last_rx_time = now - 1.6    # silence on all traffic is a lost link
+    assert "link lost" in check_vehicle(st, (0, 0, -5), engaged_since=now - 10, stray_m=8, now=now).reason
+
+
+def test_the_pilots_hold_is_a_pause_but_a_failsafe_hold_is_final():
+    now = time.monotonic()
+    kw = dict(sysid=1, compid=1, autopilot="px4", base_mode=CUSTOM | ARMED, custom_mode=(4 << 16) | (3 << 24),
+              armed=True, position=(0, 0, -5), heartbeat_time=now, position_time=now, last_rx_time=now)
+    st = VehicleState(**kw)
+    why = check_vehicle(st, (0, 0, -5), engaged_since=now - 10, stray_m=8, now=now)
+    assert why.pause and not why.failsafe and "paused by the pilot (AUTO.LOITER)" in why.reason
+    st = VehicleState(**kw, system_status=5)            # MAV_STATE_CRITICAL: PX4's failsafe
+    why = check_vehicle(st, (0, 0, -5), engaged_since=now - 10, stray_m=8, now=now)
+    assert not why.pause and why.failsafe
+    st = VehicleState(**kw, statustext=[(now - 1.0, 2, "Failsafe activated: offboard control lost")])
+    assert not check_vehicle(st, (0, 0, -5), engaged_since=now - 10, stray_m=8, now=now).pause
+    st = VehicleState(**{**kw, "custom_mode": 3 << 16})  # POSCTL: the pilot took over, final
+    why = check_vehicle(st, (0, 0, -5), engaged_since=now - 10, stray_m=8, now=now)
+    assert not why.pause and "left offboard" in why.reason
 
 
 def test_check_vehicle_accepts_a_healthy_engaged_vehicle():

@@ -2,7 +2,7 @@
 
 The whole trajectory (companion.flight.timeline samples, every 0.02 s of plan time) must keep
 to the fence with the corridor as margin (companion.mission.geofence); a violation is one
-sentence naming the leg (by its mission items) and the fence zone. A fence changed while
+sentence naming the leg (by its mission items), the fence zone and the deepest incursion. A fence changed while
 flying is checked against what is left of the plan (`t_from`).
 """
 from __future__ import annotations
@@ -28,12 +28,12 @@ def fence_violation(plan, fence: Fence | None, *, margin: float = DEFAULT_MARGIN
     if not fence:
         return None
     s = sample_plan(plan, t_from=t_from)
-    v = first_violation(fence, s.position, margin, autopilot=autopilot)
+    v = first_violation(fence, s.position, margin, autopilot=autopilot, deepest=True)
     if v is None:
         return None
     i = int(s.leg[v.index])
     n, e = s.position[v.index, :2]
     where = "leaves" if v.zone.inclusion else "comes too close to"
-    return (f"{leg_name(plan, i)} {where} the geofence {v.zone.name}, {v.depth_m:.1f} m past the {margin:g} m "
-            f"margin at N {n:.1f} E {e:.1f} m ({s.t[v.index]:.1f} s into the plan): move the waypoints or "
+    return (f"{leg_name(plan, i)} {where} the geofence {v.zone.name}, at its deepest {v.depth_m:.1f} m past the "
+            f"{margin:g} m margin at N {n:.1f} E {e:.1f} m ({s.t[v.index]:.1f} s into the plan): move the waypoints or "
             "change the fence.")

@@ -28,7 +28,10 @@ p(tau), velocity r p'(tau), acceleration r^2 p''(tau) + r' p'(tau). `stats.dilat
 many seconds the flight took longer because of it. The stray stop stays the last defence.
 
 Before every setpoint the watchdog checks the vehicle (when `guard` is on); a stop ends
-the stream for good: `stopped` is set and nothing is sent afterwards.
+the stream for good: `stopped` is set and nothing is sent afterwards. The pilot's pause
+(Stop.pause, with `on_pause` given) does not: the stream drops its plan and sends the
+vehicle's own present position (`follow_vehicle`), so that PX4 takes OFFBOARD again when the
+pilot selects it; the app hands it a new plan on resuming.
 """
 from __future__ import annotations
 
@@ -86,7 +89,7 @@ class StreamStats:
 
 class Streamer:
     def __init__(self, link, *, rate_hz: float = 50.0, stray_m: float = 8.0, on_stop=None, monitor=None,
-                 dilate_from_m: float | None = 2.0):
+                 dilate_from_m: float | None = 2.0, on_pause=None):
         if not (math.isfinite(rate_hz) and 2.0 <= rate_hz <= 200.0):
             raise ValueError(f"setpoint rate {rate_hz!r} Hz is out of range; use 2..200 Hz (PX4 needs >= 2 Hz).")
         self.link = link
@@ -96,6 +99,8 @@ class Streamer:
         self.dilate_from_m = dilate_from_m
         self.dilate_full_m = None if dilate_from_m is None else max(dilate_from_m + 1.0, 0.6 * stray_m)
         self.on_stop = on_stop
+        self.on_pause = on_pause
+        self.follow_vehicle = False             # hold at the vehicle's present position (paused)
         self.monitor = monitor
         self.stats = StreamStats()
         self.stopped: Stop | None = None
@@ -139,6 +144,7 @@ class Streamer:
         """Fly `plan` from monotonic time `start_at` (now if None)."""
         with self._lock:
             self._pending = (plan, time.monotonic() if start_at is None else start_at)
+            self.follow_vehicle = False
             self._done_event.clear()
 
     def hold(self, position=None) -> None:
@@ -149,6 +155,13 @@ class Streamer:
                 self._hold_pos = np.asarray(position, float)
             elif self._last_sp is not None:
                 self._hold_pos = self._last_sp[0].copy()
+
+    def pause(self) -> None:
+        """Drop the plan, stop watching the mode, send the vehicle's present position each tick."""
+        with self._lock:
+            self._plan, self._pending = None, None
+            self.follow_vehicle = True
+        self.guard_since = None
 
     def guard(self, on: bool = True) -> None:
         self.guard_since = time.monotonic() if on else None
@@ -215,6 +228,10 @@ class Streamer:
             if self.guard_since is not None:
                 why = check_vehicle(self.link.state, sp[0], engaged_since=self.guard_since, stray_m=self.stray_m,
                                     now=now)
+                if why is not None and why.pause and self.on_pause is not None:
+                    self.pause()
+                    self.on_pause(why)
+                    why = None
                 if why is not None:
                     self._quit.set()
                     self._done_event.set()
@@ -289,6 +306,10 @@ class Streamer:
                 tau, rate, rate_dot = self._tau(now), self._rate, self._rate_dot
         if plan is None:
             z = np.zeros(3)
+            st = self.link.state
+            if self.follow_vehicle and st.position is not None and st.position_time is not None \
+                    and now - st.position_time < 0.5:
+                self._hold_pos = np.asarray(st.position, float)
             return self._hold_pos, z, z, None, False
         s = plan.state(tau)
         if self.first_plan_setpoint_time is None:

@@ -4,15 +4,22 @@
 vehicle is engaged; `StallMonitor` runs in its own thread and catches what the streamer
 cannot see about itself (a stream loop or a planner that stopped making progress).
 
-Rules (each stop is final: the app never re-engages by itself):
-- the pilot (or a failsafe) switched out of OFFBOARD/GUIDED -> stop; no hold request, the
-  pilot's choice stands;
+Rules (each stop is final - the app never re-engages by itself - except the pilot's pause):
+- the pilot switched to HOLD (PX4 AUTO.LOITER) / LOITER (ArduPilot), QGC's Pause, with no
+  failsafe in sight -> a pause (Stop.pause): the app keeps the mission and its progress,
+  streams the vehicle's own position (PX4 takes OFFBOARD again only while setpoints arrive)
+  and flies on when the pilot selects OFFBOARD/GUIDED again;
+- the pilot (or a failsafe) switched to any other mode, or to hold in a failsafe (heartbeat
+  system_status CRITICAL/EMERGENCY, or a "failsafe" STATUSTEXT just before) -> stop; no hold
+  request, the pilot's choice stands;
 - the vehicle disarmed -> stop;
-- no autopilot heartbeat for more than 1.5 s -> stop and request hold (the autopilot runs
-  its own offboard-loss failsafe; we must not resume into it). On a lossy link two heartbeats
-  in a row go missing often (at 40% loss, every few seconds) while its 30 Hz telemetry still
-  arrives: a heartbeat gap counts as link loss when nothing else came from the autopilot for
-  0.5 s either, and in any case past 5 s (the mode and armed state would be too old);
+- nothing at all from the autopilot for more than 1.5 s -> link lost: stop and request hold
+  (the autopilot runs its own offboard-loss failsafe; we must not resume into it). Link loss
+  is decided on all traffic: on a link losing 20 % of its datagrams the 1 Hz HEARTBEAT goes
+  missing four in a row within minutes while hundreds of other messages a second arrive; a
+  heartbeat gap then only means the mode is not known for that long (the autopilot ignores
+  setpoints outside offboard/guided itself, and the next heartbeat ends the flight if the pilot
+  took over);
 - no position estimate for more than 1 s, or the vehicle further than `stray_m` from the
   setpoint -> stop and request hold;
 - our own setpoint loop late by more than `stall_s`, or a plan not ready `planning_timeout_s`
@@ -25,10 +32,11 @@ import threading
 import time
 from dataclasses import dataclass
 
-HEARTBEAT_TIMEOUT_S = 1.5
-SILENCE_S = 0.5            # nothing at all from the autopilot for this long, with a heartbeat gap: link lost
-HEARTBEAT_HARD_TIMEOUT_S = 5.0
+LINK_TIMEOUT_S = 1.5       # nothing at all from the autopilot for this long: link lost
 POSITION_TIMEOUT_S = 1.0
+PAUSE_MODES = {"px4": "AUTO.LOITER", "ardupilot": "LOITER"}   # the pilot's HOLD / LOITER (QGC's Pause)
+FAILSAFE_STATES = (5, 6)     # MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY: both autopilots report a failsafe so
+FAILSAFE_TEXT_S = 3.0        # a STATUSTEXT mentioning a failsafe this recently makes a hold a failsafe
 
 
 @dataclass(frozen=True)
@@ -36,20 +44,23 @@ class Stop:
     reason: str        # one sentence for the user
     hold: bool         # request hold/loiter from the autopilot
     failsafe: bool = False  # the autopilot took over (mode change we did not ask for, link loss)
+    pause: bool = False     # the pilot's HOLD/LOITER: not final, the pilot may give control back
 
 
 def check_vehicle(state, setpoint_position, *, engaged_since: float, stray_m: float,
                   now: float | None = None) -> Stop | None:
     now = time.monotonic() if now is None else now
-    age = state.heartbeat_age(now)
-    silent = state.last_rx_time is None or now - state.last_rx_time > SILENCE_S
-    if age > HEARTBEAT_HARD_TIMEOUT_S or (age > HEARTBEAT_TIMEOUT_S and silent):
-        return Stop(f"no heartbeat from the autopilot for {age:.1f} s (link lost): streaming stopped; "
+    silent = math.inf if state.last_rx_time is None else now - state.last_rx_time
+    if silent > LINK_TIMEOUT_S:
+        return Stop(f"no heartbeat nor any other message from the autopilot for {silent:.1f} s (link lost): streaming stopped; "
                     "the autopilot runs its own failsafe.", hold=True, failsafe=True)
     if state.heartbeat_time is not None and state.heartbeat_time > engaged_since:
         if not state.armed:
             return Stop("the vehicle disarmed: streaming stopped.", hold=False)
         if not state.in_offboard:
+            if state.mode_name == PAUSE_MODES.get(state.autopilot) and not in_failsafe(state, now):
+                return Stop(f"paused by the pilot ({state.mode_name}): the mission and its progress are kept; "
+                            "select offboard/guided again to fly on.", hold=False, pause=True)
             return Stop(f"the vehicle left offboard/guided control (now {state.mode_name}): streaming stopped, "
                         "the app will not take control back by itself.", hold=False, failsafe=True)
     if state.position_time is None or now - state.position_time > POSITION_TIMEOUT_S:
@@ -61,6 +72,14 @@ def check_vehicle(state, setpoint_position, *, engaged_since: float, stray_m: fl
             return Stop(f"the vehicle is {err:.1f} m from its setpoint (limit {stray_m:g} m): streaming stopped, "
                         "hold requested.", hold=True)
     return None
+
+
+def in_failsafe(state, now: float | None = None) -> bool:
+    """The autopilot says it is in a failsafe: its heartbeat state, or a failsafe STATUSTEXT just now."""
+    now = time.monotonic() if now is None else now
+    if state.system_status in FAILSAFE_STATES:
+        return True
+    return any(now - t <= FAILSAFE_TEXT_S and "failsafe" in text.lower() for t, _, text in state.statustext[-10:])
 
 
 class StallMonitor:

@@ -117,8 +117,11 @@ class Violation:
 
 
 def first_violation(fence: Fence, points: np.ndarray, margin: float = 2.0, *,
-                    autopilot: str = "px4") -> Violation | None:
-    """The first point of `points` (n, 2 or 3; north/east used) that breaks the fence, or None."""
+                    autopilot: str = "px4", deepest: bool = False) -> Violation | None:
+    """The first point of `points` (n, 2 or 3; north/east used) that breaks the fence, or None.
+
+    deepest: the point furthest past the boundary instead (what a pilot needs to hear: a leg
+    through the middle of an exclusion circle is that deep in, not the first sample's 0.1 m)."""
     if not fence or len(points) == 0:
         return None
     p = np.asarray(points, float)[:, :2]
@@ -150,5 +153,5 @@ def first_violation(fence: Fence, points: np.ndarray, margin: float = 2.0, *,
     idx = np.flatnonzero(bad)
     if not len(idx):
         return None
-    j = int(idx[0])
+    j = int(idx[np.argmax(depth[idx])]) if deepest else int(idx[0])
     return Violation(j, fence.zones[int(culprit[j])], float(depth[j]))

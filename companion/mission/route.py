@@ -184,6 +184,23 @@ class Route:
         return Route(legs, self.end_action, self.origin, self.home, self.autopilot, list(self.notes), self.mission_id,
                      list(self.actions), list(self.visits))
 
+    def from_item(self, seq: int) -> "Route":
+        """The route flown from mission item `seq` on, as AUTO flies it after a set-current: the
+        targets of earlier items are dropped (the vehicle goes straight to the first one left),
+        so are the actions of earlier items; an action left whose anchor was dropped is due at
+        the start. A takeoff leg before `seq` goes too."""
+        legs: list[Leg] = []
+        for leg in self.legs:
+            kept = list(leg.targets) if legs else [t for t in leg.targets if t.seq >= seq]
+            if kept:
+                legs.append(Leg(kept, leg.kind, leg.v_horizontal, leg.v_up, leg.v_down))
+        if not legs:
+            raise RouteError(f"the mission has no navigation item at or after item {seq}; choose an earlier item.")
+        acts = [a if a.anchor_seq >= seq else replace(a, anchor_id=-1, anchor_seq=-1)
+                for a in self.actions if a.item.seq >= seq]
+        return Route(legs, self.end_action, self.origin, self.home, self.autopilot, list(self.notes), self.mission_id,
+                     acts, list(self.visits))
+
     @property
     def takeoff_altitude(self) -> float | None:
         """Metres above the takeoff leg's start, if the route starts with a takeoff."""
