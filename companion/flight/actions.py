@@ -9,14 +9,20 @@ it (`schedule`: closest approach on the plan's own timeline, companion.flight.ti
   1e7 degrees), to a MAVLink camera component for camera items when one is heard (HEARTBEAT
   type MAV_TYPE_CAMERA or component MAV_COMP_ID_CAMERA..CAMERA6), else to the autopilot;
 - until COMMAND_ACK: ACCEPTED -> done; IN_PROGRESS -> wait longer; TEMPORARILY_REJECTED or
-  no answer -> sent again (COMMAND_LONG confirmation 1, 2, ...), at most `attempts` times;
-  DENIED / UNSUPPORTED / FAILED -> one note, the flight goes on;
+  no answer -> sent again (COMMAND_LONG confirmation 1, 2, ...: the command protocol's retry,
+  which lets a receiver tell a repeat from a new request - a repeated "take a photo" is not
+  harmless), at most `attempts` times; DENIED / UNSUPPORTED / FAILED -> one note, the flight
+  goes on. Unanswered, it is reported as "sent N times, not acknowledged" with what to check
+  (PX4 answers camera commands only where its camera trigger, TRIG_MODE, or a MAVLink camera
+  runs; the command may still have been carried out), never as "not carried out";
 - ROI and CONDITION_YAW also steer the stream's yaw (Streamer.yaw_goal): at the ROI from the
   ROI item on (until DO_SET_ROI_NONE), at the CONDITION_YAW heading until the next waypoint is
   passed. The path never changes.
 
 A re-plan hands the runner the new plan (`set_plan`); actions already sent (by key: item seq
-and DO_JUMP lap) are not sent again. Each action ends as an ActionResult in the report.
+and DO_JUMP lap, in the `done` set it shares with companion.mission.progress) are not sent
+again, nor are those a "go to waypoint k" skipped. Each action ends as an ActionResult in the
+report.
 """
 from __future__ import annotations
 
@@ -71,11 +77,42 @@ def schedule(plan, route) -> list[Scheduled]:
     return out
 
 
+def target_passes(plan) -> list[tuple[float, int]]:
+    """(plan time, mission item) at which `plan` passes each of its mission targets, in flying
+    order: the pass rule of the action timeline (closest approach within the acceptance radius,
+    companion.flight.timeline); consecutive targets of one item (a loiter's circle) count once,
+    at the last of them."""
+    targets = [t for t in plan.targets if t.seq >= 0]
+    if not targets:
+        return []
+    times = pass_times(sample_plan(plan), [t.position for t in targets], [t.acceptance_radius for t in targets])
+    out: list[tuple[float, int]] = []
+    for tg, (t, _) in zip(targets, times):
+        if out and out[-1][1] == tg.seq:
+            out[-1] = (max(out[-1][0], t), tg.seq)
+        else:
+            out.append((t, tg.seq))
+    for k in range(1, len(out)):     # in flying order, never backwards
+        out[k] = (max(out[k][0], out[k - 1][0]), out[k][1])
+    return out
+
+
 def _result_name(code: int | None) -> str:
     if code is None:
         return "no answer"
     entry = mavlink.enums["MAV_RESULT"].get(code)
     return entry.name.removeprefix("MAV_RESULT_") if entry is not None else f"result {code}"
+
+
+def unanswered_note(a: Action, res: ActionResult) -> str | None:
+    """One sentence for an action the vehicle did not confirm (None when it did)."""
+    if res.result == "no answer":
+        check = ("check that PX4's camera trigger is configured (TRIG_MODE) or that a MAVLink camera component "
+                 "runs" if a.kind == "camera" else "check that the autopilot supports this command")
+        return (f"{a.describe()} sent {res.attempts} times, not acknowledged ({check}); the flight goes on.")
+    if res.result in FINAL_RESULTS.values() or res.result == "TEMPORARILY_REJECTED":
+        return f"{a.describe()} was refused ({res.result}); the flight goes on without it."
+    return None
 
 
 def _wrap(a: float) -> float:
@@ -86,16 +123,17 @@ class ActionRunner:
     """Fires the scheduled actions on the stream's plan clock, one at a time, in order."""
 
     def __init__(self, link, streamer, *, status=None, results: list | None = None, timeout_s: float = 0.5,
-                 attempts: int = 4, poll_s: float = 0.02):
+                 attempts: int = 4, poll_s: float = 0.02, done: set | None = None, notify=None):
         self.link = link
         self.streamer = streamer
         self.status = status or (lambda line: None)
+        self.notify = notify or (lambda text, severity: None)   # STATUSTEXT to the pilot
         self.results: list[ActionResult] = results if results is not None else []
         self.timeout_s, self.attempts, self.poll_s = timeout_s, attempts, poll_s
         self.camera: int | None = None          # component id of a MAVLink camera, once heard
         self._lock = threading.Lock()
         self._plans: list = []                  # [(plan, [Scheduled])], newest last
-        self._done: set = set()                 # keys sent (or given up on)
+        self._done: set = done if done is not None else set()   # keys sent, given up on or skipped
         self._yaw_until: float | None = None    # CONDITION_YAW's end, on the plan clock
         self._quit = threading.Event()
         self._idle = threading.Event()
@@ -193,8 +231,10 @@ class ActionRunner:
                                attempts)
         self.results.append(res)
         self.status(f"action {res.describe()}")
-        if res.result in FINAL_RESULTS.values() or res.result in ("no answer", "TEMPORARILY_REJECTED"):
-            self.status(f"note: {a.describe()} was not carried out ({res.result}); the flight goes on without it.")
+        note = unanswered_note(a, res)
+        if note:
+            self.status(f"note: {note}")
+            self.notify(note, mavlink.MAV_SEVERITY_WARNING)
 
     def _steer(self, s: Scheduled) -> None:
         a, it = s.action, s.action.item

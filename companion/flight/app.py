@@ -21,10 +21,25 @@
 5. stream setpoints (hold at the present position) for `prime_s` >= 1 s, then request
    OFFBOARD (PX4: DO_SET_MODE 1, 6) / GUIDED (ArduPilot: DO_SET_MODE 1, 4), re-plan from the
    present position and fly it;
-6. while flying, watch for a new upload (change_detect); a new mission is planned beside the
-   stream and taken over at a hand-over time from the state the stream is in then;
+6. while flying, keep the autopilot's current item on the item flown to (MISSION_SET_CURRENT
+   as the plan passes each target: QGC shows the progress, AUTO resumes there), and watch:
+   - a new upload (change_detect): one that leaves the items up to and including the current
+     target as they were continues there (nothing passed is flown again, no done action
+     repeated); one that changes an earlier item restarts at the autopilot's current item
+     after the upload (what AUTO would do); planned beside the stream and taken over at a
+     hand-over time from the state the stream is in then;
+   - somebody else's set-current (QGC, MAVProxy `wp set`, MAVSDK): "go to item k", re-planned
+     from the present moving state; the actions in between are skipped and listed;
+   - the pilot's HOLD/LOITER: a pause (watchdog.py); the stream sends the vehicle's position,
+     and when the pilot selects OFFBOARD/GUIDED again the flight goes on from the current
+     target (a failsafe or a lost link stays a final stop);
+   the state of all this is one MissionProgress (companion.mission.progress);
 7. at the end: hold, land or RTL as the mission's last item says; or stop on a watchdog
    rule (watchdog.py), on `stop()` (requests hold) or on Ctrl-C in the CLI.
+
+What the pilot should know is also sent as STATUSTEXT from the companion's component (mission
+planned or refused, stopped, paused, continuing/restarting, go to item, an action not
+acknowledged, done; companion.mavlink.statustext), so the ground station shows it.
 
 Learned allocator missing: the leg is planned with TVP and the report's notes say so.
 `FlightReport` lists the waypoints reached with their closest distance, tracking RMS,
@@ -41,7 +56,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.flight.actions import ActionRunner
+from companion.flight.actions import ActionRunner, target_passes
 from companion.flight.autopilots import adapter_for
 from companion.flight.commander import Commander, CompanionError, result_name
 from companion.flight.fence import fence_violation
@@ -56,8 +71,10 @@ from companion.mavlink.dialect import mavlink
 from companion.mavlink.link import Link, LinkError
 from companion.mavlink.mission_transfer import DownloadConfig, DownloadError
 from companion.mavlink.signing import load_key
+from companion.mavlink.statustext import StatusTexts
 from companion.mission.geofence import Fence, FenceError, fence_from_items
 from companion.mission.model import Mission
+from companion.mission.progress import MissionProgress
 from companion.mission.route import Route, RouteError, build_route
 
 log = logging.getLogger(__name__)
@@ -97,6 +114,8 @@ class CompanionConfig:
     warmup_timeout_s: float = 120.0     # loading the planner: the learned model's torch, numba's first compile
     handover_s: float = 0.02            # least lead of a re-plan's hand-over (one tick at 50 Hz)
     poll_s: float = 1.0                 # ArduPilot mission re-download period
+    set_current_retry_s: float = 1.2    # re-send MISSION_SET_CURRENT until MISSION_CURRENT shows it (PX4: 1 Hz)
+    set_current_attempts: int = 5
     fence_margin_m: float = 2.0         # how far inside the geofence every plan must stay (the corridor)
     download: DownloadConfig = field(default_factory=DownloadConfig)
     once: bool = True                   # end after the first mission is flown
@@ -133,6 +152,10 @@ class Companion:
         self._fence_version = 0                  # bumped on every new fence (a refused mission may now fit)
         self._fence_watch: FenceWatch | None = None
         self._fence_check_s = 0.0
+        self.progress = MissionProgress()        # current item, passes, actions done/skipped, pause
+        self.texts: StatusTexts | None = None    # STATUSTEXT to the ground station
+        self._detector: ChangeDetector | None = None
+        self._set_current_asks = (None, 0, 0.0)  # (item, times asked, when last)
 
     # --- public ----------------------------------------------------------------------------
     def status(self, line: str) -> None:
@@ -141,6 +164,14 @@ class Companion:
             self._status_cb(line)
         except Exception:  # a broken status sink must not take the flight down
             pass
+
+    def tell(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
+        """A STATUSTEXT to the pilot's ground station (rate-limited; see companion.mavlink.statustext)."""
+        if self.texts is not None:
+            try:
+                self.texts.send(text, severity)
+            except Exception as exc:   # never let a message take the flight down
+                log.warning("statustext failed: %s", exc)
 
     def stop(self, reason: str = "stopped by the user: streaming stopped, hold requested.") -> None:
         """Stop from any thread: ends streaming and requests hold (also what Ctrl-C does)."""
@@ -152,7 +183,8 @@ class Companion:
             self._connect()                                   # 1
             self.limits = self._read_limits()                 # 2
             self.status(f"limits: {self.limits.describe()}")
-            detector = ChangeDetector(self.link, self.adapter.key, poll_s=self.cfg.poll_s)
+            detector = ChangeDetector(self.link, self.adapter.key, poll_s=self.cfg.poll_s, progress=self.progress)
+            self._detector = detector
             self._fence_watch = FenceWatch(self.link, poll_s=self.cfg.poll_s)
             try:
                 if self._first_plan(detector) and not self._stopped():       # 3
@@ -187,6 +219,7 @@ class Companion:
                              tlog_path=cfg.log_path).open()
         except OSError as exc:
             raise CompanionError(str(exc)) from exc
+        self.texts = StatusTexts(self.link)
         self._warm = self._pool.submit(self._warm_up)  # overlaps with waiting for the vehicle
         st = self.link.wait_vehicle(cfg.connect_timeout_s)
         self.report.autopilot, self.report.sysid = st.autopilot, st.sysid
@@ -298,11 +331,14 @@ class Companion:
         return m
 
     def _make_plan(self, mission: Mission, *, start=None, start_velocity=None, start_acceleration=None,
-                   skip_takeoff=False) -> tuple[Route, FlightPlan]:
+                   skip_takeoff=False, from_item: int | None = None) -> tuple[Route, FlightPlan]:
         st = self.link.state
         route = build_route(mission, origin=st.origin, home=st.home, autopilot=st.autopilot)
         if skip_takeoff:
             route = route.without_takeoff()
+        first = next((t.seq for t in route.targets if t.seq >= 0), None)
+        if from_item is not None and first is not None and from_item > first:
+            route = route.from_item(from_item)   # what AUTO flies after a set-current: straight to item k
         # a plan's time budget starts once the planner is loaded: a fresh install's first plan
         # compiles the time-optimal planner's kernel (numba, seconds; cached afterwards)
         warm = self._warm
@@ -429,6 +465,7 @@ class Companion:
                 msg = f"mission refused: {exc}"
                 self.report.errors.append(msg)
                 self.status(msg + " Waiting for a new upload; the vehicle was not moved.")
+                self.tell(msg, mavlink.MAV_SEVERITY_ERROR)
                 refused = m
                 continue
             except Exception as exc:  # a planner bug must not move the vehicle either
@@ -438,9 +475,12 @@ class Companion:
                 refused = m
                 continue
             self.mission, self.route, self.plan = m, route, plan
+            self.progress.restart(m)
             self._note_plan(plan)
             self.status(f"planned {plan.total_time:.1f} s in {plan.planning_time_s * 1e3:.1f} ms "
                         f"({self.report.allocator_flown}; {plan.figures()})")
+            self.tell(f"mission planned: {len(m.items)} items, {plan.total_time:.0f} s of flight, "
+                      f"within {self.cfg.corridor:g} m of the lines")
             return True
         return False
 
@@ -480,7 +520,7 @@ class Companion:
         self.monitor = StallMonitor(self._halt, stall_s=cfg.stall_s,
                                     planning_timeout_s=cfg.planning_timeout_s).start()
         self.streamer = Streamer(self.link, rate_hz=cfg.rate_hz, stray_m=cfg.stray_m, on_stop=self._halt,
-                                 monitor=self.monitor)
+                                 monitor=self.monitor, on_pause=self._on_pause)
         self.streamer.start(st.position, st.yaw)
         self.status(f"streaming setpoints at {cfg.rate_hz:g} Hz")
         if self._sleep(cfg.prime_s):
@@ -498,8 +538,10 @@ class Companion:
         self._note_plan(plan)
         self.streamer.set_plan(plan)
         self.streamer.guard(True)
-        self.actions = ActionRunner(self.link, self.streamer, status=self.status, results=self.report.actions).start()
+        self.actions = ActionRunner(self.link, self.streamer, status=self.status, results=self.report.actions,
+                                    done=self.progress.done, notify=self.tell).start()
         self._schedule_actions(route, plan)
+        self._follow_plan(plan)
         return True
 
     def _schedule_actions(self, route: Route, plan: FlightPlan) -> None:
@@ -513,16 +555,26 @@ class Companion:
     # --- 6: fly, watching for a new upload; 7: the end action --------------------------------
     def _fly(self, detector: ChangeDetector) -> None:
         while not self._stopped():
+            if self.progress.paused:
+                self._while_paused()
+                continue
             if self.streamer.wait_done(0.1):
                 if self._stopped():
                     return
+                if self.progress.paused:
+                    continue
                 self._end_of_mission()
                 return
             self._progress()
+            self._keep_current()
             if self._update_fence():
                 self._recheck_fence()
                 if self._stopped():
                     return
+            k = detector.foreign_current()
+            if k is not None:
+                self._go_to(k, detector)
+                continue
             reason = detector.reason_to_download()
             if reason is None:
                 continue
@@ -530,31 +582,116 @@ class Companion:
             if m is None or not changed(self.mission, m):
                 continue
             self.status(f"new mission detected ({reason}): {len(m.items)} items, re-planning")
-            self._replan(m)
+            self._new_upload(m)
 
-    def _replan(self, m: Mission) -> None:
+    # --- the current item, "go to item k", edits in flight ------------------------------------
+    def _follow_plan(self, plan: FlightPlan) -> None:
+        """The plan the stream flies (now or from its hand-over): its passes set the current item."""
+        self.progress.set_schedule(plan, target_passes(plan))
+        self.report.current_item = self.progress.target
+        self._set_current_asks = (None, 0, 0.0)
+        if self._detector is not None:
+            self._detector.resync()
+        self._keep_current()
+
+    def _keep_current(self) -> None:
+        """Move the target on as the plan passes it; (re-)send MISSION_SET_CURRENT until the
+        autopilot's MISSION_CURRENT shows it (the mission protocol's retry: no ack but that)."""
+        pp = self.streamer.plan_progress() if self.streamer is not None else None
+        if pp is not None:
+            self.progress.advance(*pp)
+        pr = self.progress
+        k = pr.target
+        if k is None or not pr.needs_setting() or self.commander is None:
+            return
+        item, n, last = self._set_current_asks
+        now = time.monotonic()
+        if item != k:
+            item, n, last = k, 0, -math.inf
+        if now - last < self.cfg.set_current_retry_s:
+            return
+        if n >= self.cfg.set_current_attempts:
+            if n == self.cfg.set_current_attempts:
+                self.report.notes.append(f"the autopilot did not show item {k} as current after {n} requests")
+                self.status(f"note: {self.report.notes[-1]} (MISSION_SET_CURRENT); the flight goes on")
+                self._set_current_asks = (item, n + 1, now)
+            return
+        pr.ask(k, now)
+        self.commander.set_current(k)
+        self.report.current_item = k
+        self._set_current_asks = (item, n + 1, now)
+
+    def _go_to(self, k: int, detector: ChangeDetector) -> None:
+        """Somebody else made item k current: fly there from the present moving state."""
+        if not detector.uses_ids():
+            # no mission ids (ArduPilot): an upload also moves the current item - look first
+            m = self._download(detector)
+            if m is not None and changed(self.mission, m):
+                self.status(f"new mission detected (the current item moved to {k}): {len(m.items)} items, re-planning")
+                self._new_upload(m)
+                return
+        full = build_route(self.mission, origin=self.link.state.origin, home=self.link.state.home,
+                           autopilot=self.link.state.autopilot)
+        if not any(t.seq >= k for t in full.targets):
+            self.status(f"note: item {k} was made current, but no waypoint is at or after it; flying on as before")
+            self.tell(f"set-current to item {k} ignored: no waypoint at or after it", mavlink.MAV_SEVERITY_WARNING)
+            return
+        t0 = time.monotonic()
+        if not self._replan(self.mission, from_item=k, label=f"go to item {k}"):
+            return
+        skipped = self.progress.skip_before(k, full.actions, f"go to item {k}")
+        for sk in skipped:
+            self.report.skipped_actions.append(f"{sk.what}: skipped ({sk.why})")
+        line = f"go to item {k}: re-planned in {(time.monotonic() - t0) * 1e3:.0f} ms"
+        if skipped:
+            line += "; skipped " + ", ".join(sk.what for sk in skipped)
+        self.status(line)
+        self.tell(line, mavlink.MAV_SEVERITY_NOTICE)
+
+    def _new_upload(self, m: Mission) -> None:
+        """An upload in flight: continue at the current target if everything up to it is
+        unchanged, else restart where the autopilot's current item now is."""
+        verdict, k = self.progress.upload_verdict(m)
+        if verdict == "continue":
+            self.progress.keep(m)
+            if self._replan(m, from_item=k, label=f"continuing at item {k}"):
+                line = f"continuing at item {k}: the items up to it are unchanged"
+                self.status(line)
+                self.tell(f"continuing at item {k}", mavlink.MAV_SEVERITY_NOTICE)
+            return
+        st = self.link.state
+        k = st.mission_seq if st.mission_seq is not None else 0
+        first = next((it.seq for it in m.items if it.seq > 0 or st.autopilot != "ardupilot"), 0)
+        k = max(k, first)
+        self.progress.restart(m)
+        if self._replan(m, from_item=k, label=f"restarting at item {k}"):
+            line = f"restarting at item {k}: items before the current one changed"
+            self.status(line)
+            self.tell(line, mavlink.MAV_SEVERITY_NOTICE)
+
+    def _replan(self, m: Mission, *, from_item: int | None = None, label: str = "re-planned") -> bool:
         # take over as soon as a plan can be ready: two ticks, or twice the last planning time
         last = (self.plan.planning_time_s if self.plan is not None else 0.05) + self._fence_check_s
         lead = max(self.cfg.handover_s, min(0.5, 2.0 * last + 0.005))
         handover = time.monotonic() + lead
         pos, vel, acc = self.streamer.state_at(handover)
         try:
-            route, plan = self._make_plan(m, start=pos, start_velocity=vel, start_acceleration=acc)
+            route, plan = self._make_plan(m, start=pos, start_velocity=vel, start_acceleration=acc, from_item=from_item)
         except (RouteError, PlanningError, ValueError) as exc:
             self.report.errors.append(f"new mission refused: {exc}")
             self._halt(Stop(f"the new mission cannot be flown ({exc}): hold requested.", hold=True))
-            return
+            return False
         except Exception as exc:
             self._halt(Stop(f"re-planning failed ({type(exc).__name__}: {exc}): hold requested.", hold=True))
-            return
+            return False
         if time.monotonic() > handover:
             # planning overran the hand-over: the state it started from is gone; plan from the present
             self.streamer.hold()
             try:
-                route, plan = self._make_plan(m, start=np.asarray(self.link.state.position, float))
+                route, plan = self._make_plan(m, start=np.asarray(self.link.state.position, float), from_item=from_item)
             except Exception as exc:
                 self._halt(Stop(f"re-planning failed ({exc}): hold requested.", hold=True))
-                return
+                return False
             handover = time.monotonic()
         self.mission, self.route, self.plan = m, route, plan
         self.report.mission_items = len(m.items)
@@ -563,8 +700,72 @@ class Companion:
         self.streamer.set_plan(plan, handover)
         if self.actions is not None:
             self._schedule_actions(route, plan)   # actions already sent are not sent again (by seq)
+        self._follow_plan(plan)
         self._last_progress = -1
-        self.status(f"re-planned {plan.total_time:.1f} s in {plan.planning_time_s * 1e3:.1f} ms ({self.report.allocator_flown})")
+        self.status(f"{label}: {plan.total_time:.1f} s planned in {plan.planning_time_s * 1e3:.1f} ms "
+                    f"({self.report.allocator_flown})")
+        return True
+
+    # --- the pilot's pause ------------------------------------------------------------------------
+    def _on_pause(self, why: Stop) -> None:
+        """From the stream's thread: the pilot selected HOLD/LOITER (watchdog.py)."""
+        self.progress.pause()
+        self.report.pauses += 1
+        k = self.progress.target
+        self.status(f"{why.reason} (next: item {k})")
+        self.tell(f"paused by the pilot at item {k}; select {self.adapter.mode_label('offboard')} to fly on",
+                  mavlink.MAV_SEVERITY_NOTICE)
+
+    def _while_paused(self) -> None:
+        """Wait for the pilot: OFFBOARD/GUIDED again -> fly on from the current target; another
+        mode, a disarm or a lost link -> the end (a final stop)."""
+        st = self.link.state
+        since = self.progress.paused_since or 0.0
+        if self._sleep(0.05):
+            return
+        silent = math.inf if st.last_rx_time is None else time.monotonic() - st.last_rx_time
+        if silent > 1.5:
+            self._halt(Stop(f"no heartbeat nor any other message from the autopilot for {silent:.1f} s while paused "
+                            "(link lost): the mission is ended.", hold=False, failsafe=True))
+            return
+        if st.heartbeat_time is None or st.heartbeat_time <= since:
+            return
+        if not st.armed:
+            self._halt(Stop("the vehicle disarmed while paused: the mission is ended.", hold=False))
+            return
+        if st.in_offboard:
+            self._resume()
+            return
+        from companion.flight.watchdog import PAUSE_MODES
+        if st.mode_name != PAUSE_MODES.get(st.autopilot):
+            self._halt(Stop(f"the pilot switched to {st.mode_name} while paused: streaming stopped, the app will not "
+                            "take control back by itself.", hold=False, failsafe=True))
+
+    def _resume(self) -> None:
+        """The pilot gave control back: plan from the present state to the current target and go on."""
+        st = self.link.state
+        k = self.progress.target
+        pos = np.asarray(st.position, float)
+        vel = np.asarray(st.velocity if st.velocity is not None else (0.0, 0.0, 0.0), float)
+        try:
+            route, plan = self._make_plan(self.mission, start=pos, start_velocity=vel, start_acceleration=np.zeros(3),
+                                          from_item=k)
+        except Exception as exc:
+            self.progress.resume()
+            self._halt(Stop(f"cannot fly on after the pause ({exc}): hold requested.", hold=True))
+            return
+        self.progress.resume()
+        self.route, self.plan = route, plan
+        self.report.replans += 1
+        self._note_plan(plan)
+        self.streamer.set_plan(plan)
+        self.streamer.guard(True)
+        if self.actions is not None:
+            self._schedule_actions(route, plan)
+        self._follow_plan(plan)
+        line = f"resumed: flying on to item {k} ({plan.total_time:.1f} s planned)"
+        self.status(line)
+        self.tell(f"resumed at item {k}", mavlink.MAV_SEVERITY_NOTICE)
 
     def _progress(self) -> None:
         pp = self.streamer.plan_progress()
@@ -591,6 +792,8 @@ class Companion:
         self.report.completed = True
         self._finish_reason(f"mission done, {action} requested")
         self.status(f"done ({action})")
+        self.tell(f"mission done: {sum(w.reached for w in self.report.waypoints)}/{len(self.report.waypoints)} "
+                  f"waypoints reached, {action}")
 
     def _request_end_action(self, action: str, persist_s: float = 0.0) -> None:
         """Ask for hold/land/RTL (commander); an unanswered or refused request is reported."""
@@ -618,6 +821,7 @@ class Companion:
         self.report.failsafe_seen |= why.failsafe
         self._finish_reason(why.reason)
         self.status(f"stop: {why.reason}")
+        self.tell(f"companion stopped: {why.reason}", mavlink.MAV_SEVERITY_WARNING)
         engaged = self.streamer is not None and self.streamer.guard_since is not None
         if why.hold and engaged and self.link is not None and self.link.state.sysid is not None:
             try:

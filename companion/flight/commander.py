@@ -46,8 +46,22 @@ class Commander:
         return ""
 
     def check_link(self) -> None:
-        if self.link.state.heartbeat_age() > 1.5 * 2:
-            raise CompanionError("the autopilot stopped sending heartbeats; check the link.")
+        st = self.link.state
+        # decided on all traffic: a lossy link drops several heartbeats in a row while the rest arrives
+        if st.last_rx_time is None or time.monotonic() - st.last_rx_time > 3.0:
+            raise CompanionError("the autopilot stopped sending (no heartbeat nor any other message for 3 s); "
+                                 "check the link.")
+
+    def set_current(self, seq: int) -> None:
+        """Ask the autopilot to make mission item `seq` current (QGC highlights it; AUTO resumes
+        there). MISSION_SET_CURRENT, which both take in any mode: PX4 v1.17 answers the
+        MAV_CMD_DO_SET_MISSION_CURRENT command UNSUPPORTED but takes the message (mavlink_mission.cpp
+        handle_mission_set_current publishes it to the navigator whatever the mode); ArduPilot's
+        handle_mission_set_current calls AP_Mission::set_current_cmd, which also works while the
+        mission is not running. No answer but MISSION_CURRENT: the caller re-sends until that
+        shows it (companion.mission.progress)."""
+        st = self.link.state
+        self.link.send(self.link.mav.mission_set_current_encode(st.sysid or 1, st.compid or 1, int(seq)))
 
     def request_message(self, msgid: int) -> None:
         st = self.link.state

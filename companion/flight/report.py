@@ -66,6 +66,9 @@ class FlightReport:
     notes: list[str] = field(default_factory=list)
     errors: list[str] = field(default_factory=list)
     actions: list[ActionResult] = field(default_factory=list)   # every mission action, in the order sent
+    skipped_actions: list[str] = field(default_factory=list)    # actions a "go to item k" jumped over (and why)
+    pauses: int = 0                     # the pilot's HOLD/LOITER pauses resumed or not
+    current_item: int | None = None     # the mission item flown to last (what MISSION_CURRENT was kept on)
 
     @property
     def all_reached(self) -> bool:
@@ -79,4 +82,5 @@ class FlightReport:
                 f"{n_ok}/{len(self.waypoints)} | tracking RMS {rms} | planning {pt} with {self.allocator_flown or '-'}"
                 f"{f' | time dilation {self.time_dilation_s:.1f} s' if self.time_dilation_s >= 0.05 else ''}"
                 f"{f' | actions {sum(a.ok for a in self.actions)}/{len(self.actions)} done' if self.actions else ''}"
+                f"{f' | {len(self.skipped_actions)} skipped' if self.skipped_actions else ''}"
                 f"{' | failsafe seen' if self.failsafe_seen else ''}")

@@ -10,6 +10,17 @@
 - PX4 with ids off (mission_id 0) is treated like ArduPilot.
 
 The detector only says *when to download*; it never blocks.
+
+The current item: the companion keeps the autopilot's current item (MISSION_CURRENT.seq) on
+the item it flies to (companion.mission.progress). `foreign_current()` watches every
+MISSION_CURRENT and reports an item somebody else made current (QGC's set-current, MAVProxy
+`wp set`, MAVSDK set_current_mission_item): one that is neither our target nor an item we
+asked for within the last OWN_GRACE_S (a reply to our own set-current may arrive late or out
+of order), once the autopilot has shown our target at least once since the plan started (a
+stale item from before our first set-current is not somebody's request). A MISSION_CURRENT
+carrying another mission id belongs to a new upload (handled by `reason_to_download`), and
+our own set-current never triggers a download. ArduPilot sends no ids: an upload there resets
+the current item too, so the caller checks by downloading before treating it as a set-current.
 """
 from __future__ import annotations
 
@@ -21,10 +32,13 @@ NO_MISSION = 0xFFFF  # MISSION_CURRENT.total when the vehicle has no mission
 
 
 class ChangeDetector:
-    def __init__(self, link, autopilot: str, *, poll_s: float = 1.0):
+    def __init__(self, link, autopilot: str, *, poll_s: float = 1.0, progress=None):
         self.link = link
         self.autopilot = autopilot
         self.poll_s = poll_s
+        self.progress = progress            # companion.mission.progress.MissionProgress (None: not watched)
+        self.synced = False                 # the autopilot has shown our target since the plan started
+        self._current = link.subscribe("MISSION_CURRENT")
         self.known: Mission | None = None
         self._last_download = 0.0
         self._acked_id: int | None = None
@@ -33,6 +47,36 @@ class ChangeDetector:
 
     def close(self) -> None:
         self._sub.close()
+        self._current.close()
+
+    def resync(self) -> None:
+        """A new plan (or a resume): wait until the autopilot shows our new target again."""
+        self.synced = False
+
+    def foreign_current(self, now: float | None = None) -> int | None:
+        """The latest item somebody else made current since the last call, or None."""
+        pr = self.progress
+        found = None
+        while True:
+            m = self._current.get(0)
+            if m is None:
+                break
+            if pr is None or pr.target is None or pr.paused:
+                continue
+            known_id = self.known.mission_id if self.known is not None else None
+            mid = int(getattr(m, "mission_id", 0) or 0)
+            if mid and known_id and mid != known_id:
+                continue                     # a new upload: reason_to_download says so
+            seq = int(m.seq)
+            if pr.is_own(seq, now):
+                pr.report_current(seq)
+                if seq == pr.target:
+                    self.synced = True
+                continue
+            pr.report_current(seq)
+            if self.synced:
+                found = seq
+        return found
 
     def downloaded(self, mission: Mission | None) -> None:
         """Tell the detector what we now have (after every download attempt that succeeded)."""

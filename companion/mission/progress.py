@@ -87,6 +87,8 @@ class MissionProgress:
         with self._lock:
             if seq == self.target:
                 return True
+            if seq == self.confirmed and self.confirmed != self.target:
+                return True              # still the item before our new target: the set-current is under way
             t = self.asked.get(seq)
             return t is not None and now - t <= OWN_GRACE_S
 

@@ -14,6 +14,15 @@ the camera trigger answers camera commands (camera.py).
 
 Test hooks: `pilot_set_mode()`, `link(name).cut()/set_faults()`, `setpoints` (every
 SET_POSITION_TARGET_LOCAL_NED taken), `history` (flown path), `events`, `statustexts`.
+
+Forwarding between the links (`forwarding`): what a companion sends that is not addressed to
+the autopilot itself (its STATUSTEXT, its heartbeat) reaches the GCS link and the other way
+round. PX4 does this only between MAVLink instances that both have forwarding on (the `-f`
+of `mavlink start`, which PX4 SITL's px4-rc.mavlink gives both its GCS and its onboard
+instance; MAV_x_FORWARD on a serial port, off by default on the companion's TELEM2); ArduPilot
+always routes (MAVLink_routing: broadcasts to every link). `forwarding=False` is a PX4 with
+it off. A failsafe shows in the heartbeat's system_status as MAV_STATE_CRITICAL until the
+mode is changed again, as both autopilots report it.
 """
 from __future__ import annotations
 
@@ -43,6 +52,7 @@ RESULT_ACCEPTED, RESULT_TEMP_REJECTED, RESULT_DENIED, RESULT_UNSUPPORTED, RESULT
 # MAV_CMD
 CMD_NAV_RTL, CMD_NAV_LAND, CMD_NAV_TAKEOFF = 20, 21, 22
 CMD_DO_SET_MODE, CMD_ARM_DISARM = 176, 400
+CMD_DO_SET_MISSION_CURRENT = 224
 CMD_GET_MESSAGE_INTERVAL, CMD_SET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE = 510, 511, 512
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 FORCE_MAGIC = 21196
@@ -83,8 +93,12 @@ class SimAutopilot:
                  params: dict[str, float] | None = None, speedup: float = 1.0, seed: int = 0,
                  position_noise: float = 0.0, wind: tuple[float, float, float] = (0.0, 0.0, 0.0),
                  ekf_settle_s: float | None = None, sysid: int = 1, tick_hz: float = 100.0,
-                 wind_speed: tuple[float, float, float] = (0.0, 0.0, 0.0), gust_std: float = 0.0) -> None:
+                 wind_speed: tuple[float, float, float] = (0.0, 0.0, 0.0), gust_std: float = 0.0,
+                 forwarding: bool = True) -> None:
         self.personality = P.personality(autopilot)
+        self.forwarding = forwarding or self.personality.name == "ardupilot"
+        self.forwarded: list[tuple[float, str, str]] = []     # (t, from link, message type) passed across
+        self.failsafe_active = False
         self.sysid = sysid
         self.compid = 1
         self.dialect = load_dialect()
@@ -318,6 +332,7 @@ class SimAutopilot:
                 last = wall
                 for l in self.links.values():
                     for m in l.receive():
+                        self._forward(l, m)
                         self._dispatch(l, m)
                 n = max(1, int(math.ceil(dt_total / 0.005)))
                 for _ in range(n):
@@ -326,6 +341,20 @@ class SimAutopilot:
                 self._send_streams()
                 for l in self.links.values():
                     l.flush()
+
+    def _forward(self, src: SimLink, m) -> None:
+        """Pass a message not addressed to the autopilot alone on to the other links (see the docstring)."""
+        if not self.forwarding:
+            return
+        ts, tc = getattr(m, "target_system", None), getattr(m, "target_component", None)
+        if ts == self.sysid and tc == self.compid:
+            return                               # for the autopilot only
+        buf = bytes(m.get_msgbuf())
+        for l in self.links.values():
+            if l is not src and l.peer is not None:
+                l._outgoing(buf)
+        if len(self.forwarded) < 100_000:
+            self.forwarded.append((self.now, src.name, m.get_type()))
 
     def _dispatch(self, link: SimLink, m) -> None:
         try:
@@ -415,6 +444,7 @@ class SimAutopilot:
             return
         old = self.mode
         self.mode = mode
+        self.failsafe_active = False
         self._hold_point = None if self.vehicle.landed else self.vehicle.stopping_point()
         self._takeoff_xy = None
         self._rtl_phase = 0
@@ -464,6 +494,13 @@ class SimAutopilot:
             return RESULT_ACCEPTED
         if cmd in CAMERA_COMMANDS:
             return self.camera.command(self.now, cmd, p, tuple(self.vehicle.position))
+        if cmd == CMD_DO_SET_MISSION_CURRENT:
+            if ap.name == "px4":
+                return RESULT_UNSUPPORTED        # PX4 v1.17 SITL: takes only the MISSION_SET_CURRENT message
+            if not math.isfinite(p[0]) or not self.mission.set_current(int(p[0])):
+                return RESULT_DENIED
+            self._after_ack.append(self.make_message(P.MISSION_CURRENT))
+            return RESULT_ACCEPTED
         if cmd == CMD_REQUEST_MESSAGE:
             if not math.isfinite(p[0]):
                 return RESULT_DENIED
@@ -615,7 +652,7 @@ class SimAutopilot:
                  if self.position_noise else np.zeros(3))
         pos = v.est_position + noise          # telemetry reports what the estimator believes
         if mid == P.HEARTBEAT:
-            status = 4 if self.armed else 3      # MAV_STATE_ACTIVE / STANDBY
+            status = 5 if self.failsafe_active else (4 if self.armed else 3)   # CRITICAL / ACTIVE / STANDBY
             return self.msg("heartbeat", P.TYPE_QUADROTOR, ap.autopilot, ap.base_mode(self.mode, self.armed),
                             ap.custom_mode(self.mode), status, 3)
         if mid == P.SYS_STATUS:
@@ -700,6 +737,11 @@ class SimAutopilot:
                     if msg is not None:
                         link.send(msg)
 
+    def on_current_changed(self) -> None:
+        """A set-current: a running AUTO mission goes on to the new item on the shortest path."""
+        if self.personality.behaviour(self.mode) == P.MISSION:
+            self.auto = self._start_mission()
+
     def on_mission_changed(self) -> None:
         # PX4 announces a new plan by streaming the new mission_id; ArduPilot only changes the count
         self.broadcast(self.make_message(P.MISSION_CURRENT))
@@ -720,6 +762,7 @@ class SimAutopilot:
             self.statustext("Failsafe activated: offboard control lost", severity=2)
             self._event("failsafe", f"offboard lost -> {action}")
             self._set_mode(action, source="failsafe")
+            self.failsafe_active = True
             beh = ap.behaviour(self.mode)
         # ArduPilot guided: velocity/acceleration targets time out after GUID_TIMEOUT -> stop
         if (ap.name == "ardupilot" and beh == P.FOLLOW and self._target_has_rates and not self.guided_timed_out

@@ -16,6 +16,18 @@ beside the mission (checked as both autopilots check them: fence/rally commands 
 frame, a polygon of >= 3 vertices, a circle of radius > 0), stored as sent.
 Simplification: ArduPilot writes uploaded items in place as they arrive; here both
 personalities swap the whole mission in at the end of a successful upload.
+
+The current item (MISSION_CURRENT.seq), checked against the autopilots' source:
+- after an upload, PX4 (mavlink_mission.cpp, handle_mission_item_both) makes current the item
+  the upload marked current (QGC, MAVProxy and MAVSDK mark the first), else the navigator
+  starts at the first item - and only when the plan's CRC changed (an identical upload
+  touches nothing); ArduPilot (MissionItemProtocol_Waypoints::complete) says "Flight plan
+  received" and leaves its current command alone unless the new mission is shorter than it;
+- MISSION_SET_CURRENT is taken in any mode by both (PX4 handle_mission_set_current publishes
+  it to the navigator, "WPM: WP CURR CMD: Not in list" past the end; ArduPilot
+  AP_Mission::set_current_cmd works with the mission stopped too) and does not change the
+  mode; MAV_CMD_DO_SET_MISSION_CURRENT is answered UNSUPPORTED by PX4 v1.17 (seen on SITL)
+  and accepted by ArduPilot (autopilot.py).
 """
 from __future__ import annotations
 
@@ -76,6 +88,7 @@ class MissionServer:
         self._last_done: tuple[object, tuple[int, int], int, int, int] | None = None  # link, partner, last seq, result, id
         self.uploads_completed = 0
         self.upload_results: list[int] = []  # MISSION_ACK result of every finished upload attempt
+        self.set_current_log: list[tuple[float, int]] = []   # (sim time, item) of every set-current taken
 
     # --- what the vehicle reports -------------------------------------------------------
     @property
@@ -260,10 +273,18 @@ class MissionServer:
         if mtype != 0:
             self.other_types[mtype] = items
             return
+        crc = mission_crc(received) if items else 0
+        changed = crc != self.crc or len(items) != len(self.items)
         self.items = items
-        self.crc = mission_crc(received) if items else 0
-        self.current_seq = 0
+        self.crc = crc
+        if self.p.home_is_item0:
+            if self.current_seq >= self.count:     # ArduPilot: kept unless the new mission is shorter
+                self.current_seq = min(1, self.count - 1)
+        elif changed:                              # PX4: the item marked current, else the first
+            self.current_seq = next((i for i, it in enumerate(items) if it.current), 0)
         self.uploads_completed += 1
+        if self.p.home_is_item0 and items:
+            self.ap.statustext("Flight plan received", severity=6)
         self.ap.on_mission_changed()
 
     def _finish(self, link, partner, mtype: int, result: int, *, last_seq: int) -> None:
@@ -325,9 +346,21 @@ class MissionServer:
     def _on_mission_set_current(self, link, m) -> None:
         if not self._for_us(m):
             return
-        if 0 <= int(m.seq) < self.count:
-            self.current_seq = int(m.seq)
+        if self._upload is not None and self.p.name == "px4":
+            self.ap.statustext("WPM: IGN WP CURR CMD: Busy", severity=2)
+        elif self.set_current(int(m.seq)):
             self.ap.send_to(link, self.ap.make_message(42))
+        elif self.p.name == "px4":
+            self.ap.statustext("WPM: WP CURR CMD: Not in list", severity=2)
+
+    def set_current(self, seq: int) -> bool:
+        """Make item `seq` current (any mode; the mode is not changed). False when out of range."""
+        if not 0 <= seq < self.count or (self.p.home_is_item0 and seq == 0):
+            return False
+        self.current_seq = seq
+        self.set_current_log.append((self.ap.now, seq))
+        self.ap.on_current_changed()
+        return True
 
     def tick(self, now: float) -> None:
         up = self._upload
