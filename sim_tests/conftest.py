@@ -222,6 +222,23 @@ class MavsdkGcs:
         assert system is not None, "MAVSDK found no autopilot"
         self.system = system
         self.mission = MissionRaw(system)
+        self.texts: list[tuple[float, str]] = []       # every STATUSTEXT MAVSDK passed on: (monotonic, text)
+        from mavsdk.plugins.telemetry import Telemetry
+        self.telemetry = Telemetry(system)
+        self.telemetry.subscribe_status_text(lambda st, _ud: self.texts.append((time.monotonic(), str(st.text))))
+
+    def wait_text(self, needle: str, timeout: float) -> str | None:
+        """The first STATUSTEXT containing `needle` MAVSDK delivers within `timeout` s (None if none)."""
+        end = time.monotonic() + timeout
+        while True:
+            hit = next((t for _, t in list(self.texts) if needle in t), None)
+            if hit is not None or time.monotonic() > end:
+                return hit
+            time.sleep(0.05)
+
+    def set_current(self, index: int) -> None:
+        """MAVSDK's set_current_mission_item (it sends MISSION_SET_CURRENT and waits for MISSION_CURRENT)."""
+        self.mission.set_current_mission_item(index)
 
     def upload_geofence(self, polygons: list[list[tuple[float, float]]], fence_type: str = "INCLUSION"):
         """MAVSDK's geofence plugin: each polygon a list of (lat, lon)."""
@@ -287,21 +304,32 @@ def mavproxy_wp_load(sim: SimAutopilot, wpl: Path, workdir: Path, timeout: float
     return mavproxy_upload(sim, f"wp load {wpl}", workdir, timeout)
 
 
-def mavproxy_upload(sim: SimAutopilot, cmd: str, workdir: Path, timeout: float = 40.0) -> int:
+def mavproxy_upload(sim: SimAutopilot, cmd: str, workdir: Path, timeout: float = 40.0, *,
+                    linger_s: float = 0.3, output: list | None = None) -> int:
     """`mavproxy.py --master=... --target-system=1 --non-interactive --cmd=CMD` for a command that
     uploads (wp load, fence load); returns the MISSION_ACK result the simulator gave (0 accepted),
-    after MAVProxy is stopped."""
+    after MAVProxy is stopped (`linger_s` after the upload; what it printed goes into `output`)."""
+    before = len(sim.mission.upload_results)
+    out = mavproxy_run(sim, cmd, workdir, lambda s: len(s.mission.upload_results) > before, timeout, linger_s)
+    if output is not None:
+        output.append(out)
+    return sim.mission.upload_results[before]
+
+
+def mavproxy_run(sim: SimAutopilot, cmd: str, workdir: Path, done, timeout: float = 40.0,
+                 linger_s: float = 0.3) -> str:
+    """Run MAVProxy on the GCS link with `--cmd=CMD` until done(sim) holds (then `linger_s` more);
+    returns what it printed (it prints the vehicle's STATUSTEXT as it gets them)."""
     exe = Path(sys.executable).with_name("mavproxy.py")
     if not exe.exists():
         pytest.skip("mavproxy.py is not installed in this environment (pip install MAVProxy)")
-    before = len(sim.mission.upload_results)
     proc = subprocess.Popen([sys.executable, str(exe), f"--master=udpout:127.0.0.1:{sim.port('gcs')}",
                              "--target-system=1", "--non-interactive", f"--state-basedir={workdir}",
                              f"--cmd={cmd}"], cwd=workdir, stdin=subprocess.DEVNULL,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
-        ok = sim.wait_for(lambda s: len(s.mission.upload_results) > before, timeout=timeout)
-        time.sleep(0.3)
+        ok = sim.wait_for(done, timeout=timeout)
+        time.sleep(linger_s)
     finally:
         proc.terminate()
         try:
@@ -310,4 +338,4 @@ def mavproxy_upload(sim: SimAutopilot, cmd: str, workdir: Path, timeout: float =
             proc.kill()
             out = proc.communicate()[0].decode(errors="replace")
     assert ok, f"MAVProxy did not finish `{cmd}` within {timeout:.0f} s:\n{out[-2000:]}"
-    return sim.mission.upload_results[before]
+    return out

@@ -1,0 +1,260 @@
+"""The pilot stays in charge (issue 17): progress shown as the autopilot's own current item,
+"go to waypoint k", edits in flight that continue, pause and resume, the companion's messages
+in the ground station, with real GCS clients (MAVSDK, MAVProxy) on the simulator's GCS link.
+
+Ground truth is the simulator's: the flown path, the set-current requests it took
+(`sim.mission.set_current_log`), the mode changes, the camera commands it received.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from conftest import (
+    closest_approach,
+    mavproxy_run,
+    mavproxy_upload,
+    offset,
+    short_mission,
+    sim_for,
+    start_companion,
+    waypoints_ned,
+    write_wpl,
+)
+
+from companion.mission.model import MissionItem
+from companion.sim.gcs import Gcs
+
+# a small survey: five waypoints 15 m apart, about 35 s of flight
+SURVEY = ((15.0, 0.0), (15.0, 15.0), (30.0, 15.0), (30.0, 0.0), (45.0, 0.0))
+RADIUS = 3.0   # the waypoints' acceptance radius: the square corners after a re-plan from a moving
+               # state are flown up to 2.3 m off the corner with 2 m (the planner's corner cut plus the
+               # vehicle's lag; the same on a fresh flight of the edited mission, see the report)
+
+
+def survey(autopilot: str):
+    items = short_mission(autopilot, legs=SURVEY)
+    return [MissionItem(it.seq, it.frame, 16, param2=RADIUS, x=it.x, y=it.y, z=it.z) if it.command == 16
+            and not (autopilot == "ardupilot" and it.seq == 0) else it for it in items]
+
+
+def first_wp(autopilot: str) -> int:
+    """Item of the first NAV_WAYPOINT in short_mission (PX4: 0 is the takeoff; ArduPilot: 0 home, 1 takeoff)."""
+    return 1 if autopilot == "px4" else 2
+
+
+def path_after(sim, t: float) -> np.ndarray:
+    p = sim.flown_path()
+    return p[p[:, 0] >= t]
+
+
+def came_back(sim, point, t_from: float, near: float = 5.0) -> bool:
+    """Did the vehicle, after t_from and after first being more than `near` m away, come within `near` again?"""
+    p = path_after(sim, t_from)
+    d = np.linalg.norm(p[:, 1:] - point, axis=1)
+    away = np.flatnonzero(d > near)
+    return bool(len(away) and (d[away[0]:] <= near).any())
+
+
+def moved_last(items, east: float = 10.0):
+    """The same mission with its last waypoint moved `east` metres."""
+    out = list(items)
+    k = max(i for i, it in enumerate(out) if it.command == 16)
+    it = out[k]
+    la, lo = offset(45.0, east)
+    out[k] = MissionItem(it.seq, it.frame, 16, param2=it.param2, x=la, y=lo, z=it.z)
+    return out
+
+
+def upload_pymavlink(sim, items):
+    with Gcs(sim.url("gcs")) as g:
+        g.wait_heartbeat()
+        assert g.upload(items).accepted
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_reupload_with_last_waypoint_moved_continues_at_the_current_item(autopilot, mavsdk_gcs, tmp_path):
+    items = survey(autopilot)
+    k0 = first_wp(autopilot)
+    with sim_for(autopilot) as sim:
+        gcs = mavsdk_gcs(sim) if autopilot == "px4" else None
+        upload_pymavlink(sim, items) if gcs is None else gcs.upload(items)
+        fl = start_companion(sim)
+        # two waypoints passed: the autopilot's current item (kept by the companion) is the third
+        assert sim.wait_for(lambda s: s.mission.current_seq >= k0 + 2, timeout=60), fl.transcript()
+        t_up = sim.now
+        moved = moved_last(items)
+        out: list = []
+        if gcs is not None:
+            gcs.upload(moved)
+        else:   # MAVProxy `wp load` in flight (it prints the STATUSTEXT it gets while it runs)
+            assert mavproxy_upload(sim, f"wp load {write_wpl(tmp_path / 'm.txt', moved)}", tmp_path,
+                                   linger_s=2.0, output=out) == 0
+        line = fl.wait_line("continuing at item", 10)
+        assert line is not None, fl.transcript()
+        k = int(line.split("continuing at item ")[1].split(":")[0])
+        assert k >= k0 + 2
+        report = fl.finish(90)
+        assert report.completed, report.summary()
+        wps = waypoints_ned(sim, moved)
+        for seq, p, r in wps:
+            if seq < k:       # passed before the upload: never flown to again
+                assert not came_back(sim, p, t_up), f"item {seq} flown again:\n{fl.transcript()}"
+            else:             # the rest, the moved one included
+                assert closest_approach(sim, p) <= r, (seq, closest_approach(sim, p), fl.transcript())
+        assert not sim.events_of("failsafe")
+        # the pilot's ground station heard it
+        if gcs is not None:
+            assert gcs.wait_text(f"continuing at item {k}", 3), gcs.texts
+        else:
+            assert f"continuing at item {k}" in out[0], out[0][-1500:]
+
+
+def test_reupload_changing_a_passed_item_restarts_at_the_autopilots_current_item(mavsdk_gcs):
+    items = survey("px4")
+    with sim_for("px4") as sim:
+        gcs = mavsdk_gcs(sim)
+        gcs.upload(items)
+        fl = start_companion(sim)
+        assert sim.wait_for(lambda s: s.mission.current_seq >= 3, timeout=60), fl.transcript()
+        changed = list(items)
+        la, lo = offset(15.0, -5.0)                  # item 1, passed, moved 5 m west
+        changed[1] = MissionItem(1, 3, 16, param2=RADIUS, x=la, y=lo, z=items[1].z)
+        gcs.upload(changed)                          # MAVSDK marks item 0 current: PX4 resets to it
+        line = fl.wait_line("restarting at item", 10)
+        assert line is not None and "items before the current one changed" in line, fl.transcript()
+        report = fl.finish(120)
+        assert report.completed, report.summary()
+        for seq, p, r in waypoints_ned(sim, changed):   # the whole new mission is flown again
+            assert closest_approach(sim, p) <= r, (seq, closest_approach(sim, p))
+        assert gcs.wait_text("restarting at item", 3), gcs.texts
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_set_current_mid_flight_goes_to_that_item_and_skips_the_actions_between(autopilot, mavsdk_gcs, tmp_path):
+    items = survey(autopilot)
+    k0 = first_wp(autopilot)
+    # a photo after the second waypoint: jumped over by the set-current, so skipped and listed
+    items.insert(k0 + 2, MissionItem(0, 2, 203, x=1.0))
+    items = [it.with_seq(i) for i, it in enumerate(items)]
+    target = k0 + 5                                  # the last survey waypoint
+    with sim_for(autopilot) as sim:
+        gcs = mavsdk_gcs(sim) if autopilot == "px4" else None
+        upload_pymavlink(sim, items) if gcs is None else gcs.upload(items)
+        fl = start_companion(sim)
+        assert sim.wait_for(lambda s: s.mission.current_seq >= k0 + 1, timeout=60), fl.transcript()
+        n_before = len(sim.mission.set_current_log)
+        if gcs is not None:
+            gcs.set_current(target)                  # MAVSDK: MISSION_SET_CURRENT
+        else:                                        # MAVProxy `wp set`: MAV_CMD_DO_SET_MISSION_CURRENT
+            mavproxy_run(sim, f"wp set {target}", tmp_path,
+                         lambda s: any(q == target for _, q in s.mission.set_current_log[n_before:]), 30, 0.5)
+        t_set = next(t for t, q in sim.mission.set_current_log[n_before:] if q == target)
+        line = fl.wait_line(f"go to item {target}", 5)
+        assert line is not None, fl.transcript()
+        # re-planned within 1 s of the autopilot reporting it (PX4 reports MISSION_CURRENT at 1 Hz)
+        t_line = next(t for t, l in fl.lines if f"go to item {target}:" in l)
+        t_line_sim = t_line + fl.t0 - sim._t0
+        assert t_line_sim - t_set <= (1.0 if autopilot == "ardupilot" else 1.0 + 1.0), (t_line_sim - t_set)
+        report = fl.finish(90)
+        assert report.completed, report.summary()
+        wps = {seq: (p, r) for seq, p, r in waypoints_ned(sim, items)}
+        p, r = wps[target]
+        assert closest_approach(sim, p) <= r
+        skipped_wp = wps[k0 + 4][0]                  # between the present target and k: not flown to
+        assert np.min(np.linalg.norm(path_after(sim, t_set + 1.0)[:, 1:] - skipped_wp, axis=1)) > wps[k0 + 4][1]
+        assert any("DO_DIGICAM_CONTROL" in s and "skipped" in s for s in report.skipped_actions), report.skipped_actions
+        assert not sim.photos()                      # the skipped photo was not taken
+        assert "DO_DIGICAM_CONTROL" in line
+
+
+def test_current_item_follows_each_pass_and_auto_resumes_there(mavsdk_gcs):
+    items = survey("px4")
+    with sim_for("px4") as sim:
+        mavsdk_gcs(sim).upload(items)
+        fl = start_companion(sim)
+        assert sim.wait_for(lambda s: s.mission.current_seq >= 4, timeout=60), fl.transcript()
+        sim.pilot_set_mode("AUTO.MISSION")            # the pilot takes the autopilot's own mission mode
+        t_switch = sim.now
+        report = fl.finish(20)
+        assert not report.completed and "left offboard" in report.stop_reason
+        assert sim.wait_for(lambda s: s.mode == "AUTO.RTL" or not s.armed, timeout=60), sim.mode
+        wps = waypoints_ned(sim, items)
+        path = sim.flown_path()
+        log = sim.mission.set_current_log
+        for seq, p, r in wps:
+            if seq >= 4:
+                break
+            d = np.linalg.norm(path[:, 1:] - p, axis=1)
+            t_pass = path[int(np.argmin(d)), 0]           # the vehicle's closest approach
+            # MISSION_CURRENT moved on to the next item within 1 s of the pass
+            assert any(q == seq + 1 and abs(t - t_pass) <= 1.0 for t, q in log), (seq, t_pass, log)
+        # AUTO went on at the current item: the passed waypoints were not flown again
+        reached = [q for t, q, _ in sim.mission_reached if t > t_switch]
+        assert reached and min(reached) >= 4, sim.mission_reached
+        for seq, p, r in wps:
+            if seq < 4:
+                assert not came_back(sim, p, t_switch), seq
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_pause_then_resume_flies_on_from_the_current_target(autopilot):
+    items = survey(autopilot)
+    k0 = first_wp(autopilot)
+    items.insert(k0 + 1, MissionItem(0, 2, 203, x=1.0))   # a photo after the first waypoint
+    items = [it.with_seq(i) for i, it in enumerate(items)]
+    hold, follow = ("AUTO.LOITER", 6) if autopilot == "px4" else ("LOITER", 4)
+    with sim_for(autopilot) as sim:
+        upload_pymavlink(sim, items)
+        fl = start_companion(sim)
+        assert sim.wait_for(lambda s: s.mission.current_seq >= k0 + 3, timeout=60), fl.transcript()
+        photos = len(sim.photos())
+        assert photos == 1
+        sim.pilot_set_mode(hold)                       # QGC's Pause
+        t_pause = sim.now
+        assert fl.wait_line("paused by the pilot", 3), fl.transcript()
+        time.sleep(3.0)
+        held = sim.vehicle.position.copy()
+        assert fl.thread.is_alive()
+        # PX4 takes OFFBOARD only while setpoints arrive: the companion streams the present position
+        if autopilot == "px4":
+            assert sim.offboard_signal_ok()
+        with Gcs(sim.url("gcs")) as g:                 # the pilot selects offboard/guided again
+            g.wait_heartbeat()
+            assert g.set_mode(follow) == 0
+        t_resume = sim.now
+        assert fl.wait_line("resumed: flying on to item", 3), fl.transcript()
+        report = fl.finish(90)
+        assert report.completed and report.pauses == 1, report.summary()
+        for seq, p, r in waypoints_ned(sim, items):
+            if seq < k0 + 3:
+                assert not came_back(sim, p, t_resume), seq     # nothing passed is flown again
+            else:
+                assert closest_approach(sim, p) <= r, seq
+        assert len(sim.photos()) == photos            # the photo was not taken again
+        # while paused the vehicle held where the pilot stopped it
+        p = sim.flown_path()
+        still = p[(p[:, 0] > t_pause + 2.0) & (p[:, 0] < t_resume)]
+        assert np.max(np.linalg.norm(still[:, 1:] - held, axis=1)) < 1.0
+        assert not sim.events_of("failsafe")
+
+
+@pytest.mark.parametrize("forwarding", [True, False])
+def test_the_companions_statustext_reaches_the_gcs_only_where_the_autopilot_forwards(forwarding, mavsdk_gcs):
+    # a mission the companion refuses (a NAV_SPLINE_WAYPOINT-free but unflyable one: 0 N 0 E) is
+    # reported to the pilot's ground station; PX4 passes it on only with forwarding on
+    items = short_mission("px4")
+    la, lo = 0.0, 0.0
+    items[1] = MissionItem(1, 3, 16, param2=2.0, x=la, y=lo, z=5.0)
+    with sim_for("px4", forwarding=forwarding) as sim:
+        gcs = mavsdk_gcs(sim)
+        gcs.upload(items)
+        fl = start_companion(sim, mission_wait_s=4.0)
+        assert fl.wait_line("mission refused", 15), fl.transcript()
+        text = gcs.wait_text("mission refused", 3)
+        if forwarding:
+            assert text is not None, gcs.texts
+        else:
+            assert text is None and not [t for _, t in gcs.texts if "mission" in t], gcs.texts
+        fl.finish(20)
