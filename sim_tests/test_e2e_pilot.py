@@ -91,7 +91,7 @@ def test_reupload_with_last_waypoint_moved_continues_at_the_current_item(autopil
         else:   # MAVProxy `wp load` in flight (it prints the STATUSTEXT it gets while it runs)
             assert mavproxy_upload(sim, f"wp load {write_wpl(tmp_path / 'm.txt', moved)}", tmp_path,
                                    linger_s=2.0, output=out) == 0
-        line = fl.wait_line("continuing at item", 10)
+        line = fl.wait_line("the items up to it are unchanged", 10)
         assert line is not None, fl.transcript()
         k = int(line.split("continuing at item ")[1].split(":")[0])
         assert k >= k0 + 2
@@ -122,8 +122,8 @@ def test_reupload_changing_a_passed_item_restarts_at_the_autopilots_current_item
         la, lo = offset(15.0, -5.0)                  # item 1, passed, moved 5 m west
         changed[1] = MissionItem(1, 3, 16, param2=RADIUS, x=la, y=lo, z=items[1].z)
         gcs.upload(changed)                          # MAVSDK marks item 0 current: PX4 resets to it
-        line = fl.wait_line("restarting at item", 10)
-        assert line is not None and "items before the current one changed" in line, fl.transcript()
+        line = fl.wait_line("items before the current one changed", 10)
+        assert line is not None and "restarting at item 0" in line, fl.transcript()   # MAVSDK marked item 0
         report = fl.finish(120)
         assert report.completed, report.summary()
         for seq, p, r in waypoints_ned(sim, changed):   # the whole new mission is flown again
@@ -138,7 +138,8 @@ def test_set_current_mid_flight_goes_to_that_item_and_skips_the_actions_between(
     # a photo after the second waypoint: jumped over by the set-current, so skipped and listed
     items.insert(k0 + 2, MissionItem(0, 2, 203, x=1.0))
     items = [it.with_seq(i) for i, it in enumerate(items)]
-    target = k0 + 5                                  # the last survey waypoint
+    target = k0 + 4                                  # the fourth survey waypoint (30 N 0 E), set while flying
+    #                                                  to the second: the second, the photo and the third skipped
     with sim_for(autopilot) as sim:
         gcs = mavsdk_gcs(sim) if autopilot == "px4" else None
         upload_pymavlink(sim, items) if gcs is None else gcs.upload(items)
@@ -151,10 +152,10 @@ def test_set_current_mid_flight_goes_to_that_item_and_skips_the_actions_between(
             mavproxy_run(sim, f"wp set {target}", tmp_path,
                          lambda s: any(q == target for _, q in s.mission.set_current_log[n_before:]), 30, 0.5)
         t_set = next(t for t, q in sim.mission.set_current_log[n_before:] if q == target)
-        line = fl.wait_line(f"go to item {target}", 5)
+        line = fl.wait_line(f"go to item {target}: re-planned in", 5)
         assert line is not None, fl.transcript()
         # re-planned within 1 s of the autopilot reporting it (PX4 reports MISSION_CURRENT at 1 Hz)
-        t_line = next(t for t, l in fl.lines if f"go to item {target}:" in l)
+        t_line = next(t for t, l in fl.lines if f"go to item {target}: re-planned in" in l)
         t_line_sim = t_line + fl.t0 - sim._t0
         assert t_line_sim - t_set <= (1.0 if autopilot == "ardupilot" else 1.0 + 1.0), (t_line_sim - t_set)
         report = fl.finish(90)
@@ -162,8 +163,8 @@ def test_set_current_mid_flight_goes_to_that_item_and_skips_the_actions_between(
         wps = {seq: (p, r) for seq, p, r in waypoints_ned(sim, items)}
         p, r = wps[target]
         assert closest_approach(sim, p) <= r
-        skipped_wp = wps[k0 + 4][0]                  # between the present target and k: not flown to
-        assert np.min(np.linalg.norm(path_after(sim, t_set + 1.0)[:, 1:] - skipped_wp, axis=1)) > wps[k0 + 4][1]
+        skipped_wp, r_skip = wps[k0 + 3]            # between the present target and k: not flown to
+        assert np.min(np.linalg.norm(path_after(sim, t_set + 1.0)[:, 1:] - skipped_wp, axis=1)) > r_skip
         assert any("DO_DIGICAM_CONTROL" in s and "skipped" in s for s in report.skipped_actions), report.skipped_actions
         assert not sim.photos()                      # the skipped photo was not taken
         assert "DO_DIGICAM_CONTROL" in line
