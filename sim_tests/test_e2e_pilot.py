@@ -259,3 +259,25 @@ def test_the_companions_statustext_reaches_the_gcs_only_where_the_autopilot_forw
         else:
             assert text is None and not [t for _, t in gcs.texts if "mission" in t], gcs.texts
         fl.finish(20)
+
+
+def test_a_three_minute_mission_over_a_link_losing_20_percent_each_way_completes():
+    # a lawnmower of four 150 m lines 50 m apart: a little over three minutes of flight
+    legs = ((150.0, 0.0), (150.0, 50.0), (0.0, 50.0), (0.0, 100.0), (150.0, 100.0), (150.0, 150.0), (0.0, 150.0))
+    items = short_mission("px4", legs=legs, end=0)
+    from companion.sim import LinkFaults
+    with sim_for("px4", seed=3) as sim:
+        upload_pymavlink(sim, items)
+        sim.link("onboard").set_faults(to_peer=LinkFaults(drop=0.2, seed=21), from_peer=LinkFaults(drop=0.2, seed=22))
+        fl = start_companion(sim)
+        report = fl.finish(330)
+        assert report.completed and not report.failsafe_seen, report.summary() + "\n" + fl.transcript()[-3000:]
+        flown = [s.t for s in sim.history if s.mode == "OFFBOARD" and np.linalg.norm(s.velocity) > 0.3]
+        assert flown[-1] - flown[0] >= 180.0, flown[-1] - flown[0]
+        for seq, p, r in waypoints_ned(sim, items):
+            assert closest_approach(sim, p) <= r, (seq, closest_approach(sim, p))
+        assert not sim.events_of("failsafe")
+        link = sim.link("onboard")
+        assert link.to_peer.dropped > 10_000 and link.from_peer.dropped > 1_000
+        # the autopilot's current item was kept in step despite the loss: it ended on the last waypoint
+        assert sim.mission.current_seq == len(items) - 1, sim.mission.set_current_log[-5:]

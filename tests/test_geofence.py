@@ -189,3 +189,18 @@ def test_app_holds_within_2_s_when_a_new_fence_cuts_the_rest_of_the_plan():
     assert t_hold - t_up < 2.0
     assert not report.completed and "new geofence" in report.stop_reason
     assert any(line.startswith("geofence changed") for line in lines)
+
+
+def test_a_refusal_names_the_deepest_incursion_not_the_first_sample_inside():
+    # a straight leg through the centre of a 15 m exclusion circle: 15 m + the 2 m margin deep at
+    # the centre, although the first sample inside is only a few centimetres past the margin
+    items = [wp(0, 0, 0), wp(1, 60, 0)]
+    plan = plan_route(build_route(Mission(items), origin=ORIGIN, home=ORIGIN), "tvp")
+    fence = fence_from_items(circle(30, 0, 15.0, inclusion=False), ORIGIN)
+    _, pos, _, _ = plan.sample(50)
+    first = first_violation(fence, pos, 2.0)
+    deepest = first_violation(fence, pos, 2.0, deepest=True)
+    assert first.depth_m < 0.5 and deepest.depth_m == pytest.approx(17.0, abs=0.1)
+    assert pos[deepest.index, 0] == pytest.approx(30.0, abs=0.3)
+    why = fence_violation(plan, fence)
+    assert "at its deepest 17.0 m past the 2 m margin at N 30.0 E 0.0 m" in why, why
