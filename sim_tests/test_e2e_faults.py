@@ -96,7 +96,8 @@ def test_outage_mid_stream_autopilot_fails_safe_app_stops_and_says_so():
         assert not [s for s in list(sim.setpoints) if s.t > t_cut + 4.0]
 
 
-@pytest.mark.parametrize("autopilot,pilot_mode", [("px4", "POSCTL"), ("ardupilot", "LOITER")])
+# (HOLD / LOITER is the pilot's pause, which the app can resume from: test_e2e_pilot.py)
+@pytest.mark.parametrize("autopilot,pilot_mode", [("px4", "POSCTL"), ("ardupilot", "POSHOLD")])
 def test_pilot_switches_out_app_stops_and_does_not_reengage(autopilot, pilot_mode):
     items = short_mission(autopilot, legs=((25.0, 0.0), (25.0, 20.0)))
     with sim_for(autopilot) as sim:

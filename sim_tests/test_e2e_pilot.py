@@ -262,8 +262,8 @@ def test_the_companions_statustext_reaches_the_gcs_only_where_the_autopilot_forw
 
 
 def test_a_three_minute_mission_over_a_link_losing_20_percent_each_way_completes():
-    # a lawnmower of four 150 m lines 50 m apart: a little over three minutes of flight
-    legs = ((150.0, 0.0), (150.0, 50.0), (0.0, 50.0), (0.0, 100.0), (150.0, 100.0), (150.0, 150.0), (0.0, 150.0))
+    # a lawnmower of four 190 m lines 50 m apart: about 200 s of flight
+    legs = ((190.0, 0.0), (190.0, 50.0), (0.0, 50.0), (0.0, 100.0), (190.0, 100.0), (190.0, 150.0), (0.0, 150.0))
     items = short_mission("px4", legs=legs, end=0)
     from companion.sim import LinkFaults
     with sim_for("px4", seed=3) as sim:

@@ -156,6 +156,7 @@ class Companion:
         self.texts: StatusTexts | None = None    # STATUSTEXT to the ground station
         self._detector: ChangeDetector | None = None
         self._set_current_asks = (None, 0, 0.0)  # (item, times asked, when last)
+        self._earlier_targets: dict = {}          # seq -> (Target, closest m) of the plans flown before
 
     # --- public ----------------------------------------------------------------------------
     def status(self, line: str) -> None:
@@ -587,6 +588,7 @@ class Companion:
     # --- the current item, "go to item k", edits in flight ------------------------------------
     def _follow_plan(self, plan: FlightPlan) -> None:
         """The plan the stream flies (now or from its hand-over): its passes set the current item."""
+        self._remember_targets()
         self.progress.set_schedule(plan, target_passes(plan))
         self.report.current_item = self.progress.target
         self._set_current_asks = (None, 0, 0.0)
@@ -665,6 +667,7 @@ class Companion:
         k = max(k, first)
         self.progress.restart(m)
         if self._replan(m, from_item=k, label=f"restarting at item {k}"):
+            self._earlier_targets = {}     # the old mission's points are not this one's
             line = f"restarting at item {k}: items before the current one changed"
             self.status(line)
             self.tell(line, mavlink.MAV_SEVERITY_NOTICE)
@@ -849,9 +852,17 @@ class Companion:
         self.report.setpoints_sent = s.stats.sent
         self.report.time_dilation_s = s.stats.dilation_s
         self.report.clock_rate_min = s.stats.min_rate
+        self._remember_targets()
         self.report.waypoints = [WaypointResult(t.seq, tuple(float(v) for v in t.position), t.acceptance_radius,
                                                 float(d), bool(d <= t.acceptance_radius))
-                                 for t, d in s.targets if t.seq >= 0]
+                                 for t, d in (self._earlier_targets[k] for k in sorted(self._earlier_targets))]
+
+    def _remember_targets(self) -> None:
+        """Keep how close the plans flown so far came to their targets (the report lists them all)."""
+        s = self.streamer
+        for t, d in (list(s.targets) if s is not None else []):
+            if t.seq >= 0 and (t.seq not in self._earlier_targets or d < self._earlier_targets[t.seq][1]):
+                self._earlier_targets[t.seq] = (t, d)
 
     def _shutdown(self) -> None:
         if self.actions is not None:
