@@ -278,6 +278,7 @@ def test_a_three_minute_mission_over_a_link_losing_20_percent_each_way_completes
             assert closest_approach(sim, p) <= r, (seq, closest_approach(sim, p))
         assert not sim.events_of("failsafe")
         link = sim.link("onboard")
-        assert link.to_peer.dropped > 10_000 and link.from_peer.dropped > 1_000
+        for pipe in (link.to_peer, link.from_peer):      # the loss really was 20 % each way
+            assert pipe.delivered > 5_000 and 0.18 < pipe.dropped / (pipe.dropped + pipe.delivered) < 0.22
         # the autopilot's current item was kept in step despite the loss: it ended on the last waypoint
         assert sim.mission.current_seq == len(items) - 1, sim.mission.set_current_log[-5:]
