@@ -19,9 +19,11 @@ personalities swap the whole mission in at the end of a successful upload.
 
 The current item (MISSION_CURRENT.seq), checked against the autopilots' source:
 - after an upload, PX4 (mavlink_mission.cpp, handle_mission_item_both) makes current the item
-  the upload marked current (QGC, MAVProxy and MAVSDK mark the first), else the navigator
-  starts at the first item - and only when the plan's CRC changed (an identical upload
-  touches nothing); ArduPilot (MissionItemProtocol_Waypoints::complete) says "Flight plan
+  the upload marked current (QGC, MAVProxy and MAVSDK mark the first); with none marked it
+  passes -1 and the navigator (MissionBase::updateMavlinkMission) keeps its old index,
+  constrained to the new count - and all this only when the plan's CRC changed (an identical
+  upload touches nothing). The navigator takes a new current item while another mode is
+  active too (on_inactive reads the mission topic) and AUTO starts there; ArduPilot (MissionItemProtocol_Waypoints::complete) says "Flight plan
   received" and leaves its current command alone unless the new mission is shorter than it;
 - MISSION_SET_CURRENT is taken in any mode by both (PX4 handle_mission_set_current publishes
   it to the navigator, "WPM: WP CURR CMD: Not in list" past the end; ArduPilot
@@ -280,8 +282,9 @@ class MissionServer:
         if self.p.home_is_item0:
             if self.current_seq >= self.count:     # ArduPilot: kept unless the new mission is shorter
                 self.current_seq = min(1, self.count - 1)
-        elif changed:                              # PX4: the item marked current, else the first
-            self.current_seq = next((i for i, it in enumerate(items) if it.current), 0)
+        elif changed:                              # PX4: the item marked current, else the old index (kept in range)
+            self.current_seq = next((i for i, it in enumerate(items) if it.current),
+                                    min(max(self.current_seq, 0), max(len(items) - 1, 0)))
         self.uploads_completed += 1
         if self.p.home_is_item0 and items:
             self.ap.statustext("Flight plan received", severity=6)
