@@ -50,10 +50,11 @@ def path_after(sim, t: float) -> np.ndarray:
 
 
 def came_back(sim, point, t_from: float, near: float = 5.0) -> bool:
-    """Did the vehicle, after t_from and after first being more than `near` m away, come within `near` again?"""
+    """Did the vehicle, after t_from and after first being more than near + 2 m away, come within
+    `near` again? (The 2 m keep a vehicle that slows down right at `near` from counting.)"""
     p = path_after(sim, t_from)
     d = np.linalg.norm(p[:, 1:] - point, axis=1)
-    away = np.flatnonzero(d > near)
+    away = np.flatnonzero(d > near + 2.0)
     return bool(len(away) and (d[away[0]:] <= near).any())
 
 

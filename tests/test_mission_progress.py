@@ -54,6 +54,21 @@ def test_own_set_current_is_told_from_anybody_elses():
     assert pr.needs_setting()
 
 
+def test_items_asked_for_on_a_lossy_link_stay_ours_until_a_later_one_is_shown():
+    pr = MissionProgress(target=3)
+    pr.ask(3, now=0.0)
+    pr.report_current(3)
+    pr.target = 4
+    pr.ask(4, now=10.0)            # lost
+    pr.target = 5
+    pr.ask(5, now=11.0)            # the plan passed 4 quickly
+    assert pr.is_own(4, now=20.0)  # 4 confirmed long after: still our request, not a "go to 4"
+    pr.report_current(4)
+    assert pr.is_own(5, now=21.0)
+    pr.report_current(5)
+    assert not pr.is_own(4, now=30.0) and not pr.is_own(3, now=30.0)   # a "go back" by the pilot
+
+
 def test_an_upload_continues_only_when_everything_up_to_the_target_is_unchanged():
     old = mission(10, 20, 30, 40)
     pr = MissionProgress(mission=old, target=3)

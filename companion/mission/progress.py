@@ -44,6 +44,7 @@ class MissionProgress:
     paused_since: float | None = None
     confirmed: int | None = None                  # the autopilot's current item as last reported
     asked: dict = field(default_factory=dict)     # item -> monotonic time we last asked for it
+    confirmed_ask: float = -1e18                  # when we asked for the item the autopilot showed last
     _schedule: list = field(default_factory=list)  # [(plan time of the pass, item)] of the plan flown
     _plan: object = None
     _lock: threading.RLock = field(default_factory=threading.RLock, repr=False)
@@ -82,18 +83,24 @@ class MissionProgress:
             self.asked[seq] = time.monotonic() if now is None else now
 
     def is_own(self, seq: int, now: float | None = None) -> bool:
-        """A MISSION_CURRENT.seq we caused (or expect): the target, or an item we asked for lately."""
+        """A MISSION_CURRENT.seq we caused (or expect): the target; the item shown before our new
+        target (the set-current is under way); an item we asked for after the one shown last (a
+        lossy link confirms them late, after the plan moved on); or one asked for lately (a late
+        or reordered message)."""
         now = time.monotonic() if now is None else now
         with self._lock:
             if seq == self.target:
                 return True
             if seq == self.confirmed and self.confirmed != self.target:
-                return True              # still the item before our new target: the set-current is under way
+                return True
             t = self.asked.get(seq)
-            return t is not None and now - t <= OWN_GRACE_S
+            return t is not None and (t >= self.confirmed_ask or now - t <= OWN_GRACE_S)
 
     def report_current(self, seq: int) -> None:
+        """The autopilot shows `seq` as its current item."""
         with self._lock:
+            if seq != self.confirmed and seq in self.asked:
+                self.confirmed_ask = max(self.confirmed_ask, self.asked[seq])
             self.confirmed = seq
 
     def needs_setting(self) -> bool:
