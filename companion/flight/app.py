@@ -748,6 +748,15 @@ class Companion:
         """The pilot gave control back: plan from the present state to the current target and go on."""
         st = self.link.state
         k = self.progress.target
+        cur = st.mission_seq
+        if cur is not None and k is not None and cur != k and not self.progress.is_own(cur):
+            # the pilot chose another item while paused (a set-current in HOLD): that is where to go
+            full = build_route(self.mission, origin=st.origin, home=st.home, autopilot=st.autopilot)
+            if any(t.seq >= cur for t in full.targets):
+                for sk in self.progress.skip_before(cur, full.actions, f"go to item {cur}"):
+                    self.report.skipped_actions.append(f"{sk.what}: skipped ({sk.why})")
+                self.status(f"the current item was set to {cur} while paused: flying on to it")
+                k = cur
         pos = np.asarray(st.position, float)
         vel = np.asarray(st.velocity if st.velocity is not None else (0.0, 0.0, 0.0), float)
         try:
