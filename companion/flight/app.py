@@ -861,10 +861,14 @@ class Companion:
         self.report.setpoints_sent = s.stats.sent
         self.report.time_dilation_s = s.stats.dilation_s
         self.report.clock_rate_min = s.stats.min_rate
-        self._remember_targets()
+        # the last plan's targets in flying order (a DO_JUMP's laps each), after the items only
+        # earlier plans flew (passed before a "continue", skipped by a "go to")
+        final = [(t, d) for t, d in s.targets if t.seq >= 0]
+        seqs = {t.seq for t, _ in final}
+        earlier = [self._earlier_targets[k] for k in sorted(self._earlier_targets) if k not in seqs]
         self.report.waypoints = [WaypointResult(t.seq, tuple(float(v) for v in t.position), t.acceptance_radius,
                                                 float(d), bool(d <= t.acceptance_radius))
-                                 for t, d in (self._earlier_targets[k] for k in sorted(self._earlier_targets))]
+                                 for t, d in earlier + final]
 
     def _remember_targets(self) -> None:
         """Keep how close the plans flown so far came to their targets (the report lists them all)."""
