@@ -1,6 +1,21 @@
 """Shared pieces of the end-to-end tests: the simulated autopilot, real GCS clients, the
 companion running in a thread, and checks against the simulator's ground truth (not the
-companion's own report)."""
+companion's own report).
+
+Clock. The simulated autopilot and the companion share one clock (companion/clock.py). Tests fly
+on the simulator's own clock at SIM_RATE simulated seconds per wall second unless marked
+`wallclock`: the same assertions, the same missions, in a fraction of the wall time. Scaling is
+conservative for anything measured in flight time: the CPU work of planning, downloading and
+checking takes the same wall time, so the vehicle sees it take SIM_RATE times longer.
+Real time (`@pytest.mark.wallclock`) is kept where wall-clock timing is the subject:
+- test_e2e_faults.py: link loss, outages, the watchdog, the pilot's takeover, a planner
+  exception (timeouts and failsafes against a real-time peer);
+- test_e2e_pilot.py's three-minute mission over a link losing 20 % each way;
+- test_clock_equivalence.py, which flies the same mission on both clocks itself.
+(test_demo.py runs `companion demo` in its own process, as a user does: the wall clock by nature.)
+Real GCS clients in their own processes (MAVProxy, mavsdk_server) keep the wall clock; they only
+upload (their retries are slower than the simulator's, never faster), so the flights after their
+uploads run scaled."""
 from __future__ import annotations
 
 import math
@@ -8,13 +23,13 @@ import os
 import subprocess
 import sys
 import threading
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from companion import clock
 from companion.mission.model import MissionItem
 from companion.sim import DEFAULT_ORIGIN, SimAutopilot
 from companion.sim.geo import latlon_to_ned
@@ -65,6 +80,17 @@ def sim_for(autopilot: str, **kw) -> SimAutopilot:
     return SimAutopilot(autopilot, params=params, **kw)
 
 
+SIM_RATE = 4.0
+
+
+@pytest.fixture(autouse=True)
+def sim_clock(request):
+    """The test's clock: SIM_RATE x real time, or the wall clock for tests marked wallclock."""
+    rate = 1.0 if request.node.get_closest_marker("wallclock") else SIM_RATE
+    with clock.scaled(rate):
+        yield rate
+
+
 @pytest.fixture(params=["px4", "ardupilot"])
 def autopilot(request) -> str:
     return request.param
@@ -77,24 +103,24 @@ class Flight:
     app: object
     thread: threading.Thread
     lines: list = field(default_factory=list)
-    t0: float = field(default_factory=time.monotonic)
+    t0: float = field(default_factory=clock.monotonic)
 
     def wait_line(self, text: str, timeout: float) -> str | None:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
+        end = clock.monotonic() + timeout
+        while clock.monotonic() < end:
             for _, l in list(self.lines):
                 if text in l:
                     return l
             if not self.thread.is_alive():
                 break
-            time.sleep(0.05)
+            clock.sleep(0.05)
         return next((l for _, l in list(self.lines) if text in l), None)
 
     def finish(self, timeout: float):
-        self.thread.join(timeout)
+        self.thread.join(clock.wall(timeout))
         if self.thread.is_alive():
             self.app.stop("test timeout")
-            self.thread.join(10)
+            self.thread.join(clock.wall(10))
             raise AssertionError(f"companion did not finish within {timeout:.0f} s; last lines: {self.lines[-8:]}")
         return self.app.report
 
@@ -108,8 +134,8 @@ def start_companion(sim: SimAutopilot, **cfg) -> Flight:
     cfg.setdefault("allocator", "timeopt")  # what the product flies by default
     cfg.setdefault("arm", True)
     lines: list = []
-    t0 = time.monotonic()
-    app = Companion(CompanionConfig(**cfg), status=lambda l: lines.append((time.monotonic() - t0, l)))
+    t0 = clock.monotonic()
+    app = Companion(CompanionConfig(**cfg), status=lambda l: lines.append((clock.monotonic() - t0, l)))
     th = threading.Thread(target=app.run, name="companion", daemon=True)
     fl = Flight(sim, app, th, lines, t0)
     th.start()
@@ -243,16 +269,16 @@ class MavsdkGcs:
         self.texts: list[tuple[float, str]] = []       # every STATUSTEXT MAVSDK passed on: (monotonic, text)
         from mavsdk.plugins.telemetry import Telemetry
         self.telemetry = Telemetry(system)
-        self.telemetry.subscribe_status_text(lambda st, _ud: self.texts.append((time.monotonic(), str(st.text))))
+        self.telemetry.subscribe_status_text(lambda st, _ud: self.texts.append((clock.monotonic(), str(st.text))))
 
     def wait_text(self, needle: str, timeout: float) -> str | None:
         """The first STATUSTEXT containing `needle` MAVSDK delivers within `timeout` s (None if none)."""
-        end = time.monotonic() + timeout
+        end = clock.monotonic() + timeout
         while True:
             hit = next((t for _, t in list(self.texts) if needle in t), None)
-            if hit is not None or time.monotonic() > end:
+            if hit is not None or clock.monotonic() > end:
                 return hit
-            time.sleep(0.05)
+            clock.sleep(0.05)
 
     def set_current(self, index: int) -> None:
         """MAVSDK's set_current_mission_item (it sends MISSION_SET_CURRENT and waits for MISSION_CURRENT)."""
@@ -347,7 +373,7 @@ def mavproxy_run(sim: SimAutopilot, cmd: str, workdir: Path, done, timeout: floa
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
         ok = sim.wait_for(done, timeout=timeout)
-        time.sleep(linger_s)
+        clock.sleep(linger_s)
     finally:
         proc.terminate()
         try:

@@ -7,7 +7,6 @@ checks are on what the autopilot received: which command, when, and where the ve
 """
 from __future__ import annotations
 
-import time
 from dataclasses import replace
 
 import numpy as np
@@ -23,6 +22,7 @@ from conftest import (
     waypoints_ned,
 )
 
+from companion import clock
 from companion.mission.model import MissionItem
 from companion.sim.gcs import Gcs
 
@@ -148,7 +148,7 @@ def test_roi_turns_the_vehicle_to_face_it_while_the_path_stays():
         def watch():
             while not done.is_set():
                 samples.append((sim.now, sim.vehicle.position.copy(), float(sim.vehicle.yaw)))
-                time.sleep(0.05)
+                clock.sleep(0.05)
         th = threading.Thread(target=watch, daemon=True)
         th.start()
         report = start_companion(sim).finish(90)

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import math
 import random
-import time
 
 import numpy as np
 import pytest
@@ -17,6 +16,7 @@ from conftest import (
     start_companion,
 )
 
+from companion import clock
 from companion.mission.model import MissionItem
 from companion.sim.fuzz import absurd_message, random_bytes
 from companion.sim.gcs import Gcs
@@ -89,16 +89,16 @@ def test_random_bytes_and_absurd_messages_no_crash_no_setpoint():
     with sim_for("px4") as sim:
         fl = start_companion(sim, arm=True)
         assert fl.wait_line("waiting for an upload", 20), fl.transcript()
-        end = time.monotonic() + 8.0
+        end = clock.monotonic() + 8.0
         n = 0
-        while time.monotonic() < end:
+        while clock.monotonic() < end:
             if rng.random() < 0.5:
                 sim.inject("onboard", random_bytes(rng))
             else:
                 sim.inject("onboard", absurd_message(rng, sim.links["onboard"].mav))
             n += 1
             if n % 20 == 0:
-                time.sleep(0.01)
+                clock.sleep(0.01)
         assert fl.thread.is_alive(), "the companion died on garbage:\n" + fl.transcript()
         fl.app.stop()
         report = fl.finish(15)
@@ -121,12 +121,12 @@ def test_absurd_telemetry_during_flight_never_becomes_a_setpoint():
         fl = start_companion(sim)
         assert fl.wait_line("offboard engaged", 30), fl.transcript()
         mav = sim.links["onboard"].mav
-        end = time.monotonic() + 4.0
-        while time.monotonic() < end and fl.thread.is_alive():
+        end = clock.monotonic() + 4.0
+        while clock.monotonic() < end and fl.thread.is_alive():
             bad = rng.choice([math.nan, math.inf, -math.inf, 1e30, -1e30, 5e6])
             sim.inject("onboard", mav.local_position_ned_encode(int(rng.random() * 1e6), bad, 0.0, -5.0, 0.0, 0.0, 0.0))
             sim.inject("onboard", absurd_message(rng, mav))
-            time.sleep(0.02)
+            clock.sleep(0.02)
         report = fl.finish(60)
         pos = np.array([s.position for s in list(sim.setpoints)])
         vel = np.array([s.velocity for s in list(sim.setpoints)])

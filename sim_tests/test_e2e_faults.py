@@ -2,8 +2,6 @@
 takes over, a failing planner, a mission changed mid-flight. Fixed seeds throughout."""
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 from conftest import (
@@ -15,8 +13,12 @@ from conftest import (
     waypoints_ned,
 )
 
+from companion import clock
 from companion.sim import LinkFaults
 from companion.sim.gcs import Gcs
+
+# timing is the subject (loss, outages, watchdog, takeover): the wall clock (conftest.py)
+pytestmark = pytest.mark.wallclock
 
 
 def engaged_at(sim) -> float | None:
@@ -79,7 +81,7 @@ def test_outage_mid_stream_autopilot_fails_safe_app_stops_and_says_so():
         upload(sim, items)
         fl = start_companion(sim)
         assert fl.wait_line("offboard engaged", 30), fl.transcript()
-        time.sleep(2.0)
+        clock.sleep(2.0)
         sim.link("onboard").cut(4.0)
         t_cut = sim.now
         report = fl.finish(30)
@@ -91,7 +93,7 @@ def test_outage_mid_stream_autopilot_fails_safe_app_stops_and_says_so():
         assert not report.completed, report.summary()
         assert "stopped" in report.stop_reason and ("heartbeat" in report.stop_reason
                                                     or "position" in report.stop_reason), report.stop_reason
-        time.sleep(4.0)                                                  # link back: never re-engages
+        clock.sleep(4.0)                                                  # link back: never re-engages
         assert sim.mode == "AUTO.LOITER"
         assert not [s for s in list(sim.setpoints) if s.t > t_cut + 4.0]
 
@@ -104,7 +106,7 @@ def test_pilot_switches_out_app_stops_and_does_not_reengage(autopilot, pilot_mod
         upload(sim, items)
         fl = start_companion(sim)
         assert fl.wait_line("engaged", 40), fl.transcript()
-        time.sleep(2.0)
+        clock.sleep(2.0)
         sim.pilot_set_mode(pilot_mode)
         t_switch = sim.now
         report = fl.finish(20)
@@ -112,7 +114,7 @@ def test_pilot_switches_out_app_stops_and_does_not_reengage(autopilot, pilot_mod
         # the app learns the mode from the 1 Hz heartbeat: at most one heartbeat period + one setpoint period
         assert not late or max(late) <= 1.0 + 0.05, max(late)
         assert "left offboard/guided" in report.stop_reason and "will not take control back" in report.stop_reason
-        time.sleep(2.0)
+        clock.sleep(2.0)
         assert sim.mode == pilot_mode                                     # not fought, not re-engaged
         assert [e for e in sim.events_of("mode") if e[0] > t_switch] == []
 
@@ -124,9 +126,9 @@ def test_second_upload_mid_flight_is_replanned(autopilot):
         upload(sim, first)
         fl = start_companion(sim)
         assert fl.wait_line("engaged", 40), fl.transcript()
-        time.sleep(1.5)
+        clock.sleep(1.5)
         second = short_mission(autopilot, legs=second_legs)
-        t_up = time.monotonic() - fl.t0
+        t_up = clock.monotonic() - fl.t0
         upload(sim, second)
         line = fl.wait_line("new mission detected", 5)
         assert line is not None, fl.transcript()
@@ -157,12 +159,12 @@ def test_planner_exception_mid_flight_holds(monkeypatch):
         upload(sim, first)
         fl = start_companion(sim)
         assert fl.wait_line("engaged", 30), fl.transcript()
-        time.sleep(1.0)
+        clock.sleep(1.0)
         upload(sim, short_mission("px4", legs=((10.0, 10.0),)))
         report = fl.finish(30)
         assert "injected planner failure" in report.stop_reason and "hold" in report.stop_reason
         assert sim.wait_for(lambda s: s.mode == "AUTO.LOITER", timeout=3)
         v = np.linalg.norm(sim.vehicle.velocity)
-        time.sleep(2.0)
+        clock.sleep(2.0)
         assert np.linalg.norm(sim.vehicle.velocity) < max(v, 0.5) and sim.armed
         assert not sim.events_of("failsafe")

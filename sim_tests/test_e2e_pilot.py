@@ -7,8 +7,6 @@ Ground truth is the simulator's: the flown path, the set-current requests it too
 """
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 from conftest import (
@@ -23,6 +21,7 @@ from conftest import (
     write_wpl,
 )
 
+from companion import clock
 from companion.mission.model import MissionItem
 from companion.sim.gcs import Gcs
 
@@ -216,7 +215,7 @@ def test_pause_then_resume_flies_on_from_the_current_target(autopilot):
         sim.pilot_set_mode(hold)                       # QGC's Pause
         t_pause = sim.now
         assert fl.wait_line("paused by the pilot", 3), fl.transcript()
-        time.sleep(3.0)
+        clock.sleep(3.0)
         held = sim.vehicle.position.copy()
         assert fl.thread.is_alive()
         # PX4 takes OFFBOARD only while setpoints arrive: the companion streams the present position
@@ -262,6 +261,7 @@ def test_the_companions_statustext_reaches_the_gcs_only_where_the_autopilot_forw
         fl.finish(20)
 
 
+@pytest.mark.wallclock   # link loss: the wall clock (conftest.py)
 def test_a_three_minute_mission_over_a_link_losing_20_percent_each_way_completes():
     # a lawnmower of four 190 m lines 50 m apart: about 200 s of flight
     legs = ((190.0, 0.0), (190.0, 50.0), (0.0, 50.0), (0.0, 100.0), (190.0, 100.0), (190.0, 150.0), (0.0, 150.0))

@@ -5,6 +5,7 @@ Rooms, lowest first; a room may import only the rooms listed for it (and itself)
     planner                       pure numerics
     models                        -> planner
     companion.mavlink.dialect     generated MAVLink code: imported by anyone in companion
+    companion.clock               the one clock (wall, or scaled in tests): imported by anyone in companion
     companion.mission             -> dialect                         (no vehicle I/O)
     companion.mavlink             -> dialect, mission                (MAVLink plumbing)
     companion.flight              -> mavlink, mission, planner       (a flight on a vehicle)
@@ -23,16 +24,18 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 DIALECT = "companion.mavlink.dialect"
+CLOCK = "companion.clock"
 ALLOWED = {
     "planner": {"planner"},
     "models": {"models", "planner"},
     DIALECT: {DIALECT},
-    "companion.mission": {"companion.mission", DIALECT},
-    "companion.mavlink": {"companion.mavlink", DIALECT, "companion.mission"},
-    "companion.flight": {"companion.flight", "companion.mavlink", DIALECT, "companion.mission", "planner"},
-    "companion.logs": {"companion.logs", "companion.flight", "companion.mavlink", DIALECT, "companion.mission",
+    CLOCK: {CLOCK},
+    "companion.mission": {"companion.mission", CLOCK, DIALECT},
+    "companion.mavlink": {"companion.mavlink", CLOCK, DIALECT, "companion.mission"},
+    "companion.flight": {"companion.flight", CLOCK, "companion.mavlink", DIALECT, "companion.mission", "planner"},
+    "companion.logs": {"companion.logs", CLOCK, "companion.flight", "companion.mavlink", DIALECT, "companion.mission",
                        "companion.sim", "planner"},
-    "companion.sim": {"companion.sim", "companion.mavlink", DIALECT, "companion.mission"},
+    "companion.sim": {"companion.sim", CLOCK, "companion.mavlink", DIALECT, "companion.mission"},
     "companion.commands": {"*"},
     "companion.cli": {"*"},
 }

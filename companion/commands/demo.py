@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from importlib import resources
 from pathlib import Path
+
+from companion import clock
 
 HELP = "fly the bundled sample mission on the bundled simulated autopilot (PX4 or ArduPilot)"
 
@@ -67,11 +68,11 @@ def main(args) -> int:
               "save it with a planned home position.")
         return 2
 
-    t0 = time.monotonic()
+    t0 = clock.monotonic()
 
     def say(line: str) -> None:
         if not args.quiet:
-            print(f"[{time.monotonic() - t0:5.1f} s] {line}", flush=True)
+            print(f"[{clock.monotonic() - t0:5.1f} s] {line}", flush=True)
 
     lat, lon, alt = mission.home
     # The simulated vehicle starts at the mission's home. ArduPilot's EKF settles in ~40 s on

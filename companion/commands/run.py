@@ -16,8 +16,9 @@ import argparse
 import signal
 import sys
 import threading
-import time
 from pathlib import Path
+
+from companion import clock
 
 HELP = ("download the vehicle's mission, plan it (minimum snap, learned time allocation) and fly it in "
         "offboard (PX4) / guided (ArduPilot) mode")
@@ -136,10 +137,10 @@ def _run(args, s: dict) -> int:
                           rate_hz=s["rate"], log_path=log_path, signing_key_file=s["signing_key"], vmax=s["vmax"],
                           amax=s["amax"], jmax=s["jmax"], v_up=s["v_up"], v_down=s["v_down"],
                           target_system=s["target_system"], mission_wait_s=s["mission_wait"], stray_m=s["stray"])
-    t0 = time.monotonic()
+    t0 = clock.monotonic()
 
     def status(line: str) -> None:
-        print(f"[{time.monotonic() - t0:6.1f}s] {line}", flush=True)
+        print(f"[{clock.monotonic() - t0:6.1f}s] {line}", flush=True)
 
     if out_dir is not None:
         status(f"this flight's folder: {out_dir}")

@@ -29,11 +29,11 @@ from __future__ import annotations
 import logging
 import math
 import threading
-import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from companion import clock
 from companion.flight.report import ActionResult
 from companion.flight.timeline import pass_times, sample_plan
 from companion.mavlink.dialect import mavlink
@@ -159,9 +159,9 @@ class ActionRunner:
 
     def finish(self, timeout: float = 5.0) -> None:
         """Wait (at the plan's end) until every action that is due has been sent."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and (self._due_now() or not self._idle.is_set()):
-            time.sleep(0.02)
+        deadline = clock.monotonic() + timeout
+        while clock.monotonic() < deadline and (self._due_now() or not self._idle.is_set()):
+            clock.sleep(0.02)
 
     def stop(self) -> None:
         self._quit.set()
@@ -198,7 +198,7 @@ class ActionRunner:
         return [s for s in sched if s.t <= tau and s.action.key not in self._done]
 
     def _run(self) -> None:
-        while not self._quit.wait(self.poll_s):
+        while not clock.wait(self._quit, self.poll_s):
             self._idle.clear()
             try:
                 plan, tau, _ = self._current()
@@ -267,18 +267,18 @@ class ActionRunner:
                     msg = link.mav.command_long_encode(ts, comp, cmd, min(attempt, 255), *p,
                                                        float(it.x), float(it.y), float(it.z))
                 link.send(msg)
-                deadline = time.monotonic() + self.timeout_s
+                deadline = clock.monotonic() + self.timeout_s
                 while True:
-                    ack = sub.get(deadline - time.monotonic())
+                    ack = sub.get(deadline - clock.monotonic())
                     if ack is None:
                         break
                     if ack.result == mavlink.MAV_RESULT_IN_PROGRESS:
-                        deadline = time.monotonic() + 3.0 * self.timeout_s
+                        deadline = clock.monotonic() + 3.0 * self.timeout_s
                         continue
                     last = int(ack.result)
                     if last == mavlink.MAV_RESULT_ACCEPTED or last in FINAL_RESULTS:
                         return last, attempt + 1
                     break   # TEMPORARILY_REJECTED (or an unknown result): try again
-                if last == mavlink.MAV_RESULT_TEMPORARILY_REJECTED and self._quit.wait(self.timeout_s):
+                if last == mavlink.MAV_RESULT_TEMPORARILY_REJECTED and clock.wait(self._quit, self.timeout_s):
                     break
         return last, self.attempts

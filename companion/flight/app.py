@@ -56,6 +56,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion import clock
 from companion.flight.actions import ActionRunner, target_passes
 from companion.flight.autopilots import adapter_for
 from companion.flight.commander import Commander, CompanionError, result_name
@@ -264,27 +265,27 @@ class Companion:
 
     def _wait_setup(self) -> None:
         st = self.link.state
-        deadline = time.monotonic() + self.cfg.setup_timeout_s
+        deadline = clock.monotonic() + self.cfg.setup_timeout_s
         next_request = 0.0
         said = None
-        while time.monotonic() < deadline and not self._stopped():
+        while clock.monotonic() < deadline and not self._stopped():
             missing = [name for name, v in (("EKF origin", st.origin), ("home position", st.home),
                                             ("local position", st.position)) if v is None]
             if not missing:
                 return
-            if time.monotonic() >= next_request:
+            if clock.monotonic() >= next_request:
                 if st.origin is None:
                     self.commander.request_message(mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
                 if st.home is None:
                     self.commander.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
                 if st.position is None:
                     self._request_streams()
-                next_request = time.monotonic() + 1.0
+                next_request = clock.monotonic() + 1.0
             line = f"waiting for the {', '.join(missing)} (GPS fix / EKF)"
             if line != said:
                 self.status(line)
                 said = line
-            time.sleep(0.05)
+            clock.sleep(0.05)
         if not self._stopped():
             raise CompanionError(f"the autopilot gave no {', '.join(missing)} within {self.cfg.setup_timeout_s:g} s; "
                                  "it needs a GPS fix and a healthy EKF before a mission can be flown.")
@@ -301,9 +302,9 @@ class Companion:
                     break
                 for n in missing:
                     link.send(link.mav.param_request_read_encode(st.sysid, st.compid, n.encode(), -1))
-                deadline = time.monotonic() + 0.5
-                while time.monotonic() < deadline and any(n not in values for n in names):
-                    m = sub.get(deadline - time.monotonic())
+                deadline = clock.monotonic() + 0.5
+                while clock.monotonic() < deadline and any(n not in values for n in names):
+                    m = sub.get(deadline - clock.monotonic())
                     if m is None:
                         break
                     pid = m.param_id if isinstance(m.param_id, str) else bytes(m.param_id).decode("ascii", "replace")
@@ -441,11 +442,11 @@ class Companion:
 
     def _first_plan(self, detector: ChangeDetector) -> bool:
         """Download and plan until a mission can be flown; False if we gave up (stop reason set)."""
-        deadline = None if self.cfg.mission_wait_s is None else time.monotonic() + self.cfg.mission_wait_s
+        deadline = None if self.cfg.mission_wait_s is None else clock.monotonic() + self.cfg.mission_wait_s
         said_waiting = False
         refused: Mission | None = None
         while not self._stopped():
-            if deadline is not None and time.monotonic() > deadline:
+            if deadline is not None and clock.monotonic() > deadline:
                 last = self.report.errors[-1] if self.report.errors else "no mission on the vehicle"
                 self._finish_reason(f"no flyable mission within {self.cfg.mission_wait_s:g} s ({last}); "
                                     "the vehicle was not moved.")
@@ -455,7 +456,7 @@ class Companion:
             if refused is not None and self._update_fence():
                 retry, refused = refused, None   # a new fence: the refused mission may fit it now
             if reason is None and retry is None:
-                time.sleep(0.05)
+                clock.sleep(0.05)
                 continue
             m = retry if reason is None else self._download(detector)
             if m is None:
@@ -522,7 +523,7 @@ class Companion:
         if not self.cfg.arm:
             self.status("planned; the vehicle is disarmed - waiting for the pilot to arm (or pass --arm)")
             while not st.armed and not self._stopped():
-                time.sleep(0.1)
+                clock.sleep(0.1)
                 self.commander.check_link()
             return False
         return self.adapter.before_streaming(self)  # PX4 arms after the offboard switch (step 5)
@@ -547,7 +548,7 @@ class Companion:
         # plan again from where the vehicle is now (it may have taken off or drifted)
         try:
             route, plan = self._make_plan(self.mission, start=np.asarray(st.position, float),
-                                          skip_takeoff=took_off, start_yaw=self.streamer.yaw_state_at(time.monotonic()))
+                                          skip_takeoff=took_off, start_yaw=self.streamer.yaw_state_at(clock.monotonic()))
         except Exception as exc:
             self._halt(Stop(f"planning failed at engagement ({exc}): hold requested.", hold=True))
             return False
@@ -623,7 +624,7 @@ class Companion:
         if k is None or not pr.needs_setting() or self.commander is None:
             return
         item, n, last = self._set_current_asks
-        now = time.monotonic()
+        now = clock.monotonic()
         if item != k:
             item, n, last = k, 0, -math.inf
         if now - last < self.cfg.set_current_retry_s:
@@ -654,13 +655,13 @@ class Companion:
             self.status(f"note: item {k} was made current, but no waypoint is at or after it; flying on as before")
             self.tell(f"set-current to item {k} ignored: no waypoint at or after it", mavlink.MAV_SEVERITY_WARNING)
             return
-        t0 = time.monotonic()
+        t0 = clock.monotonic()
         if not self._replan(self.mission, from_item=k, label=f"go to item {k}"):
             return
         skipped = self.progress.skip_before(k, full.actions, f"go to item {k}")
         for sk in skipped:
             self.report.skipped_actions.append(f"{sk.what}: skipped ({sk.why})")
-        line = f"go to item {k}: re-planned in {(time.monotonic() - t0) * 1e3:.0f} ms"
+        line = f"go to item {k}: re-planned in {(clock.monotonic() - t0) * 1e3:.0f} ms"
         if skipped:
             line += "; skipped " + ", ".join(sk.what for sk in skipped)
         self.status(line)
@@ -690,9 +691,9 @@ class Companion:
 
     def _replan(self, m: Mission, *, from_item: int | None = None, label: str = "re-planned") -> bool:
         # take over as soon as a plan can be ready: two ticks, or twice the last planning time
-        last = (self.plan.planning_time_s if self.plan is not None else 0.05) + self._fence_check_s
+        last = clock.from_wall((self.plan.planning_time_s if self.plan is not None else 0.05) + self._fence_check_s)
         lead = max(self.cfg.handover_s, min(0.5, 2.0 * last + 0.005))
-        handover = time.monotonic() + lead
+        handover = clock.monotonic() + lead
         pos, vel, acc = self.streamer.state_at(handover)
         yaw = self.streamer.yaw_state_at(handover)
         try:
@@ -705,16 +706,16 @@ class Companion:
         except Exception as exc:
             self._halt(Stop(f"re-planning failed ({type(exc).__name__}: {exc}): hold requested.", hold=True))
             return False
-        if time.monotonic() > handover:
+        if clock.monotonic() > handover:
             # planning overran the hand-over: the state it started from is gone; plan from the present
             self.streamer.hold()
             try:
                 route, plan = self._make_plan(m, start=np.asarray(self.link.state.position, float),
-                                              start_yaw=self.streamer.yaw_state_at(time.monotonic()), from_item=from_item)
+                                              start_yaw=self.streamer.yaw_state_at(clock.monotonic()), from_item=from_item)
             except Exception as exc:
                 self._halt(Stop(f"re-planning failed ({exc}): hold requested.", hold=True))
                 return False
-            handover = time.monotonic()
+            handover = clock.monotonic()
         self.mission, self.route, self.plan = m, route, plan
         self.report.mission_items = len(m.items)
         self.report.replans += 1
@@ -745,7 +746,7 @@ class Companion:
         since = self.progress.paused_since or 0.0
         if self._sleep(0.05):
             return
-        silent = math.inf if st.last_rx_time is None else time.monotonic() - st.last_rx_time
+        silent = math.inf if st.last_rx_time is None else clock.monotonic() - st.last_rx_time
         if silent > 1.5:
             self._halt(Stop(f"no heartbeat nor any other message from the autopilot for {silent:.1f} s while paused "
                             "(link lost): the mission is ended.", hold=False, failsafe=True))
@@ -865,7 +866,7 @@ class Companion:
 
     def _sleep(self, seconds: float) -> bool:
         """Sleep unless stopped; True if a stop came."""
-        return self._stop_event.wait(seconds)
+        return clock.wait(self._stop_event, seconds)
 
     def _finish_reason(self, reason: str) -> None:
         if not self.report.stop_reason:

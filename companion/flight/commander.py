@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from typing import Callable
 
+from companion import clock
 from companion.mavlink.dialect import mavlink
 from companion.mavlink.link import Link
 
@@ -36,19 +36,19 @@ class Commander:
 
     def sleep(self, seconds: float) -> bool:
         """Sleep unless stopped; True if a stop came."""
-        return self._stop.wait(seconds)
+        return clock.wait(self._stop, seconds)
 
     def why(self) -> str:
         """The autopilot's latest warning text (STATUSTEXT), if a recent one exists."""
         texts = self.link.state.statustext
-        if texts and time.monotonic() - texts[-1][0] < 5.0:
+        if texts and clock.monotonic() - texts[-1][0] < 5.0:
             return f": \"{texts[-1][2]}\""
         return ""
 
     def check_link(self) -> None:
         st = self.link.state
         # decided on all traffic: a lossy link drops several heartbeats in a row while the rest arrives
-        if st.last_rx_time is None or time.monotonic() - st.last_rx_time > 3.0:
+        if st.last_rx_time is None or clock.monotonic() - st.last_rx_time > 3.0:
             raise CompanionError("the autopilot stopped sending (no heartbeat nor any other message for 3 s); "
                                  "check the link.")
 
@@ -77,18 +77,18 @@ class Commander:
         def there() -> bool:
             return ad.in_mode(st.custom_mode, main, sub)
 
-        deadline = time.monotonic() + self.cfg.mode_timeout_s
+        deadline = clock.monotonic() + self.cfg.mode_timeout_s
         accepted = False
-        while time.monotonic() < deadline and not self.stopped():
+        while clock.monotonic() < deadline and not self.stopped():
             if there():
                 return
             ack = self.link.command_long(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                                          main, sub, timeout=0.5, retries=0)
             if ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED:
                 accepted = True
-                t = time.monotonic()
-                while time.monotonic() - t < 1.0 and not there():
-                    time.sleep(0.02)
+                t = clock.monotonic()
+                while clock.monotonic() - t < 1.0 and not there():
+                    clock.sleep(0.02)
             elif ack is not None:
                 raise CompanionError(f"the autopilot refused {name} mode ({result_name(ack.result)}{self.why()}); "
                                      "check its pre-flight status and parameters.")
@@ -103,14 +103,14 @@ class Commander:
     def set_mode_when_ready(self, mode: str) -> None:
         """Retry a mode the autopilot refuses until its EKF is ready (ArduPilot GUIDED), saying why,
         until arm_timeout_s."""
-        deadline = time.monotonic() + self.cfg.arm_timeout_s
+        deadline = clock.monotonic() + self.cfg.arm_timeout_s
         last = None
         while not self.stopped():
             try:
                 self.set_mode(mode)
                 return
             except CompanionError as exc:
-                if time.monotonic() > deadline:
+                if clock.monotonic() > deadline:
                     raise
                 line = f"waiting for {self.adapter.mode_label(mode)} to be accepted: {exc}"
                 if line != last:
@@ -120,7 +120,7 @@ class Commander:
 
     def arm(self) -> None:
         st = self.link.state
-        deadline = time.monotonic() + self.cfg.arm_timeout_s
+        deadline = clock.monotonic() + self.cfg.arm_timeout_s
         last_line = None
         while not self.stopped():
             if st.armed:  # an ack lost on the way back
@@ -128,9 +128,9 @@ class Commander:
                 return
             ack = self.link.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=0.5, retries=3)
             if ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED:
-                t = time.monotonic()
-                while not st.armed and time.monotonic() - t < 2.0:
-                    time.sleep(0.02)
+                t = clock.monotonic()
+                while not st.armed and clock.monotonic() - t < 2.0:
+                    clock.sleep(0.02)
                 if st.armed:
                     self.status("armed")
                     return
@@ -139,7 +139,7 @@ class Commander:
             if line != last_line:
                 self.status(line)
                 last_line = line
-            if time.monotonic() > deadline:
+            if clock.monotonic() > deadline:
                 raise CompanionError(f"the vehicle refused to arm for {self.cfg.arm_timeout_s:g} s ({why}{self.why()}); "
                                      "fix what its pre-arm checks report and try again.")
             self.sleep(2.0)
@@ -153,12 +153,12 @@ class Commander:
                                  f"({'no answer' if ack is None else result_name(ack.result)}{self.why()}).")
         self.status(f"taking off to {alt:.1f} m")
         start_z = st.position[2] if st.position else 0.0
-        deadline = time.monotonic() + self.cfg.takeoff_timeout_s
-        while time.monotonic() < deadline and not self.stopped():
+        deadline = clock.monotonic() + self.cfg.takeoff_timeout_s
+        while clock.monotonic() < deadline and not self.stopped():
             if st.position is not None and start_z - st.position[2] >= 0.95 * alt:
                 return True
             self.check_link()
-            time.sleep(0.05)
+            clock.sleep(0.05)
         if not self.stopped():
             raise CompanionError(f"the vehicle did not reach the takeoff altitude {alt:.1f} m within "
                                  f"{self.cfg.takeoff_timeout_s:g} s.")
@@ -172,8 +172,8 @@ class Commander:
         main, sub = self.adapter.mode(action)
         ack = self.link.command_long(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                                      main, sub, timeout=0.4, retries=5)
-        deadline = time.monotonic() + persist_s
-        while persist_s and st.in_offboard and time.monotonic() < deadline:
+        deadline = clock.monotonic() + persist_s
+        while persist_s and st.in_offboard and clock.monotonic() < deadline:
             # accepted but not yet seen, or lost on the way: ask again until the heartbeat agrees
             again = self.link.command_long(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                                            main, sub, timeout=0.4, retries=0)

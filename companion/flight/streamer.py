@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion import clock
 from companion.flight.watchdog import Stop, check_vehicle
 from companion.mavlink.dialect import mavlink
 
@@ -136,7 +137,7 @@ class Streamer:
         self._done_event = threading.Event()
         self._quit = threading.Event()
         self._thread = threading.Thread(target=self._run, name="setpoints", daemon=True)
-        self._t_boot = time.monotonic()
+        self._t_boot = clock.monotonic()
         self.first_plan_setpoint_time: float | None = None  # monotonic time of the first setpoint of the latest plan
         self.first_send_time: float | None = None
         self._started: list = []  # (plan, monotonic time of its first setpoint), the last few
@@ -156,7 +157,7 @@ class Streamer:
     def set_plan(self, plan, start_at: float | None = None) -> None:
         """Fly `plan` from monotonic time `start_at` (now if None)."""
         with self._lock:
-            self._pending = (plan, time.monotonic() if start_at is None else start_at)
+            self._pending = (plan, clock.monotonic() if start_at is None else start_at)
             self.follow_vehicle = False
             self._done_event.clear()
 
@@ -200,14 +201,14 @@ class Streamer:
         self.guard_since = None
 
     def guard(self, on: bool = True) -> None:
-        self.guard_since = time.monotonic() if on else None
+        self.guard_since = clock.monotonic() if on else None
 
     def plan_progress(self) -> tuple[object, float] | None:
         """(plan, seconds into it on the plan's clock) of the plan being flown."""
         with self._lock:
             if self._plan is None:
                 return None
-            return self._plan, self._tau(time.monotonic())
+            return self._plan, self._tau(clock.monotonic())
 
     @property
     def rate(self) -> float:
@@ -233,7 +234,7 @@ class Streamer:
         return next((t for p, t in reversed(self._started) if p is plan), None)
 
     def wait_done(self, timeout: float | None = None) -> bool:
-        return self._done_event.wait(timeout)
+        return clock.wait(self._done_event, timeout)
 
     def stop(self, why: Stop | None = None) -> None:
         """End the stream for good (watchdog, Ctrl-C, the app's end)."""
@@ -251,15 +252,15 @@ class Streamer:
     # --- the loop ------------------------------------------------------------------------
     def _run(self) -> None:
         period = 1.0 / self.rate_hz
-        next_t = time.monotonic()
+        next_t = clock.monotonic()
         last_send = None
         while not self._quit.is_set():
-            delay = next_t - time.monotonic()
+            delay = next_t - clock.monotonic()
             if delay > 0:
-                time.sleep(delay)
+                clock.sleep(delay)
             if self._quit.is_set():
                 break
-            now = time.monotonic()
+            now = clock.monotonic()
             sp = self._setpoint(now)
             if self.guard_since is not None:
                 why = check_vehicle(self.link.state, sp[0], engaged_since=self.guard_since, stray_m=self.stray_m,
@@ -284,8 +285,8 @@ class Streamer:
                 self.monitor.tick()
             self._account(sp, now)
             next_t += period
-            if next_t < time.monotonic() - 5 * period:  # we were suspended: restart the schedule, don't burst
-                next_t = time.monotonic() + period
+            if next_t < clock.monotonic() - 5 * period:  # we were suspended: restart the schedule, don't burst
+                next_t = clock.monotonic() + period
 
     def _tau(self, now: float) -> float:
         return self._tau_base + self._rate * (now - self._t_base)

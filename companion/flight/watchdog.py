@@ -29,8 +29,9 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from dataclasses import dataclass
+
+from companion import clock
 
 LINK_TIMEOUT_S = 1.5       # nothing at all from the autopilot for this long: link lost
 POSITION_TIMEOUT_S = 1.0
@@ -49,7 +50,7 @@ class Stop:
 
 def check_vehicle(state, setpoint_position, *, engaged_since: float, stray_m: float,
                   now: float | None = None) -> Stop | None:
-    now = time.monotonic() if now is None else now
+    now = clock.monotonic() if now is None else now
     silent = math.inf if state.last_rx_time is None else now - state.last_rx_time
     if silent > LINK_TIMEOUT_S:
         return Stop(f"no heartbeat nor any other message from the autopilot for {silent:.1f} s (link lost): streaming stopped; "
@@ -76,7 +77,7 @@ def check_vehicle(state, setpoint_position, *, engaged_since: float, stray_m: fl
 
 def in_failsafe(state, now: float | None = None) -> bool:
     """The autopilot says it is in a failsafe: its heartbeat state, or a failsafe STATUSTEXT just now."""
-    now = time.monotonic() if now is None else now
+    now = clock.monotonic() if now is None else now
     if state.system_status in FAILSAFE_STATES:
         return True
     return any(now - t <= FAILSAFE_TEXT_S and "failsafe" in text.lower() for t, _, text in state.statustext[-10:])
@@ -99,10 +100,10 @@ class StallMonitor:
         return self
 
     def tick(self) -> None:
-        self.last_tick = time.monotonic()
+        self.last_tick = clock.monotonic()
 
     def planning(self, active: bool) -> None:
-        self.planning_since = time.monotonic() if active else None
+        self.planning_since = clock.monotonic() if active else None
 
     def pause(self) -> None:
         """Streaming ended on purpose: stop watching it."""
@@ -112,8 +113,8 @@ class StallMonitor:
         self._stop.set()
 
     def _run(self) -> None:
-        while not self._stop.wait(0.05):
-            now = time.monotonic()
+        while not clock.wait(self._stop, 0.05):
+            now = clock.monotonic()
             if self.last_tick is not None and now - self.last_tick > self.stall_s:
                 self._stop.set()
                 self.on_stop(Stop(f"the setpoint stream stalled for {now - self.last_tick:.2f} s: streaming "

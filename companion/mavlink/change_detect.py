@@ -24,8 +24,8 @@ the current item too, so the caller checks by downloading before treating it as 
 """
 from __future__ import annotations
 
-import time
 
+from companion import clock
 from companion.mission.model import Mission
 
 NO_MISSION = 0xFFFF  # MISSION_CURRENT.total when the vehicle has no mission
@@ -81,7 +81,7 @@ class ChangeDetector:
     def downloaded(self, mission: Mission | None) -> None:
         """Tell the detector what we now have (after every download attempt that succeeded)."""
         self.known = mission
-        self._last_download = time.monotonic()
+        self._last_download = clock.monotonic()
 
     def expected_total(self, mission: Mission) -> int:
         n = len(mission.items)
@@ -93,7 +93,7 @@ class ChangeDetector:
 
     def reason_to_download(self, now: float | None = None) -> str | None:
         """Why a download is due now, or None."""
-        now = time.monotonic() if now is None else now
+        now = clock.monotonic() if now is None else now
         st = self.link.state
         if self.known is None:
             return "no mission downloaded yet"
@@ -151,14 +151,14 @@ class FenceWatch:
 
     def downloaded(self, items: list | None) -> None:
         """After a download attempt: its items, or None when it failed."""
-        self._last = time.monotonic()
+        self._last = clock.monotonic()
         self.failed = items is None
         if items is not None:
             self.known = list(items)
             self.known_id = self.link.state.fence_id
 
     def reason_to_download(self, now: float | None = None) -> str | None:
-        now = time.monotonic() if now is None else now
+        now = clock.monotonic() if now is None else now
         while self._sub.get(0) is not None:
             self._acked = True
         if self.failed:

@@ -17,9 +17,9 @@ import logging
 import queue
 import re
 import threading
-import time
 from dataclasses import dataclass, field
 
+from companion import clock
 from companion.mavlink import dialect, signing
 from companion.mavlink.dialect import mavlink
 from companion.mavlink.tlog import TlogWriter
@@ -70,7 +70,7 @@ def parse_url(url: str) -> tuple[str, dict]:
 
 @dataclass
 class VehicleState:
-    """What we know of the vehicle; updated by the receive thread (times are time.monotonic())."""
+    """What we know of the vehicle; updated by the receive thread (times are clock.monotonic())."""
 
     sysid: int | None = None
     compid: int | None = None
@@ -114,7 +114,7 @@ class VehicleState:
     def heartbeat_age(self, now: float | None = None) -> float:
         if self.heartbeat_time is None:
             return float("inf")
-        return (time.monotonic() if now is None else now) - self.heartbeat_time
+        return (clock.monotonic() if now is None else now) - self.heartbeat_time
 
 
 def mode_name(autopilot: str | None, base_mode: int, custom_mode: int) -> str:
@@ -150,7 +150,7 @@ class Subscription:
     def get(self, timeout: float):
         """Next message, or None after `timeout` seconds."""
         try:
-            return self.q.get(timeout=max(0.0, timeout))
+            return self.q.get(timeout=clock.wall(timeout))
         except queue.Empty:
             return None
 
@@ -212,7 +212,7 @@ class Link:
 
     def wait_vehicle(self, timeout: float = 10.0) -> VehicleState:
         """Block until the autopilot's heartbeat arrives; LinkError after `timeout` seconds."""
-        if not self._discovered.wait(timeout):
+        if not clock.wait(self._discovered, timeout):
             which = f"system {self.target_system}" if self.target_system else "an autopilot"
             raise LinkError(f"no heartbeat from {which} on {self.url} within {timeout:g} s; check the connection "
                             "string, the cable or network, and that the autopilot is powered.")
@@ -270,13 +270,13 @@ class Link:
             for confirmation in range(retries + 1):
                 self.send(self.mav.command_long_encode(self.state.sysid or 1, self.state.compid or 1, command,
                                                        confirmation, *p))
-                deadline = time.monotonic() + timeout
+                deadline = clock.monotonic() + timeout
                 while True:
-                    ack = sub.get(deadline - time.monotonic())
+                    ack = sub.get(deadline - clock.monotonic())
                     if ack is None:
                         break
                     if ack.result == mavlink.MAV_RESULT_IN_PROGRESS:
-                        deadline = time.monotonic() + timeout
+                        deadline = clock.monotonic() + timeout
                         continue
                     return ack
         return None
@@ -314,13 +314,13 @@ class Link:
                     return
                 self.bad_frames += 1
                 log.debug("receive error: %s", exc)
-                time.sleep(0.001)
+                clock.sleep(0.001)
                 continue
             if msg is None:
                 try:
                     conn.select(0.01)
                 except Exception:
-                    time.sleep(0.01)
+                    clock.sleep(0.01)
                 continue
             try:
                 self._accept(msg)
@@ -344,7 +344,7 @@ class Link:
         self.received += 1
         if self.tlog is not None:
             self.tlog.record(msg.get_msgbuf())
-        now = time.monotonic()
+        now = clock.monotonic()
         if msg.get_srcComponent() == st.compid:
             st.last_rx_time = now
         if mtype == "HEARTBEAT":
@@ -408,9 +408,9 @@ class Link:
 
     def _heartbeat_loop(self) -> None:
         period = 1.0 / self.heartbeat_hz
-        next_t = time.monotonic()
-        while not self._stop.wait(max(0.0, next_t - time.monotonic())):
+        next_t = clock.monotonic()
+        while not clock.wait(self._stop, max(0.0, next_t - clock.monotonic())):
             self._send_heartbeat()
             next_t += period
-            if next_t < time.monotonic() - period:
-                next_t = time.monotonic()
+            if next_t < clock.monotonic() - period:
+                next_t = clock.monotonic()

@@ -19,9 +19,9 @@ With 40% loss each way one request succeeds with p = 0.36; raise `retries` on su
 from __future__ import annotations
 
 import logging
-import time
 from dataclasses import dataclass, replace
 
+from companion import clock
 from companion.mavlink.dialect import mavlink
 from companion.mission.model import Mission, MissionItem
 
@@ -53,7 +53,7 @@ def _for_us(link, msg) -> bool:
 def download_mission(link, config: DownloadConfig | None = None, *, progress=None, timing: dict | None = None,
                      mission_type: int | None = None) -> Mission:
     """Download the vehicle's mission. `progress(received, total)` is called as items arrive;
-    `timing["last_item"]` gets the time.monotonic() at which the last item was taken.
+    `timing["last_item"]` gets the clock.monotonic() at which the last item was taken.
     mission_type: MAV_MISSION_TYPE_FENCE (1) / _RALLY (2) download those items instead (same
     protocol; the config's mission_type otherwise)."""
     cfg = config or DownloadConfig()
@@ -61,7 +61,7 @@ def download_mission(link, config: DownloadConfig | None = None, *, progress=Non
         cfg = replace(cfg, mission_type=mission_type)
     st = link.state
     ts, tc = st.sysid or 1, st.compid or 1
-    t0 = time.monotonic()
+    t0 = clock.monotonic()
     cache: dict[int, MissionItem] = {}
     cache_key = None
     last_reason = ""
@@ -84,23 +84,23 @@ def download_mission(link, config: DownloadConfig | None = None, *, progress=Non
                 link.send(link.mav.mission_ack_encode(ts, tc, mavlink.MAV_MISSION_ACCEPTED, cfg.mission_type))
                 items = [cache[i] for i in range(count)]
                 if timing is not None:
-                    timing["last_item"] = time.monotonic()
-                log.info("downloaded %d mission items in %.2f s", count, time.monotonic() - t0)
+                    timing["last_item"] = clock.monotonic()
+                log.info("downloaded %d mission items in %.2f s", count, clock.monotonic() - t0)
                 return Mission(items=items, home=st.home, source=f"download from {link.url}",
                                mission_id=opaque or None)
             last_reason = reason
             log.info("mission download attempt %d failed: %s", attempt + 1, reason)
     link.send(link.mav.mission_ack_encode(ts, tc, mavlink.MAV_MISSION_ERROR, cfg.mission_type))
-    raise DownloadError(f"mission download gave up after {time.monotonic() - t0:.1f} s and {cfg.attempts} attempts: "
+    raise DownloadError(f"mission download gave up after {clock.monotonic() - t0:.1f} s and {cfg.attempts} attempts: "
                         f"{last_reason}; check the link quality or raise the retries.")
 
 
 def _request_count(link, sub, cfg, ts, tc):
     for _ in range(cfg.retries + 1):
         link.send(link.mav.mission_request_list_encode(ts, tc, cfg.mission_type))
-        deadline = time.monotonic() + cfg.list_timeout
+        deadline = clock.monotonic() + cfg.list_timeout
         while True:
-            msg = sub.get(deadline - time.monotonic())
+            msg = sub.get(deadline - clock.monotonic())
             if msg is None:
                 break
             if msg.get_type() == "MISSION_COUNT" and getattr(msg, "mission_type", 0) == cfg.mission_type:
@@ -115,9 +115,9 @@ def _request_items(link, sub, cfg, ts, tc, count, cache, progress):
         misses = 0
         while seq not in cache:
             link.send(link.mav.mission_request_int_encode(ts, tc, seq, cfg.mission_type))
-            deadline = time.monotonic() + cfg.item_timeout
+            deadline = clock.monotonic() + cfg.item_timeout
             while True:
-                msg = sub.get(deadline - time.monotonic())
+                msg = sub.get(deadline - clock.monotonic())
                 if msg is None:
                     break
                 mtype = msg.get_type()

@@ -11,7 +11,8 @@ dropped, so a condition reported on every loop does not flood a radio link.
 from __future__ import annotations
 
 import threading
-import time
+
+from companion import clock
 
 CHUNK = 50
 
@@ -39,7 +40,7 @@ class StatusTexts:
         self.link = link
         self.rate_hz, self.burst, self.repeat_s = rate_hz, burst, repeat_s
         self._tokens = float(burst)
-        self._t = time.monotonic()
+        self._t = clock.monotonic()
         self._last: dict[str, float] = {}
         self._id = 0
         self._lock = threading.Lock()
@@ -49,7 +50,7 @@ class StatusTexts:
     def send(self, text: str, severity: int = 6) -> bool:
         """Send `text` (MAV_SEVERITY `severity`); False if the rate limit dropped it."""
         chunks = split_text(text)
-        now = time.monotonic()
+        now = clock.monotonic()
         with self._lock:
             self._tokens = min(float(self.burst), self._tokens + (now - self._t) * self.rate_hz)
             self._t = now

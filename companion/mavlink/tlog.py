@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import struct
 import threading
-import time
+
+from companion import clock
 
 
 class TlogWriter:
@@ -27,7 +28,7 @@ class TlogWriter:
         """Append one frame with its wall-clock time (now unless t is given)."""
         if not frame:
             return
-        usec = int((time.time() if t is None else t) * 1e6)
+        usec = int((clock.time() if t is None else t) * 1e6)
         with self._lock:
             if self._f is None:
                 return

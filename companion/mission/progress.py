@@ -19,9 +19,9 @@ No I/O here: the flight code sends and receives; this holds the state under one 
 from __future__ import annotations
 
 import threading
-import time
 from dataclasses import dataclass, field
 
+from companion import clock
 from companion.mission.model import Mission
 
 OWN_GRACE_S = 1.5   # a MISSION_CURRENT with an item we asked for this recently is ours (late or reordered)
@@ -80,14 +80,14 @@ class MissionProgress:
     def ask(self, seq: int, now: float | None = None) -> None:
         """We asked the autopilot to make `seq` current."""
         with self._lock:
-            self.asked[seq] = time.monotonic() if now is None else now
+            self.asked[seq] = clock.monotonic() if now is None else now
 
     def is_own(self, seq: int, now: float | None = None) -> bool:
         """A MISSION_CURRENT.seq we caused (or expect): the target; the item shown before our new
         target (the set-current is under way); an item we asked for after the one shown last (a
         lossy link confirms them late, after the plan moved on); or one asked for lately (a late
         or reordered message)."""
-        now = time.monotonic() if now is None else now
+        now = clock.monotonic() if now is None else now
         with self._lock:
             if seq == self.target:
                 return True
@@ -155,7 +155,7 @@ class MissionProgress:
     # --- pause -----------------------------------------------------------------------------
     def pause(self, now: float | None = None) -> None:
         with self._lock:
-            self.paused_since = time.monotonic() if now is None else now
+            self.paused_since = clock.monotonic() if now is None else now
             self._schedule, self._plan = [], None
 
     def resume(self) -> None:

@@ -32,11 +32,11 @@ import math
 import random
 import select
 import threading
-import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from companion import clock
 from companion.sim import personality as P
 from companion.sim.auto_mission import AutoConfig, AutoMission
 from companion.sim.camera import CAMERA_COMMANDS, Camera, feedback_message
@@ -191,7 +191,7 @@ class SimAutopilot:
         return self.links[name]
 
     def start(self) -> "SimAutopilot":
-        self._t0 = time.monotonic()
+        self._t0 = clock.monotonic()
         self._thread = threading.Thread(target=self._run, name=f"sim-{self.personality.name}", daemon=True)
         self._thread.start()
         return self
@@ -254,12 +254,12 @@ class SimAutopilot:
 
     def wait_for(self, pred, timeout: float, poll: float = 0.02) -> bool:
         """Wait until pred(self) is true (evaluated under the lock); False on timeout."""
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
+        end = clock.monotonic() + timeout
+        while clock.monotonic() < end:
             with self._lock:
                 if pred(self):
                     return True
-            time.sleep(poll)
+            clock.sleep(poll)
         with self._lock:
             return bool(pred(self))
 
@@ -319,13 +319,13 @@ class SimAutopilot:
     # ------------------------------------------------------------------ the loop
     def _run(self) -> None:
         socks = {l.sock: l for l in self.links.values()}
-        last = time.monotonic()
+        last = clock.monotonic()
         while not self._stop.is_set():
             try:
-                select.select(list(socks), [], [], self.tick)
+                select.select(list(socks), [], [], clock.wall(self.tick))
             except (OSError, ValueError):
                 break
-            wall = time.monotonic()
+            wall = clock.monotonic()
             with self._lock:
                 elapsed = wall - self._t0
                 for l in self.links.values():

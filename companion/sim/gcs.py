@@ -8,9 +8,9 @@ MissionItem.wire_xy() gives them: degrees * 1e7 for global frames.
 """
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
+from companion import clock
 from companion.mavlink.dialect import connect
 from companion.mission.model import MissionItem
 
@@ -50,8 +50,8 @@ class Gcs:
         self.conn.mav.heartbeat_send(6, 8, 0, 0, 4)   # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
 
     def wait_heartbeat(self, timeout: float = 5.0):
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
+        end = clock.monotonic() + timeout
+        while clock.monotonic() < end:
             self.heartbeat()
             m = self.conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.3)
             if m is not None and m.get_srcSystem() == self.ts:
@@ -64,13 +64,13 @@ class Gcs:
         if the vehicle never finishes the transfer."""
         items = [it.with_seq(i) for i, it in enumerate(items)]
         self.heartbeat()
-        end = time.monotonic() + timeout
+        end = clock.monotonic() + timeout
         send_count_at = 0.0
         requests = legacy = 0
         started = False
-        last_seq, last_heard = -1, time.monotonic()
-        while time.monotonic() < end:
-            now = time.monotonic()
+        last_seq, last_heard = -1, clock.monotonic()
+        while clock.monotonic() < end:
+            now = clock.monotonic()
             if not started and now >= send_count_at:
                 self.conn.mav.mission_count_send(self.ts, self.tc, len(items), mission_type)
                 send_count_at = now + retry
@@ -82,7 +82,7 @@ class Gcs:
                                      blocking=True, timeout=0.1)
             if m is None or m.get_srcSystem() != self.ts:
                 continue
-            last_heard = time.monotonic()
+            last_heard = clock.monotonic()
             if m.get_type() == "MISSION_ACK":
                 if int(getattr(m, "mission_type", 0) or 0) != mission_type:
                     continue
@@ -111,11 +111,11 @@ class Gcs:
 
     def command(self, cmd: int, *params: float, timeout: float = 3.0) -> int:
         p = list(params) + [0.0] * (7 - len(params))
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
+        end = clock.monotonic() + timeout
+        while clock.monotonic() < end:
             self.conn.mav.command_long_send(self.ts, self.tc, cmd, 0, *p)
-            stop = min(end, time.monotonic() + 0.5)
-            while time.monotonic() < stop:
+            stop = min(end, clock.monotonic() + 0.5)
+            while clock.monotonic() < stop:
                 m = self.conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.1)
                 if m is not None and int(m.command) == cmd:
                     return int(m.result)
@@ -123,9 +123,9 @@ class Gcs:
 
     def wait_message(self, mtype, timeout: float = 3.0, pred=None):
         """Next message of type(s) mtype from the target (and satisfying pred), or None."""
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            m = self.conn.recv_match(type=mtype, blocking=True, timeout=min(0.2, max(0.01, end - time.monotonic())))
+        end = clock.monotonic() + timeout
+        while clock.monotonic() < end:
+            m = self.conn.recv_match(type=mtype, blocking=True, timeout=min(0.2, max(0.01, end - clock.monotonic())))
             if m is None or m.get_srcSystem() != self.ts:
                 continue
             if pred is None or pred(m):
@@ -135,8 +135,8 @@ class Gcs:
     def drain(self, seconds: float) -> dict[str, int]:
         """Read for `seconds`, return a count per message type."""
         seen: dict[str, int] = {}
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
+        end = clock.monotonic() + seconds
+        while clock.monotonic() < end:
             m = self.conn.recv_match(blocking=True, timeout=0.05)
             if m is not None:
                 seen[m.get_type()] = seen.get(m.get_type(), 0) + 1
