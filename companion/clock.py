@@ -70,12 +70,25 @@ def set_rate(new_rate: float) -> None:
         _wall0, _clock0, _epoch0, _rate = now_wall, now_clock, now_epoch, float(new_rate)
 
 
+def _to_wall() -> None:
+    """Rate 1 and the wall clock's reading (time.monotonic, time.time) again."""
+    global _rate, _wall0, _clock0, _epoch0
+    with _lock:
+        _wall0 = _clock0 = _time.monotonic()
+        _epoch0, _rate = _time.time(), 1.0
+
+
 @contextlib.contextmanager
 def scaled(new_rate: float):
-    """Run the block at `new_rate`, then back at the rate before (tests)."""
+    """Run the block at `new_rate`, then back at the rate before (tests). Leaving a block entered
+    from rate 1 returns to the wall clock's reading, so that code which reads time.monotonic()
+    beside the clock agrees with it again (the scaled block ran ahead of the wall)."""
     before = _rate
     set_rate(new_rate)
     try:
         yield
     finally:
-        set_rate(before)
+        if before == 1.0:
+            _to_wall()
+        else:
+            set_rate(before)

@@ -10,7 +10,8 @@ checking takes the same wall time, so the vehicle sees it take SIM_RATE times lo
 Real time (`@pytest.mark.wallclock`) is kept where wall-clock timing is the subject:
 - test_e2e_faults.py: link loss, outages, the watchdog, the pilot's takeover, a planner
   exception (timeouts and failsafes against a real-time peer);
-- test_e2e_pilot.py's three-minute mission over a link losing 20 % each way;
+- test_e2e_pilot.py's three-minute mission over a link losing 20 % each way, and its "go to
+  item k re-planned within 1 s" (the reaction time is the subject);
 - test_clock_equivalence.py, which flies the same mission on both clocks itself.
 (test_demo.py runs `companion demo` in its own process, as a user does: the wall clock by nature.)
 Real GCS clients in their own processes (MAVProxy, mavsdk_server) keep the wall clock; they only

@@ -131,6 +131,7 @@ def test_reupload_changing_a_passed_item_restarts_at_the_autopilots_current_item
         assert gcs.wait_text("restarting at item", 3), gcs.texts
 
 
+@pytest.mark.wallclock   # "re-planned within 1 s": wall-clock timing is the subject (conftest.py)
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_set_current_mid_flight_goes_to_that_item_and_skips_the_actions_between(autopilot, mavsdk_gcs, tmp_path):
     items = survey(autopilot)
@@ -273,7 +274,7 @@ def test_a_three_minute_mission_over_a_link_losing_20_percent_each_way_completes
         fl = start_companion(sim)
         report = fl.finish(330)
         assert report.completed and not report.failsafe_seen, report.summary() + "\n" + fl.transcript()[-3000:]
-        flown = [s.t for s in sim.history if s.mode == "OFFBOARD" and np.linalg.norm(s.velocity) > 0.3]
+        flown = [s.t for s in list(sim.history) if s.mode == "OFFBOARD" and np.linalg.norm(s.velocity) > 0.3]
         assert flown[-1] - flown[0] >= 180.0, flown[-1] - flown[0]
         for seq, p, r in waypoints_ned(sim, items):
             assert closest_approach(sim, p) <= r, (seq, closest_approach(sim, p))

@@ -1,6 +1,7 @@
 """The app against the project's simulated autopilot (companion.sim): fly, stop, refuse.
 
-Short missions, real time (each test a few tens of seconds at most).
+Short missions; the flights whose subject is not wall-clock timing run on the simulator's scaled
+clock (tests/sim_clock.py); the pilot's takeover and the re-plan reaction time on the wall clock.
 """
 import threading
 import time
@@ -8,6 +9,9 @@ import time
 import numpy as np
 import pytest
 
+from sim_clock import sim_clock  # noqa: F401  (fixture)
+
+from companion import clock
 from companion.flight.app import Companion, CompanionConfig
 from companion.flight.streamer import TYPE_MASK_POS_VEL_ACC_YAW_RATE
 from companion.mission.model import MissionItem
@@ -43,6 +47,7 @@ def config(sim, **kw):
     return CompanionConfig(connect=sim.url("onboard"), **kw)
 
 
+@pytest.mark.usefixtures("sim_clock")
 def test_px4_mission_is_flown_in_offboard_with_pos_vel_acc_yaw_setpoints():
     lines = []
     with SimAutopilot("px4", ekf_settle_s=0) as sim:
@@ -106,6 +111,7 @@ def test_unflyable_mission_is_refused_and_the_vehicle_not_moved():
     assert not armed_ever and not sps
 
 
+@pytest.mark.usefixtures("sim_clock")
 def test_stop_while_flying_requests_hold():
     with SimAutopilot("px4", ekf_settle_s=0) as sim:
         assert upload(sim, square(sim, side=40.0)).accepted
@@ -120,6 +126,7 @@ def test_stop_while_flying_requests_hold():
     assert "stopped by the user" in result["r"].stop_reason
 
 
+# "re-planned within 2 s" is a reaction time: the wall clock
 def test_ardupilot_guided_takeoff_then_a_new_upload_is_replanned_within_2_s():
     lines = []
     with SimAutopilot("ardupilot", ekf_settle_s=0) as sim:
@@ -132,10 +139,10 @@ def test_ardupilot_guided_takeoff_then_a_new_upload_is_replanned_within_2_s():
         took_off = bool(sim.events_of("takeoff"))
         moved = square(sim, side=25.0, alt=10.0, ardupilot=True)  # same number of items: needs the compare
         assert upload(sim, moved).accepted
-        t_up = time.monotonic()
-        while app.report.replans == 0 and time.monotonic() - t_up < 5:
-            time.sleep(0.02)
-        dt = time.monotonic() - t_up
+        t_up = clock.monotonic()
+        while app.report.replans == 0 and clock.monotonic() - t_up < 5:
+            clock.sleep(0.02)
+        dt = clock.monotonic() - t_up
         app.stop()
         th.join(10)
     assert took_off, "ArduPilot must take off with MAV_CMD_NAV_TAKEOFF in GUIDED"
@@ -143,6 +150,7 @@ def test_ardupilot_guided_takeoff_then_a_new_upload_is_replanned_within_2_s():
     assert any("new mission detected" in line for line in lines)
 
 
+@pytest.mark.usefixtures("sim_clock")
 def test_learned_allocator_that_cannot_load_falls_back_to_tvp_with_one_note(monkeypatch):
     import planner
     real = planner.allocate

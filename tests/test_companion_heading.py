@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
 
+from companion import clock
 from companion.flight.limits import drag_feedforward, flight_limits, heading_rule, default_params
 from companion.flight.planning import plan_route
 from companion.flight.streamer import TYPE_MASK_POS_VEL_ACC_YAW_RATE, Streamer
@@ -109,10 +109,10 @@ def test_stream_sends_the_planned_heading_with_its_yawspeed_and_the_drag_feedfor
     route = mission([(0, 0), (12, 0), (12, 12)])
     plan, rule = plan_of(route, start=np.array([0.0, 0.0, -20.0]), start_yaw=0.0)
     s = Streamer(link, rate_hz=50, drag_ff=0.5).start((0.0, 0.0, -20.0), yaw=0.0)
-    t0 = time.monotonic() + 0.1
+    t0 = clock.monotonic() + 0.1
     s.set_plan(plan, t0)
     assert s.wait_done(plan.total_time + 5)
-    time.sleep(0.3)
+    clock.sleep(0.3)
     s.stop()
     s.join()
     msgs = [m for t, m in setpoints(link) if t >= t0]
@@ -135,7 +135,7 @@ def test_a_hold_brakes_a_turn_instead_of_stopping_it_dead():
     s = Streamer(link, rate_hz=50).start((0.0, 0.0, -20.0), yaw=0.0)
     s._yaw_rate = math.radians(50.0)                       # mid-turn when the hold comes
     s.hold()
-    time.sleep(4.0)
+    clock.sleep(4.0)
     s.stop()
     s.join()
     rates = [m.yaw_rate for _, m in setpoints(link)]
@@ -165,11 +165,11 @@ def test_a_handover_mid_turn_continues_the_streamed_heading_and_rate():
                           start_yaw=0.0)
     times = {tg.seq: t for tg, t in first.target_times()}
     s = Streamer(link, rate_hz=50).start((0.0, 0.0, -20.0), yaw=0.0)
-    t0 = time.monotonic() + 0.1
+    t0 = clock.monotonic() + 0.1
     s.set_plan(first, t0)
     turn = times[1] + 1.0                                   # in the middle of the turn at the first corner
     handover = t0 + turn
-    time.sleep(max(0.0, handover - 0.3 - time.monotonic()))
+    clock.sleep(max(0.0, handover - 0.3 - clock.monotonic()))
     pos, vel, acc = s.state_at(handover)
     yaw = s.yaw_state_at(handover)
     assert abs(yaw[1]) > math.radians(5.0)                  # really mid-turn
@@ -177,7 +177,7 @@ def test_a_handover_mid_turn_continues_the_streamed_heading_and_rate():
                         start=pos, start_velocity=vel, start_acceleration=acc, start_yaw=yaw[0],
                         start_yaw_rate=yaw[1], start_yaw_acc=yaw[2])
     s.set_plan(second, handover)
-    time.sleep(max(0.0, handover + 1.0 - time.monotonic()))
+    clock.sleep(max(0.0, handover + 1.0 - clock.monotonic()))
     s.stop()
     s.join()
     msgs = [(t, m) for t, m in setpoints(link) if handover - 0.5 <= t <= handover + 0.5]

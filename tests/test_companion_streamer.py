@@ -1,11 +1,13 @@
 """Streamer timing and content, watchdog rules, stall monitor, change detection - without a network."""
 import math
 import threading
-import time
 
 import numpy as np
 import pytest
 
+from sim_clock import sim_clock  # noqa: F401  (fixture)
+
+from companion import clock
 from companion.flight.limits import Limits
 from companion.flight.planning import plan_route
 from companion.flight.streamer import (
@@ -43,17 +45,17 @@ class FakeLink:
         st = self.state
         st.base_mode, st.custom_mode, st.armed = CUSTOM | ARMED, PX4_OFFBOARD, True
         st.position = tuple(position)
-        st.heartbeat_time = st.position_time = st.last_rx_time = time.monotonic()
+        st.heartbeat_time = st.position_time = st.last_rx_time = clock.monotonic()
 
     def _refresh(self):  # the autopilot keeps talking
         while True:
             if self.keep_fresh and self.state.heartbeat_time is not None:
-                self.state.heartbeat_time = self.state.position_time = self.state.last_rx_time = time.monotonic()
-            time.sleep(0.02)
+                self.state.heartbeat_time = self.state.position_time = self.state.last_rx_time = clock.monotonic()
+            clock.sleep(0.02)
 
     def send(self, msg):
         with self.lock:
-            self.sent.append((time.monotonic(), msg))
+            self.sent.append((clock.monotonic(), msg))
         return True
 
 
@@ -65,7 +67,7 @@ def setpoints(link):
 def test_hold_stream_is_fixed_rate_with_pos_vel_acc_yaw_mask():
     link = FakeLink()
     s = Streamer(link, rate_hz=50).start((1.0, 2.0, -3.0), yaw=0.5)
-    time.sleep(1.0)
+    clock.sleep(1.0)
     s.stop()
     s.join()
     sps = setpoints(link)
@@ -110,7 +112,7 @@ def test_stream_follows_the_plan_and_yaws_along_the_track():
     link = FakeLink()
     plan = small_plan()
     s = Streamer(link, rate_hz=50).start((0.0, 0.0, -5.0))
-    t0 = time.monotonic() + 0.1
+    t0 = clock.monotonic() + 0.1
     s.set_plan(plan, t0)
     assert s.wait_done(plan.total_time + 2)
     s.stop()
@@ -127,8 +129,8 @@ def test_stream_follows_the_plan_and_yaws_along_the_track():
 
 
 @pytest.mark.parametrize("change,needle", [
-    (lambda st: (setattr(st, "heartbeat_time", time.monotonic() - 2.0),
-                 setattr(st, "last_rx_time", time.monotonic() - 1.6)), "no heartbeat"),
+    (lambda st: (setattr(st, "heartbeat_time", clock.monotonic() - 2.0),
+                 setattr(st, "last_rx_time", clock.monotonic() - 1.6)), "no heartbeat"),
     (lambda st: setattr(st, "custom_mode", 3 << 16), "left offboard"),
     (lambda st: setattr(st, "armed", False), "disarmed"),
     (lambda st: setattr(st, "position", (30.0, 0.0, -5.0)), "from its setpoint"),
@@ -139,12 +141,12 @@ def test_watchdog_stops_the_stream_at_once_and_for_good(change, needle):
     stops = []
     s = Streamer(link, rate_hz=50, stray_m=8.0, on_stop=stops.append).start((0.0, 0.0, -5.0))
     s.guard(True)
-    time.sleep(0.3)
+    clock.sleep(0.3)
     if needle == "no heartbeat":
         link.keep_fresh = False
     change(link.state)
-    t_change = time.monotonic()
-    time.sleep(0.5)
+    t_change = clock.monotonic()
+    clock.sleep(0.5)
     sps = setpoints(link)
     assert len(stops) == 1 and needle in stops[0].reason
     assert s.stopped is stops[0]
@@ -155,7 +157,7 @@ def test_watchdog_stops_the_stream_at_once_and_for_good(change, needle):
 
 
 def test_a_heartbeat_gap_on_a_lossy_but_live_link_is_not_a_link_loss():
-    now = time.monotonic()
+    now = clock.monotonic()
     st = VehicleState(sysid=1, compid=1, autopilot="px4", base_mode=CUSTOM | ARMED, custom_mode=PX4_OFFBOARD,
                       armed=True, position=(0, 0, -5), heartbeat_time=now - 2.5, position_time=now, last_rx_time=now)
     assert check_vehicle(st, (0, 0, -5), engaged_since=now - 10, stray_m=8, now=now) is None
@@ -166,7 +168,7 @@ def test_a_heartbeat_gap_on_a_lossy_but_live_link_is_not_a_link_loss():
 
 
 def test_the_pilots_hold_is_a_pause_but_a_failsafe_hold_is_final():
-    now = time.monotonic()
+    now = clock.monotonic()
     kw = dict(sysid=1, compid=1, autopilot="px4", base_mode=CUSTOM | ARMED, custom_mode=(4 << 16) | (3 << 24),
               armed=True, position=(0, 0, -5), heartbeat_time=now, position_time=now, last_rx_time=now)
     st = VehicleState(**kw)
@@ -184,10 +186,10 @@ def test_the_pilots_hold_is_a_pause_but_a_failsafe_hold_is_final():
 
 def test_check_vehicle_accepts_a_healthy_engaged_vehicle():
     st = VehicleState(sysid=1, compid=1, autopilot="px4", base_mode=CUSTOM | ARMED, custom_mode=PX4_OFFBOARD,
-                      armed=True, position=(0, 0, -5), heartbeat_time=time.monotonic(), position_time=time.monotonic(),
-                      last_rx_time=time.monotonic())
-    assert check_vehicle(st, (0, 0, -5.5), engaged_since=time.monotonic() - 1, stray_m=8) is None
-    st.position_time = time.monotonic() - 2
+                      armed=True, position=(0, 0, -5), heartbeat_time=clock.monotonic(), position_time=clock.monotonic(),
+                      last_rx_time=clock.monotonic())
+    assert check_vehicle(st, (0, 0, -5.5), engaged_since=clock.monotonic() - 1, stray_m=8) is None
+    st.position_time = clock.monotonic() - 2
     assert "position" in check_vehicle(st, (0, 0, -5), engaged_since=0, stray_m=8).reason
 
 
@@ -196,14 +198,14 @@ def test_stall_monitor_catches_a_stream_that_stops_ticking_and_a_stuck_planner()
     m = StallMonitor(stops.append, stall_s=0.2, planning_timeout_s=0.3).start()
     for _ in range(10):
         m.tick()
-        time.sleep(0.02)
+        clock.sleep(0.02)
     assert not stops
-    time.sleep(0.4)
+    clock.sleep(0.4)
     assert len(stops) == 1 and "stalled" in stops[0].reason and stops[0].hold
     stops2 = []
     m2 = StallMonitor(stops2.append, stall_s=10, planning_timeout_s=0.2).start()
     m2.planning(True)
-    time.sleep(0.4)
+    clock.sleep(0.4)
     assert len(stops2) == 1 and "planning took longer" in stops2[0].reason
     m.close()
     m2.close()
@@ -234,7 +236,7 @@ def test_px4_change_is_seen_from_the_mission_id():
     assert d.reason_to_download() == "no mission downloaded yet"
     d.downloaded(_mission(5, 0x1234))
     link.state.mission_id, link.state.mission_total = 0x1234, 5
-    time.sleep(0.02)
+    clock.sleep(0.02)
     assert d.reason_to_download() is None  # ids in use: no polling
     link.state.mission_id = 0x9999
     assert "mission id changed" in d.reason_to_download()
@@ -249,7 +251,7 @@ def test_ardupilot_change_is_seen_from_the_total_and_by_polling():
     link.state.mission_total = 7
     assert "7 items instead of 5" in d.reason_to_download()
     link.state.mission_total = 5
-    time.sleep(0.25)
+    clock.sleep(0.25)
     assert "periodic" in d.reason_to_download()
     assert changed(_mission(6), _mission(6, shift=1e-3)) and not changed(_mission(6), _mission(6))
 
@@ -272,10 +274,10 @@ class SlowVehicle:
         threading.Thread(target=self._run, daemon=True).start()
 
     def _run(self):
-        last = time.monotonic()
+        last = clock.monotonic()
         while not self.quit.is_set():
-            time.sleep(0.01)
-            now = time.monotonic()
+            clock.sleep(0.01)
+            now = clock.monotonic()
             sps = setpoints(self.link)
             if sps:
                 m = sps[-1][1]
@@ -290,6 +292,7 @@ class SlowVehicle:
             last = now
 
 
+@pytest.mark.usefixtures("sim_clock")
 @pytest.mark.parametrize("dilate", [2.0, None])
 def test_a_lagging_vehicle_slows_the_plan_clock_instead_of_straying(dilate):
     link = FakeLink()
@@ -298,12 +301,12 @@ def test_a_lagging_vehicle_slows_the_plan_clock_instead_of_straying(dilate):
     stops = []
     s = Streamer(link, rate_hz=50, stray_m=8.0, on_stop=stops.append, dilate_from_m=dilate).start((0.0, 0.0, -5.0))
     car = SlowVehicle(link, vmax=2.5)   # half the plan's 5 m/s
-    t_start = time.monotonic()
+    t_start = clock.monotonic()
     s.set_plan(plan, t_start)
     s.guard(True)
     try:
         done = s.wait_done(plan.total_time * 3 + 5)
-        wall = time.monotonic() - t_start
+        wall = clock.monotonic() - t_start
     finally:
         car.quit.set()
         s.stop()

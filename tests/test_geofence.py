@@ -3,11 +3,12 @@
 import json
 import math
 import threading
-import time
 
 import numpy as np
 import pytest
+from sim_clock import sim_clock  # noqa: F401  (fixture)
 
+from companion import clock
 from companion.flight.fence import fence_violation
 from companion.flight.planning import plan_route
 from companion.mission.files import parse_plan
@@ -162,6 +163,7 @@ def test_app_refuses_a_plan_that_leaves_the_vehicle_fence_and_does_not_move():
 
 
 @pytest.mark.timeout(120)
+@pytest.mark.usefixtures("sim_clock")
 def test_app_holds_within_2_s_when_a_new_fence_cuts_the_rest_of_the_plan():
     from companion.flight.app import Companion, CompanionConfig
     from companion.sim import SimAutopilot
@@ -181,9 +183,9 @@ def test_app_holds_within_2_s_when_a_new_fence_cuts_the_rest_of_the_plan():
             g.wait_heartbeat()
             # the far corner (30, 30) is now outside
             assert g.upload(_sim_fence(sim, [(-5, -5), (35, -5), (35, 20), (-5, 20)]), mission_type=1).accepted
-        t_up = time.monotonic()
+        t_up = clock.monotonic()
         assert sim.wait_for(lambda s: s.mode == "AUTO.LOITER", timeout=5), lines[-5:]
-        t_hold = time.monotonic()
+        t_hold = clock.monotonic()
         th.join(10)
     report = result["r"]
     assert t_hold - t_up < 2.0

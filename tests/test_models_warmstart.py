@@ -226,7 +226,7 @@ def test_the_companions_timeopt_plans_from_the_learned_start():
     plan = plan_route(_route(), "timeopt")
     pl = plan.legs[-1]
     assert pl.start == "learned" and pl.allocator_flown == "timeopt" and plan.allocator_flown == "timeopt"
-    assert 0 < pl.iterations <= 100 and pl.solve_ms > 0
+    assert pl.iterations > 0 and pl.solve_ms > 0   # the cap (100) is per sub-leg; a leg sums its sub-legs
 
 
 def test_without_the_model_the_companion_says_it_flies_the_hand_made_start(monkeypatch):

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sim_clock import sim_clock  # noqa: F401  (fixture)
 
 from companion.cli import main as cli
 from companion.logs.offline import plan_offline
@@ -178,6 +179,7 @@ def _short_px4_log(path: Path) -> Path:
     return path
 
 
+@pytest.mark.usefixtures("sim_clock")
 def test_replay_into_sim_flies_the_logged_mission_again(tmp_path, capsys):
     pytest.importorskip("companion.flight.app", reason="the companion app has not landed")
     pytest.importorskip("companion.sim", reason="the simulated autopilot has not landed")
