@@ -24,6 +24,7 @@ import os
 import subprocess
 import sys
 import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -363,7 +364,7 @@ def mavproxy_upload(sim: SimAutopilot, cmd: str, workdir: Path, timeout: float =
 
 def mavproxy_run(sim: SimAutopilot, cmd: str, workdir: Path, done, timeout: float = 40.0,
                  linger_s: float = 0.3) -> str:
-    """Run MAVProxy on the GCS link with `--cmd=CMD` until done(sim) holds (then `linger_s` more);
+    """Run MAVProxy on the GCS link with `--cmd=CMD` until done(sim) holds (then `linger_s` wall seconds more);
     returns what it printed (it prints the vehicle's STATUSTEXT as it gets them)."""
     exe = Path(sys.executable).with_name("mavproxy.py")
     if not exe.exists():
@@ -374,7 +375,7 @@ def mavproxy_run(sim: SimAutopilot, cmd: str, workdir: Path, done, timeout: floa
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
         ok = sim.wait_for(done, timeout=timeout)
-        clock.sleep(linger_s)
+        time.sleep(linger_s)   # MAVProxy's own time to hear what follows: it runs on the wall clock
     finally:
         proc.terminate()
         try:
