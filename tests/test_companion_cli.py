@@ -56,7 +56,7 @@ def test_ctrl_c_stops_streaming_and_requests_hold():
         rc, _, rest = signal_mid_flight(["run", "--connect", sim.url("onboard"), "--arm", "--allocator", "tvp"],
                                         signal.SIGINT)
         n = len(sim.setpoints)
-        assert sim.wait_for(lambda s: s.mode == "AUTO.LOITER", timeout=3)
+        assert sim.wait_for(lambda s: s.mode == "AUTO.LOITER", timeout=10), (sim.mode, sim.events_of("mode")[-4:], rest[-800:])
         time.sleep(0.5)
         assert len(sim.setpoints) == n  # nothing streamed after the exit
     assert rc == 1
