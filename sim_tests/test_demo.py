@@ -6,9 +6,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from pymavlink import mavutil
 
 
+@pytest.mark.slow(40)
 def test_demo_px4_exits_0_and_writes_png_and_tlog(tmp_path):
     exe = Path(sys.executable).with_name("companion")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "companion.cli"]

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+import pytest
 from conftest import (
     assert_flew,
     assert_not_moved,
@@ -74,6 +75,7 @@ def _cmac_scaled(repeat: int, scale: float = 0.12):
     return m, out
 
 
+@pytest.mark.slow(26)
 def test_cmac_circuit_with_a_finite_jump_flies_every_lap():
     m, items = _cmac_scaled(repeat=1)
     home = m.items[0]

@@ -34,6 +34,7 @@ def upload(sim, items):
     return res
 
 
+@pytest.mark.slow(30)
 @pytest.mark.parametrize("loss", [0.2, 0.4])
 def test_loss_each_way_during_download_and_flight(loss):
     items = short_mission("px4")
@@ -119,6 +120,7 @@ def test_pilot_switches_out_app_stops_and_does_not_reengage(autopilot, pilot_mod
         assert [e for e in sim.events_of("mode") if e[0] > t_switch] == []
 
 
+@pytest.mark.slow(22)
 def test_second_upload_mid_flight_is_replanned(autopilot):
     first = short_mission(autopilot, legs=((30.0, 0.0),), end=0)
     second_legs = ((20.0, 10.0), (5.0, 15.0))

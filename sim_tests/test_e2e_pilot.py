@@ -131,6 +131,7 @@ def test_reupload_changing_a_passed_item_restarts_at_the_autopilots_current_item
         assert gcs.wait_text("restarting at item", 3), gcs.texts
 
 
+@pytest.mark.slow(25)
 @pytest.mark.wallclock   # "re-planned within 1 s": wall-clock timing is the subject (conftest.py)
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_set_current_mid_flight_goes_to_that_item_and_skips_the_actions_between(autopilot, mavsdk_gcs, tmp_path):
@@ -262,6 +263,7 @@ def test_the_companions_statustext_reaches_the_gcs_only_where_the_autopilot_forw
         fl.finish(20)
 
 
+@pytest.mark.slow(210)
 @pytest.mark.wallclock   # link loss: the wall clock (conftest.py)
 def test_a_three_minute_mission_over_a_link_losing_20_percent_each_way_completes():
     # a lawnmower of four 190 m lines 50 m apart: about 200 s of flight

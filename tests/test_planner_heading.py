@@ -81,6 +81,7 @@ def test_bad_input_is_refused_with_a_sentence():
         YawLimits(0.0, 1.0)
 
 
+@pytest.mark.slow(30)
 def test_a_long_survey_of_isolated_and_overlapping_turns_keeps_the_limits_everywhere():
     rng = np.random.default_rng(3)
     times = np.cumsum(rng.uniform(0.5, 12.0, 400))

@@ -142,6 +142,7 @@ def test_page_for_every_shared_log_says_what_it_lacks(parts):
     assert "No photos in this log" in page   # none of them recorded camera messages
 
 
+@pytest.mark.slow(40)
 def test_replay_page_in_headless_chromium(tmp_path):
     need_chromium()
     from companion.cli import main

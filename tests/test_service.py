@@ -98,6 +98,7 @@ def test_flight_folders_oldest_removed_past_the_limit(tmp_path):
     assert prune(root, 10_000) == []
 
 
+@pytest.mark.slow(26)
 @pytest.mark.timeout(150)
 def test_sigterm_mid_flight_holds_and_writes_the_flight_folder(tmp_path):
     flights = tmp_path / "flights"
