@@ -11,6 +11,9 @@ from models.allocator import WEIGHTS_DIR, LearnedAllocator, WeightsError, learne
 from models.dataset import build
 from models.train import main as train_main
 
+# its module-scoped export is built once on one xdist worker, not on each
+pytestmark = pytest.mark.xdist_group("models_allocator")
+
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):

@@ -18,6 +18,9 @@ from models.train import LOSSES
 from models.train import main as train_main
 from models.training_data import load_split
 
+# its module-scoped tiny dataset is built on one xdist worker, not on each
+pytestmark = pytest.mark.xdist_group("models_tiny_dataset")
+
 
 def test_seed_transformer_has_the_published_size():
     # the paper's inputs are 2D (length, turn): 139,329 parameters; our third feature (torsion) adds 32
