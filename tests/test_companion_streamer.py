@@ -211,6 +211,29 @@ def test_stall_monitor_catches_a_stream_that_stops_ticking_and_a_stuck_planner()
     m2.close()
 
 
+def test_a_pause_of_the_whole_process_is_not_a_stall_but_a_stream_that_stays_silent_is(monkeypatch):
+    # every thread sees the clock jump 1 s at once (the process was descheduled); the stream's
+    # next tick comes within a period of waking: no stop. Then the stream really stops: a stop.
+    from companion.flight import watchdog
+    offset = [0.0]
+    real = clock.monotonic
+    monkeypatch.setattr(watchdog.clock, "monotonic", lambda: real() + offset[0])
+    stops = []
+    m = StallMonitor(stops.append, stall_s=0.3, planning_timeout_s=30).start()
+    for _ in range(10):
+        m.tick()
+        clock.sleep(0.02)
+    offset[0] += 1.0
+    clock.sleep(0.1)       # the watchdog wakes (twice) before the stream's next tick
+    for _ in range(10):
+        m.tick()
+        clock.sleep(0.02)
+    assert not stops, stops[0].reason
+    clock.sleep(0.6)
+    assert len(stops) == 1 and "stalled" in stops[0].reason
+    m.close()
+
+
 class _StateOnly:
     def __init__(self, autopilot):
         self.state = VehicleState(sysid=1, compid=1, autopilot=autopilot)

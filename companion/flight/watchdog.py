@@ -113,11 +113,25 @@ class StallMonitor:
         self._stop.set()
 
     def _run(self) -> None:
-        while not clock.wait(self._stop, 0.05):
-            now = clock.monotonic()
-            if self.last_tick is not None and now - self.last_tick > self.stall_s:
+        # A stall is the stream thread not ticking while this one runs on time. When the whole
+        # process was paused (a starved CPU; a test's scaled clock turns a 0.1 s hiccup into
+        # 0.4 s), every thread wakes late at once: that gap counts one period at most, so the
+        # stream's own next tick decides. The autopilot judges the gap itself (COM_OF_LOSS_T;
+        # its failsafe shows in the mode, which check_vehicle stops on).
+        period = 0.05
+        seen, silent, prev = None, 0.0, clock.monotonic()
+        while not clock.wait(self._stop, period):
+            now, tick = clock.monotonic(), self.last_tick
+            if tick is None:
+                silent = 0.0
+            elif tick != seen:
+                seen, silent = tick, now - tick
+            else:
+                silent += min(now - prev, 2 * period)
+            prev = now
+            if tick is not None and silent > self.stall_s:
                 self._stop.set()
-                self.on_stop(Stop(f"the setpoint stream stalled for {now - self.last_tick:.2f} s: streaming "
+                self.on_stop(Stop(f"the setpoint stream stalled for {silent:.2f} s: streaming "
                                   "stopped, hold requested.", hold=True))
             elif self.planning_since is not None and now - self.planning_since > self.planning_timeout_s:
                 self._stop.set()
