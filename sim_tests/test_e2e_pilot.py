@@ -286,3 +286,28 @@ def test_a_three_minute_mission_over_a_link_losing_20_percent_each_way_completes
             assert pipe.delivered > 5_000 and 0.18 < pipe.dropped / (pipe.dropped + pipe.delivered) < 0.22
         # the autopilot's current item was kept in step despite the loss: it ended on the last waypoint
         assert sim.mission.current_seq == len(items) - 1, sim.mission.set_current_log[-5:]
+
+
+def test_a_vehicle_already_flying_is_not_taken_over_until_the_pilot_selects_offboard(autopilot):
+    # the service restarted in the air: the vehicle holds in the pilot's mode until they choose
+    hold, control = ("AUTO.LOITER", "OFFBOARD") if autopilot == "px4" else ("LOITER", "GUIDED")
+    items = short_mission(autopilot, legs=((25.0, 0.0), (25.0, 20.0)))
+    with sim_for(autopilot, seed=4) as sim:
+        upload_pymavlink(sim, items)
+        first = start_companion(sim)
+        assert sim.wait_for(lambda s: s.mode == control and s.vehicle.position[2] < -3.0, timeout=90), \
+            (sim.mode, sim.vehicle.position, first.transcript())
+        first.app.stop("restart")
+        first.finish(10)
+        assert sim.wait_for(lambda s: s.mode == hold and s.armed, timeout=5), (sim.mode, first.transcript())
+        second = start_companion(sim)
+        assert second.wait_line("already flying", 20), second.transcript()
+        n_modes = len(sim.events_of("mode"))
+        clock.sleep(3.0)
+        assert sim.mode == hold and len(sim.events_of("mode")) == n_modes, sim.events_of("mode")
+        assert [s for s in list(sim.setpoints)[-20:] if s.mode == hold], "no setpoints while waiting"
+        sim.pilot_set_mode(control)
+        report = second.finish(90)
+        assert report.completed, report.summary() + "\n" + second.transcript()
+        for seq, p, r in waypoints_ned(sim, items):
+            assert closest_approach(sim, p) <= r, (seq, closest_approach(sim, p))

@@ -82,6 +82,15 @@ from companion.mission.route import Route, RouteError, build_route, flown_deviat
 
 log = logging.getLogger(__name__)
 
+
+def already_flying(st) -> bool:
+    """Armed and in the air (EXTENDED_SYS_STATE; without it, more than 1 m above home)."""
+    if not st.armed:
+        return False
+    if st.landed_state is not None and st.landed_state != mavlink.MAV_LANDED_STATE_UNDEFINED:
+        return st.landed_state != mavlink.MAV_LANDED_STATE_ON_GROUND
+    return st.relative_alt is not None and st.relative_alt > 1.0
+
 __all__ = ["Companion", "CompanionConfig", "CompanionError", "FlightReport", "WaypointResult"]
 
 
@@ -138,6 +147,7 @@ class Companion:
         self.actions: ActionRunner | None = None   # the mission's camera/gimbal/servo/ROI items (flight/actions.py)
         self._stop_event = threading.Event()
         self._stop_why: Stop | None = None
+        self._took_control = False   # we armed, took off or engaged: a stop requests hold from then on
         self._stop_lock = threading.Lock()
         self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner")
         self._warm: concurrent.futures.Future | None = None  # the planner's warm-up (first plan waits for it)
@@ -526,6 +536,7 @@ class Companion:
                 clock.sleep(0.1)
                 self.commander.check_link()
             return False
+        self._took_control = True
         return self.adapter.before_streaming(self)  # PX4 arms after the offboard switch (step 5)
 
     # --- 5: stream, engage, plan from where the vehicle is ---------------------------------------
@@ -543,6 +554,9 @@ class Companion:
         self.status(f"streaming setpoints at {cfg.rate_hz:g} Hz")
         if self._sleep(cfg.prime_s):
             return False
+        if not took_off and already_flying(st) and not st.in_offboard and not self._wait_for_the_pilot():
+            return False
+        self._took_control = True
         self.adapter.engage(self)
         self.status(self.adapter.engaged_line)
         # plan again from where the vehicle is now (it may have taken off or drifted)
@@ -560,6 +574,28 @@ class Companion:
                                     done=self.progress.done, notify=self.tell).start()
         self._schedule_actions(route, plan)
         self._follow_plan(plan)
+        return True
+
+    def _wait_for_the_pilot(self) -> bool:
+        """The vehicle was flying when we came (a restart of the service in the air, a pilot who
+        took off by hand): it is the pilot's until they select offboard/guided. Stream its present
+        position meanwhile (PX4 takes OFFBOARD only while setpoints arrive); False on a stop."""
+        st, label = self.link.state, self.adapter.mode_label("offboard")
+        msg = (f"the vehicle is already flying ({st.mode_name}): the companion does not take it over; "
+               f"select {label} to fly the mission from where it is")
+        self.status(msg)
+        self.tell(msg, mavlink.MAV_SEVERITY_NOTICE)
+        self.streamer.follow_vehicle = True
+        while not st.in_offboard:
+            if self._stopped():
+                return False
+            if not st.armed:
+                self._halt(Stop("the vehicle disarmed before the pilot selected "
+                                f"{label}: the mission was not flown.", hold=False))
+                return False
+            self.commander.check_link()
+            clock.sleep(0.05)
+        self.status(f"the pilot selected {label}: flying the mission from the vehicle's position")
         return True
 
     def _schedule_actions(self, route: Route, plan: FlightPlan) -> None:
@@ -854,8 +890,11 @@ class Companion:
         self._finish_reason(why.reason)
         self.status(f"stop: {why.reason}")
         self.tell(f"companion stopped: {why.reason}", mavlink.MAV_SEVERITY_WARNING)
+        # a vehicle we set moving (armed, taking off, engaging) is asked to hold; one that was the
+        # pilot's all along (we were waiting for them) is left alone
         engaged = self.streamer is not None and self.streamer.guard_since is not None
-        if why.hold and engaged and self.link is not None and self.link.state.sysid is not None:
+        ours = self._took_control and self.link is not None and self.link.state.armed
+        if why.hold and (engaged or ours) and self.link is not None and self.link.state.sysid is not None:
             try:
                 self._request_end_action("hold")
             except Exception as exc:
