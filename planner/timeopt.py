@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import Bounds, minimize
 
-from . import minsnap
+from . import lbfgs, minsnap
 from .adjoint import chain, snap_cost_terms
 from . import warmstart
 from .fasteval import Evaluator
@@ -114,6 +114,8 @@ class _SubLeg:
 
 
 MAXCOR = 20
+OPTIMISER = "lbfgs"   # planner.lbfgs (or "scipy": scipy's L-BFGS-B, the same method with more overhead)
+BLOCK_SCALING = True
 W_KIN, W_COR = 1e3, 1e4  # penalty weights, in units of rho
 MARGIN = 0.1  # the optimiser keeps this fraction of the corridor and sphere radii in reserve
 PIECE_LENGTH = 2.0  # in units of the distance to reach cruise speed from rest
@@ -414,10 +416,22 @@ def _optimise(sl, limits, corridor, rho, w_kin, w_cor, K, margin, x0, max_iter, 
                 hist[-1 - CONV_WINDOW] - hist[-1] <= conv_tol * abs(hist[-1]):
             raise StopIteration
 
-    res = minimize(obj, x0, jac=True, method="L-BFGS-B", bounds=bounds, callback=converged,
-                   options=dict(maxiter=max_iter, ftol=tol, gtol=1e-9, maxcor=MAXCOR))
-    T, Q, _, start, end = obj.unpack(res.x)
-    return res.x, _trajectory(Q, T, start, end), int(res.nit), obj.evaluations
+    if OPTIMISER == "scipy":
+        res = minimize(obj, x0, jac=True, method="L-BFGS-B", bounds=bounds, callback=converged,
+                       options=dict(maxiter=max_iter, ftol=tol, gtol=1e-9, maxcor=MAXCOR))
+        xs, nit = res.x, int(res.nit)
+    else:
+        nw, ni = len(sl.wp_idx), len(sl.in_idx)
+        blocks = np.repeat(np.arange(4), [obj.m, 3 * nw, 3 * ni, 6]) if BLOCK_SCALING else None
+
+        def stop(f):
+            hist.append(f)
+            return conv_tol > 0 and len(hist) > CONV_WINDOW and hist[-1 - CONV_WINDOW] - hist[-1] <= conv_tol * abs(hist[-1])
+
+        xs, _, nit, _ = lbfgs.minimize(obj, x0, lo, hi, max_iter=max_iter, memory=MAXCOR, ftol=tol, gtol=1e-9,
+                                       blocks=blocks, callback=stop)
+    T, Q, _, start, end = obj.unpack(xs)
+    return xs, _trajectory(Q, T, start, end), nit, obj.evaluations
 
 
 def _trajectory(Q, T, start, end=None) -> Trajectory:
