@@ -254,12 +254,16 @@ class TimeoptConv(nn.Module):
         self.norm = nn.LayerNorm(d_model)
         self.head = nn.Linear(d_model, 1)
 
-    def forward(self, x, mask, pieces=None):
+    def encode(self, x, mask):
+        """(B, m, d_model): every segment's encoding (what both heads read)."""
         keep = mask[:, None, :]
         f = (x * mask[..., None]).transpose(1, 2)
         h = torch.nn.functional.gelu(self.conv1(f)) * keep
         h = (self.conv2(h) * keep).transpose(1, 2)
-        h = self.norm(self.encoder(h, src_key_padding_mask=~mask))
+        return self.norm(self.encoder(h, src_key_padding_mask=~mask))
+
+    def forward(self, x, mask, pieces=None):
+        h = self.encode(x, mask)
         return self.head(h)[..., 0] * mask if pieces is None else self.piece_head(h, *pieces)
 
 
@@ -277,12 +281,15 @@ class TimeoptSeed(nn.Module):
         self.encoder = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
         self.head = nn.Linear(d_model, 1)
 
-    def forward(self, x, mask, pieces=None):
+    def encode(self, x, mask):
         m = x.shape[1]
         if m > self.config["max_len"]:
             raise ValueError(f"{m} segments is more than this model's {self.config['max_len']} positions; "
                              "use the timeopt_conv model for longer legs.")
-        h = self.encoder(self.embed(x) + self.pe[:m], src_key_padding_mask=~mask)
+        return self.encoder(self.embed(x) + self.pe[:m], src_key_padding_mask=~mask)
+
+    def forward(self, x, mask, pieces=None):
+        h = self.encode(x, mask)
         return self.head(h)[..., 0] * mask if pieces is None else self.piece_head(h, *pieces)
 
 

@@ -32,6 +32,7 @@ TIMEOPT_WEIGHTS_DIR = WEIGHTS_DIR / "timeopt"
 LOG_RATIO_RANGE = (np.log(0.05), np.log(3.0))
 PIECE_LOG_RANGE = (np.log(0.3), np.log(3.0))   # a piece's time against the hand-made one
 MAX_WP_OFFSET = 0.95    # acceptance radii (the planner keeps the optimiser's margin itself)
+WINDOW, CONTEXT = 64, 12   # inference window (segments) for long legs, and the least context kept each side
 MAX_IN_OFFSET = 0.8     # corridors: an intermediate point starts inside the optimiser's corridor
 
 
@@ -57,6 +58,29 @@ class WarmStart:
         self.meta, self.path, self.kind = meta, pt, ck["kind"]
         self.pieces = bool(ck["config"].get("pieces"))
 
+    def encodings(self, features: np.ndarray) -> torch.Tensor:
+        """(m, d) segment encodings of a leg's features (m, 16). Up to WINDOW segments in one
+        pass (as trained: legs of 3..30 waypoints); a longer leg in overlapping windows of WINDOW
+        segments, batched, each segment taken from the window where it has the most context on
+        both sides (at least CONTEXT): linear in m where one pass over all would be quadratic
+        (attention), and no segment sees more context than training ever showed."""
+        x = torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32))
+        m = x.shape[0]
+        if m <= WINDOW:
+            return self.model.encode(x[None], torch.ones(1, m, dtype=torch.bool))[0]
+        core = WINDOW - 2 * CONTEXT
+        s0 = np.minimum(np.arange(0, m - 2 * CONTEXT, core), m - WINDOW)
+        s0 = np.unique(np.r_[s0, m - WINDOW])
+        i = np.arange(m)[:, None]
+        # context of segment i in window k on each side; the leg's own ends count as full context
+        left = np.where(s0[None] == 0, m, i - s0[None])
+        right = np.where(s0[None] == m - WINDOW, m, s0[None] + WINDOW - 1 - i)
+        ctx = np.where((i >= s0[None]) & (i < s0[None] + WINDOW), np.minimum(left, right), -1)
+        k = ctx.argmax(1)
+        h = self.model.encode(x[torch.from_numpy(s0[:, None] + np.arange(WINDOW)[None])],
+                              torch.ones(len(s0), WINDOW, dtype=torch.bool))
+        return h[torch.from_numpy(k), torch.from_numpy(np.arange(m) - s0[k])]
+
     def log_ratios(self, features: np.ndarray) -> np.ndarray:
         if self.pieces:
             raise ValueError(f"{self.path.name} predicts pieces; use full_start")
@@ -80,12 +104,11 @@ class WarmStart:
             return planner.LegStart(self.segment_times(w, limits, corridor, acceptance), source=f"learned ({self.kind}, times)")
         f, _ = leg_features(w, limits, corridor, float(np.mean(acceptance)))
         p = piece_inputs(w, limits, corridor, acceptance)
-        x = torch.from_numpy(np.ascontiguousarray(f, dtype=np.float32))[None]
-        mask = torch.ones(1, x.shape[1], dtype=torch.bool)
         m = len(p["time"])
-        pieces = (torch.zeros(m, dtype=torch.long), torch.from_numpy(p["segment"]).long(), torch.from_numpy(p["features"]))
         with torch.inference_mode():
-            out = self.model(x, mask, pieces).numpy().astype(float)
+            h = self.encodings(f)
+            out = self.model.piece_head(h[None], torch.zeros(m, dtype=torch.long), torch.from_numpy(p["segment"]).long(),
+                                        torch.from_numpy(p["features"])).numpy().astype(float)
         T = p["time"] * np.exp(np.clip(out[:, 0], *PIECE_LOG_RANGE))
         off = out[:, 1:]
         lim = np.where(p["is_wp"], MAX_WP_OFFSET, MAX_IN_OFFSET)

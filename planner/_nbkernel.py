@@ -25,13 +25,12 @@ _KTC = np.ascontiguousarray(_KT)
 
 
 @nb.njit(cache=True, fastmath=_FM)
-def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_cor, B, wq, rho,
-              KFF, KC, KTC, HM, QC, dp, dT, ds, de):
+def _hermite(p, T, start, end, KFF, KC, Tp, iT7, U, Lb, sc):
+    """The min-snap solution's Hermite data U (m, 8, 3) through the points p with durations T,
+    and the Jacobi-scaled Cholesky factor (Lb, sc) of f_xx (reused by the adjoint). Fills the
+    given arrays (Tp (m, 8): powers of T, iT7: T^-7); False if f_xx is not positive definite."""
     m = T.shape[0]
-    L = wq.shape[0]
     n = 3 * (m - 1)
-    Tp = np.empty((m, 8))
-    iT7 = np.empty(m)
     for i in range(m):
         t = T[i]
         Tp[i, 0] = 1.0
@@ -41,7 +40,6 @@ def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_co
         for j in range(4):
             Tp[i, 4 + j] = Tp[i, j]
         iT7[i] = 1.0 / (Tp[i, 3] * Tp[i, 3] * t)
-    U = np.zeros((m, 8, 3))
     for i in range(m):
         for d in range(3):
             U[i, 0, d] = p[i, d]
@@ -50,8 +48,6 @@ def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_co
         for d in range(3):
             U[0, 1 + c, d] = start[c, d] * Tp[0, 1 + c]
             U[m - 1, 5 + c, d] = end[c, d] * Tp[m - 1, 5 + c]
-    Lb = np.zeros((max(n, 1), 6))       # lower band of the scaled f_xx: Lb[r, k] = A[r, r - k]
-    sc = np.ones(max(n, 1))
     if m > 1:
         # f_xx in lower band storage, from each segment's 6 x 6 block on its free states
         for i in range(m):
@@ -84,7 +80,7 @@ def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_co
                     acc -= Lb[r, r - q] * Lb[c, c - q]
                 if k == 0:
                     if acc <= 0.0:
-                        return np.nan
+                        return False
                     Lb[r, 0] = np.sqrt(acc)
                 else:
                     Lb[r, k] = acc / Lb[c, 0]
@@ -113,6 +109,22 @@ def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_co
                     x = rhs[3 * k + c, d]
                     U[k + 1, 1 + c, d] = x * Tp[k + 1, 1 + c]
                     U[k, 5 + c, d] = x * Tp[k, 5 + c]
+    return True
+
+
+@nb.njit(cache=True, fastmath=_FM)
+def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_cor, B, wq, rho,
+              KFF, KC, KTC, HM, QC, dp, dT, ds, de):
+    m = T.shape[0]
+    L = wq.shape[0]
+    n = 3 * (m - 1)
+    Tp = np.empty((m, 8))
+    iT7 = np.empty(m)
+    U = np.zeros((m, 8, 3))
+    Lb = np.zeros((max(n, 1), 6))       # lower band of the scaled f_xx: Lb[r, k] = A[r, r - k]
+    sc = np.ones(max(n, 1))
+    if not _hermite(p, T, start, end, KFF, KC, Tp, iT7, U, Lb, sc):
+        return np.nan
     # coefficients, snap cost and its partials
     A = np.zeros((m, 8, 3))
     ga_ = np.zeros((m, 8, 3))
@@ -452,3 +464,28 @@ def _pack(x, T, n1, wp_idx, r2, in_idx, c, jl, dQ, dT, ds, de, scale, g):
     for d in range(3):
         g[nx - 6 + d] = jl * ds[2, d] / scale
         g[nx - 3 + d] = jl * de[2, d] / scale
+
+
+@nb.njit(cache=True, fastmath=_FM)
+def _coefficients(p, T, start, end, KFF, KC, HM, A):
+    m = T.shape[0]
+    n = 3 * (m - 1)
+    Tp = np.empty((m, 8))
+    iT7 = np.empty(m)
+    U = np.zeros((m, 8, 3))
+    if not _hermite(p, T, start, end, KFF, KC, Tp, iT7, U, np.zeros((max(n, 1), 6)), np.ones(max(n, 1))):
+        return False
+    for i in range(m):
+        _mm(HM, U[i], A[i])
+    return True
+
+
+def coefficients(p, T, start, end):
+    """Normalised coefficients (m, 8, 3) of the min-snap solution: planner.minsnap.solve_coefficients
+    by the kernel's solve (the same numbers to rounding, some 10x faster on long legs)."""
+    A = np.empty((T.shape[0], 8, 3))
+    if not _coefficients(np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(T, dtype=float),
+                         np.ascontiguousarray(start, dtype=float), np.ascontiguousarray(end, dtype=float),
+                         _KFF, _KC, _HM, A):
+        raise ArithmeticError("the min-snap system is not positive definite; check the durations.")
+    return A

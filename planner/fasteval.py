@@ -37,6 +37,17 @@ def compiled_kernel():
         _KERNEL.append(_nbkernel)
     return _KERNEL[0]
 
+
+def coefficients(p, T, start, end):
+    """Normalised min-snap coefficients (m, 8, 3) through the points p (m+1, 3) with durations T:
+    the compiled kernel's solve when numba is installed, else planner.minsnap's (the same numbers)."""
+    kernel = compiled_kernel()
+    if kernel is not None and p.shape[1] == 3:
+        return kernel.coefficients(p, T, start, end)
+    from .minsnap import solve_coefficients
+    return solve_coefficients(p, T, start, end)
+
+
 _KFF = np.ascontiguousarray(_K[np.ix_(_FREE, _FREE)])
 _KF0 = np.ascontiguousarray(_K[_FREE, 0])
 _KF4 = np.ascontiguousarray(_K[_FREE, 4])

@@ -94,7 +94,10 @@ def minimize(fun, x0, lo=None, hi=None, *, max_iter=100, memory=20, ftol=1e-9, g
     hi = np.full(n, np.inf) if hi is None else np.asarray(hi, float)
     np.clip(x, lo, hi, out=x)
     blocks = np.zeros(n, np.int64) if blocks is None else np.asarray(blocks, np.int64)
-    nb = int(blocks.max()) + 1
+    sels = [np.flatnonzero(blocks == b) for b in np.unique(blocks)]
+    # contiguous blocks (the usual layout) as slices: no gather per iteration
+    sels = [slice(int(i[0]), int(i[-1]) + 1) if i[-1] - i[0] + 1 == len(i) else i for i in sels]
+    bounded = bool(np.isfinite(lo).any() or np.isfinite(hi).any())
     S, Y, rs = np.zeros((memory, n)), np.zeros((memory, n)), np.zeros(memory)
     count, newest = 0, -1
     h0 = np.ones(n)
@@ -102,8 +105,11 @@ def minimize(fun, x0, lo=None, hi=None, *, max_iter=100, memory=20, ftol=1e-9, g
     nfev = 1
     it = 0
     while it < max_iter:
-        held = ((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0))
-        pg = np.where(held, 0.0, g)
+        if bounded:
+            held = ((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0))
+            pg = np.where(held, 0.0, g)
+        else:
+            held, pg = None, g
         if not np.isfinite(f) or np.abs(pg).max() <= gtol:
             break
         if count:
@@ -111,7 +117,8 @@ def minimize(fun, x0, lo=None, hi=None, *, max_iter=100, memory=20, ftol=1e-9, g
             d = -_apply(pg, S, Y, rs, order, h0)
         else:  # first step (or after a reset): along -g with a step of unit length at most
             d = -pg / max(1.0, float(np.abs(pg).max()))
-        d[held] = 0.0
+        if held is not None:
+            d[held] = 0.0
         slope = float(g @ d)
         if not slope < 0.0:  # not a descent direction (a stale pair): forget the memory
             count = 0
@@ -120,7 +127,9 @@ def minimize(fun, x0, lo=None, hi=None, *, max_iter=100, memory=20, ftol=1e-9, g
         # backtracking Armijo from the unit step; extended while the slope stays steep
         step, accepted = 1.0, None
         for _ in range(MAX_BACKTRACK):
-            xt = np.clip(x + step * d, lo, hi)
+            xt = x + step * d
+            if bounded:
+                np.clip(xt, lo, hi, out=xt)
             ft, gt = fun(xt)
             nfev += 1
             if np.isfinite(ft) and ft <= f + C1 * float(g @ (xt - x)):
@@ -132,7 +141,9 @@ def minimize(fun, x0, lo=None, hi=None, *, max_iter=100, memory=20, ftol=1e-9, g
         for _ in range(MAX_EXTEND if step == 1.0 else 0):
             if float(accepted[2] @ d) >= C2 * slope:
                 break
-            xt = np.clip(x + 2.0 * step * d, lo, hi)
+            xt = x + 2.0 * step * d
+            if bounded:
+                np.clip(xt, lo, hi, out=xt)
             ft, gt = fun(xt)
             nfev += 1
             if not (np.isfinite(ft) and ft < accepted[1]):
@@ -146,11 +157,12 @@ def minimize(fun, x0, lo=None, hi=None, *, max_iter=100, memory=20, ftol=1e-9, g
             newest = (newest + 1) % memory
             S[newest], Y[newest], rs[newest] = s, y, 1.0 / sy
             count = min(count + 1, memory)
-            for b in range(nb):  # the per-block scale of H0
-                sel = blocks == b
-                yy = float(y[sel] @ y[sel])
-                sb = float(s[sel] @ y[sel])
-                h0[sel] = sb / yy if sb > 0 and yy > 0 else sy / float(y @ y)
+            gamma = sy / float(y @ y)
+            for sel in sels:  # the per-block scale of H0
+                yb = y[sel]
+                yy = float(yb @ yb)
+                sb = float(s[sel] @ yb)
+                h0[sel] = sb / yy if sb > 0 and yy > 0 else gamma
         it += 1
         done = (f - fn) <= ftol * max(abs(f), abs(fn), 1.0)
         x, f, g = xn, fn, gn

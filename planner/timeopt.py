@@ -45,7 +45,7 @@ from scipy.optimize import Bounds, minimize
 from . import lbfgs, minsnap
 from .adjoint import chain, snap_cost_terms
 from . import warmstart
-from .fasteval import Evaluator
+from .fasteval import Evaluator, coefficients
 from .penalties import PenaltySpec, penalty_terms, piece_factors, sampled_peaks
 from .leginput import LegLimits, as_waypoints3, per_point, vector3
 from .stopandgo import _accel_phase, line_limits, scurve_time, scurve_times_at, stop_and_go_time
@@ -180,10 +180,11 @@ def leg_pieces(waypoints, acceptance, limits: LegLimits | None = None) -> dict:
     return dict(segment=np.repeat(np.arange(len(L)), cnt), frac=F[valid], time=np.maximum(T, 1e-2))
 
 
-def _profile_times(W, r_opt, start, limits, L, v, a, j, ts, cnt, F):
-    """Cumulative times (n_seg, k) at the piece ends of the hand-made start's speed profile."""
+def _profile_times(W, r_opt, start, limits, L, v, a, j, ts, cnt, F, profile=None):
+    """Cumulative times (n_seg, k) at the piece ends of the hand-made start's speed profile
+    (profile: warmstart.corner_profile's result when the caller has it)."""
     if WARM and len(L) > 1:
-        vc, vl, a_r, _, _ = warmstart.corner_profile(W, r_opt, float(np.linalg.norm(start[0])), limits)
+        vc, vl, a_r, _, _ = profile or warmstart.corner_profile(W, r_opt, float(np.linalg.norm(start[0])), limits)
         return warmstart.segment_times_at(vc, vl, a_r, L, F)
     tq = scurve_times_at(L, v, a, j, F * L[:, None])
     tq[np.arange(len(L)), cnt - 1] = ts
@@ -201,10 +202,11 @@ def _split(W, r, start, limits, given=None):
     n_seg = len(L)
     warm = WARM and n_seg > 1  # one straight line: its S-curve is the optimum's shape
     r_opt = r * (1.0 - MARGIN)
-    off = np.zeros((len(W), 3))
+    off, profile = np.zeros((len(W), 3)), None
     if warm:
-        off = warmstart.corner_profile(W, r_opt, float(np.linalg.norm(start[0])), limits)[4]
-    tq = _profile_times(W, r_opt, start, limits, L, v, a, j, ts, cnt, F)
+        profile = warmstart.corner_profile(W, r_opt, float(np.linalg.norm(start[0])), limits)
+        off = profile[4]
+    tq = _profile_times(W, r_opt, start, limits, L, v, a, j, ts, cnt, F, profile)
     Qs, pieces = None, None
     if given is not None:
         seg_times, cuts, pieces = given
@@ -243,7 +245,7 @@ def _split(W, r, start, limits, given=None):
         T0 = _local_stretch(Qw, T0, start, limits)
         xi0 = warmstart.sphere_coordinates(off[wp_of])
     else:
-        a = minsnap.solve_coefficients(Q0, T0, start, np.zeros((3, 3)))
+        a = coefficients(Q0, T0, start, np.zeros((3, 3)))
         T0 = T0 * max(1.0, time_factor(sampled_peaks(a, T0), limits))
     return _SubLeg(W, r, start, seg, Q0, T0, wp_idx, wp_of, in_idx, xi0, Qs)
 
@@ -274,7 +276,7 @@ def _local_stretch(Q, T, start, limits, rounds=STRETCH_ROUNDS, finish=True, end=
     end: (start, end) states with the end jerks, else the start and rest with zero jerk."""
     st, en = (start, np.zeros((3, 3))) if end is None else end
     for _ in range(rounds):
-        a = minsnap.solve_coefficients(Q, T, st, en)
+        a = coefficients(Q, T, st, en)
         f = piece_factors(a, T, limits)
         f = np.maximum(f, np.maximum(np.r_[f[1:], 1.0], np.r_[1.0, f[:-1]]) ** 0.5)
         if f.max() <= 1.0:
@@ -282,7 +284,7 @@ def _local_stretch(Q, T, start, limits, rounds=STRETCH_ROUNDS, finish=True, end=
         T = T * np.maximum(f, 1.0)
     if not finish:
         return T
-    a = minsnap.solve_coefficients(Q, T, start, np.zeros((3, 3)))
+    a = coefficients(Q, T, start, np.zeros((3, 3)))
     return T * max(1.0, time_factor(sampled_peaks(a, T), limits))
 
 
@@ -436,7 +438,7 @@ def _optimise(sl, limits, corridor, rho, w_kin, w_cor, K, margin, x0, max_iter, 
 
 def _trajectory(Q, T, start, end=None) -> Trajectory:
     end = np.zeros((3, 3)) if end is None else end
-    a = minsnap.solve_coefficients(Q, T, start, end)
+    a = coefficients(Q, T, start, end)
     return Trajectory(Q, T, a, start, end, minsnap.cost_from_coefficients(a, T))
 
 

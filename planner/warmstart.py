@@ -48,12 +48,14 @@ def corner_profile(W, r_opt, start_speed, limits):
         ok = nb > 1e-9
         off[1:-1][ok] = (bis[ok] / nb[ok, None]) * DEPTH
     vc[0] = min(start_speed, v[0])
-    # reachable corner speeds: forward then backward passes
-    for i in range(1, n):
-        vc[i] = min(vc[i], np.sqrt(vc[i - 1] ** 2 + 2.0 * a_r[i - 1] * L[i - 1]))
-    for i in range(n - 2, -1, -1):
-        vc[i] = min(vc[i], np.sqrt(vc[i + 1] ** 2 + 2.0 * a_r[i] * L[i]))
-    return vc, v, a_r, L, off
+    # reachable corner speeds, forward then backward: in squared speeds u the pass
+    # u_i = min(u_i, u_{i-1} + c_{i-1}) (c = 2 a L) is a running minimum of u - C, C = cumsum(c)
+    c = 2.0 * a_r * L
+    C = np.r_[0.0, np.cumsum(c)]
+    u = C + np.minimum.accumulate(vc * vc - C)
+    Cb = np.r_[np.cumsum(c[::-1])[::-1], 0.0]
+    u = Cb + np.minimum.accumulate((u - Cb)[::-1])[::-1]
+    return np.sqrt(np.maximum(u, 0.0)), v, a_r, L, off
 
 
 def segment_times_at(vc, v, a_r, L, fracs):
