@@ -42,7 +42,7 @@ def limit_peaks(traj: Trajectory, *, prune: bool = True) -> dict[str, float]:
     """Exact peaks: horizontal speed/accel norm, climb/descent speed, upward/downward accel (NED), jerk norm.
 
     prune: bound first, roots only where needed. Per piece, the polynomial's Bernstein
-    coefficients bound it on the piece (convex hull property), and samples give a value it
+    coefficients on each half of the piece bound it there (convex hull property), and samples give a value it
     reaches; the roots of the derivative are solved only on the pieces whose bound exceeds the
     best sampled value of all pieces (the others cannot hold the peak), so the result is the
     same exact maximum (prune=False: roots on every piece, Trajectory.peak_norm / axis_extremes)."""
@@ -75,13 +75,26 @@ def _bernstein(n):
     return np.array([[comb(i, j) / comb(n, j) if j <= i else 0.0 for j in range(n + 1)] for i in range(n + 1)])
 
 
+@lru_cache(maxsize=32)
+def _bernstein_halves(n):
+    """(n+1, 2 (n+1)): monomial coefficients on [0, 1] -> Bernstein coefficients on [0, 1/2] and
+    [1/2, 1] (s = (k + u) / 2): a much tighter bound where a piece stays near its peak (cruise)."""
+    from math import comb
+    out = []
+    for k in (0.0, 0.5):
+        M = np.array([[comb(i, j) * k ** (i - j) * 0.5 ** j if j <= i else 0.0 for j in range(n + 1)]
+                      for i in range(n + 1)])
+        out.append(M @ _bernstein(n).T)
+    return np.concatenate(out, axis=1)
+
+
 _S_GRID = np.linspace(0.0, 1.0, 9)
 
 
 def _peak(c):
     """max over all pieces and s in [0, 1] of the polynomials c (m, n+1) (ascending), exactly."""
     n = c.shape[1] - 1
-    ub = (c @ _bernstein(n).T).max(1)
+    ub = (c @ _bernstein_halves(n)).max(1)
     lb = (c @ (_S_GRID[:, None] ** np.arange(n + 1)[None, :]).T).max(1)   # includes both ends
     best = float(lb.max())
     cand = np.flatnonzero(ub > best)

@@ -252,3 +252,28 @@ def test_companion_plan_shows_the_start_the_iterations_and_the_planning_time(cap
     out = capsys.readouterr().out
     line = next(x for x in out.splitlines() if x.startswith("timeopt: "))
     assert line.startswith("timeopt: learned start, ") and " iterations over " in line and line.endswith(" ms")
+
+
+def test_long_legs_are_encoded_in_windows_that_each_segment_sees_with_context(monkeypatch):
+    """Up to WINDOW segments: one pass, bit for bit; longer: every segment's encoding equals a
+    direct pass over a window of WINDOW segments around it that leaves it >= CONTEXT segments
+    of context on each side (or the leg's own end), so nothing sees more than one window."""
+    ws = warmstart.load()
+    monkeypatch.setattr(warmstart, "WINDOW", 16)
+    monkeypatch.setattr(warmstart, "CONTEXT", 4)
+    for n in (10, 17, 60):
+        f, _ = leg_features(leg(9, n=n + 1), planner.LegLimits())
+        with torch.inference_mode():
+            h = ws.encodings(f)
+            assert h.shape == (n, ws.model.config["d_model"])
+            if n <= 16:
+                full = ws.model.encode(torch.from_numpy(f)[None], torch.ones(1, n, dtype=torch.bool))[0]
+                assert torch.equal(h, full)
+                continue
+            for i in range(n):  # some window with enough context reproduces this segment's row
+                ok = False
+                for s in range(0, n - 16 + 1):
+                    if (i - s >= 4 or s == 0) and (s + 15 - i >= 4 or s == n - 16) and s <= i < s + 16:
+                        hw = ws.model.encode(torch.from_numpy(f[s:s + 16])[None], torch.ones(1, 16, dtype=torch.bool))[0]
+                        ok = ok or torch.allclose(h[i], hw[i - s], atol=1e-5)
+                assert ok, f"segment {i} of {n}"

@@ -621,3 +621,43 @@ def test_scurve_time_closed_form_matches_a_bisection_on_the_peak_speed():
         hi, lo = np.where(big, mid, hi), np.where(big, lo, mid)
     ref = np.where(2 * da <= d, 2 * ta + (d - 2 * da) / v, 2 * _accel_phase(hi, a, j)[0])
     np.testing.assert_allclose(scurve_time(d, v, a, j), ref, rtol=1e-12)
+
+
+def test_corner_speeds_equal_the_sequential_forward_and_backward_passes():
+    # warmstart.corner_profile's running-minimum form against the passes written out
+    from planner import warmstart
+    from planner.stopandgo import _accel_phase, line_limits
+    rng = np.random.default_rng(11)
+    for n, v0 in ((2, 0.0), (3, 2.0), (25, 0.0), (200, 4.0)):
+        W = np.cumsum(rng.normal(size=(n, 3)) * [25, 25, 3], 0)
+        vc, v, a_r, L, _ = warmstart.corner_profile(W, np.full(n, 1.8), v0, LIM)
+        d = np.diff(W, axis=0)
+        vl, al, jl = line_limits(d, LIM)
+        assert np.allclose(a_r, vl / _accel_phase(vl, al, jl)[0])
+        # the caps before the passes: corner arcs (recomputed from the same formula's inputs)
+        e = d / np.linalg.norm(d, axis=1)[:, None]
+        ref = np.zeros(n)
+        if n > 2:
+            half = np.arccos(np.clip((e[:-1] * e[1:]).sum(1), -1, 1)) / 2
+            c = np.cos(half)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                R = np.where(c < 1 - 1e-12, warmstart.DEPTH * 1.8 / (1 / np.maximum(c, 1e-9) - 1), np.inf)
+            ref[1:-1] = np.minimum(np.minimum(vl[:-1], vl[1:]), np.sqrt(warmstart.K_CORNER * LIM.a_horizontal * R))
+        ref[0] = min(v0, vl[0])
+        for i in range(1, n):
+            ref[i] = min(ref[i], np.sqrt(ref[i - 1] ** 2 + 2 * a_r[i - 1] * L[i - 1]))
+        for i in range(n - 2, -1, -1):
+            ref[i] = min(ref[i], np.sqrt(ref[i + 1] ** 2 + 2 * a_r[i] * L[i]))
+        np.testing.assert_allclose(vc, ref, rtol=1e-9, atol=1e-9)
+
+
+def test_compiled_coefficients_equal_the_hermite_banded_solve():
+    pytest.importorskip("numba")
+    from planner.fasteval import coefficients
+    rng = np.random.default_rng(12)
+    for m in (1, 2, 7, 300):
+        p = rng.normal(size=(m + 1, 3)) * 10
+        T = rng.uniform(0.3, 4.0, m)
+        st, en = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
+        ref = minsnap.solve_coefficients(p, T, st, en)     # planner.minsnap: a general band solve (dgbsv)
+        np.testing.assert_allclose(coefficients(p, T, st, en), ref, rtol=1e-8, atol=1e-8 * np.abs(ref).max())
