@@ -450,6 +450,41 @@ def _time_scaled(traj: Trajectory, eta: float) -> Trajectory:
                       traj.cost * eta ** -7.0)
 
 
+LOCAL_FIT_ROUNDS = 3   # local stretches of the pieces over a limit before the one global factor
+LOCAL_FIT_K = 24       # samples per piece for the local factors (the global fit is exact)
+
+
+def _fit_and_check(traj: Trajectory, limits: LegLimits, sets, corridor):
+    """The optimiser's plan within the limits: (trajectory, exact peaks, corridor bound, deviation).
+    The penalties leave a few pieces over a limit (between samples, or where the weight is
+    balanced by time); one time factor for the whole sub-leg then costs ~2-3 % of its flight
+    time. So first only the pieces over a limit are stretched (each by its own factor, the path
+    re-solved through the same points), then the global factor takes what is left; kept when
+    that is faster than the global factor alone and stays in the corridor."""
+    glob, pk = _fit_limits(traj, limits)
+    T, st, en = traj.durations, traj.start.copy(), traj.end.copy()
+    best, best_total = None, glob.total_time
+    for r in range(LOCAL_FIT_ROUNDS + 1):
+        a = coefficients(traj.waypoints, T, st, en)
+        f = np.maximum(piece_factors(a, T, limits, LOCAL_FIT_K), 1.0)
+        total = T.sum() * f.max()   # what one factor on top would give (sampled: an estimate)
+        if r and total < best_total:
+            best, best_total = (T, st.copy(), en.copy()), total
+        if f.max() <= 1.0 or r == LOCAL_FIT_ROUNDS:
+            break
+        T = T * f
+        st[2] *= f[0] ** -3.0   # the free end jerks scale with their pieces, as under one factor
+        en[2] *= f[-1] ** -3.0
+    if best is not None:
+        loc, lpk = _fit_limits(_trajectory(traj.waypoints, *best), limits)
+        if loc.total_time < glob.total_time and time_factor(lpk, limits) <= time_factor(pk, limits) + 1e-12:
+            bound, dev = corridor_check(loc, sets, corridor, vmax=speed_bound(lpk))
+            if bound <= 0.0:
+                return loc, lpk, bound, dev
+    bound, dev = corridor_check(glob, sets, corridor, vmax=speed_bound(pk))
+    return glob, pk, bound, dev
+
+
 def _fit_limits(traj: Trajectory, limits: LegLimits) -> tuple[Trajectory, dict]:
     """Time-scale so that the binding limit is active; returns the result and its exact peaks.
     Exact when starting at rest (peaks scale as eta^-k); a moving start: fixed-point iterations
@@ -552,8 +587,7 @@ def _plan_subleg(W, r, start, limits, given, corridor, rho, K, max_iter, tol, co
         lim_opt = limits.scaled(1.0 - 0.05 * (attempt + 1)) if start[:2].any() else limits
         x, traj, it, ev = _optimise(sl, lim_opt, corridor, rho, w_kin, w_cor, K, margin, x, max_iter, tol, conv_tol)
         nit, nev = nit + it, nev + ev
-        traj, peaks = _fit_limits(traj, limits)
-        bound, dev = corridor_check(traj, sets, corridor, vmax=speed_bound(peaks))
+        traj, peaks, bound, dev = _fit_and_check(traj, limits, sets, corridor)
         feasible = time_factor(peaks, limits) <= 1.0 + 1e-9
         if bound <= 0.0 and feasible:
             return sl, traj, peaks, bound, dev, True, nit, nev
