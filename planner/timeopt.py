@@ -461,14 +461,17 @@ def _fit_and_check(traj: Trajectory, limits: LegLimits, sets, corridor):
     time. So first only the pieces over a limit are stretched (each by its own factor, the path
     re-solved through the same points), then the global factor takes what is left; kept when
     that is faster than the global factor alone and stays in the corridor."""
-    glob, pk = _fit_limits(traj, limits)
     T, st, en = traj.durations, traj.start.copy(), traj.end.copy()
-    best, best_total = None, glob.total_time
+    best, best_total = None, np.inf
     for r in range(LOCAL_FIT_ROUNDS + 1):
         a = coefficients(traj.waypoints, T, st, en)
         f = np.maximum(piece_factors(a, T, limits, LOCAL_FIT_K), 1.0)
-        total = T.sum() * f.max()   # what one factor on top would give (sampled: an estimate)
-        if r and total < best_total:
+        # what one factor on top would give (sampled peaks: at most the exact factor's total, so
+        # a plan below round 0's figure is below the global factor's too)
+        total = T.sum() * f.max()
+        if r == 0:
+            glob_total = total
+        if r and total < min(best_total, glob_total):
             best, best_total = (T, st.copy(), en.copy()), total
         if f.max() <= 1.0 or r == LOCAL_FIT_ROUNDS:
             break
@@ -477,10 +480,11 @@ def _fit_and_check(traj: Trajectory, limits: LegLimits, sets, corridor):
         en[2] *= f[-1] ** -3.0
     if best is not None:
         loc, lpk = _fit_limits(_trajectory(traj.waypoints, *best), limits)
-        if loc.total_time < glob.total_time and time_factor(lpk, limits) <= time_factor(pk, limits) + 1e-12:
+        if loc.total_time < glob_total:
             bound, dev = corridor_check(loc, sets, corridor, vmax=speed_bound(lpk))
             if bound <= 0.0:
                 return loc, lpk, bound, dev
+    glob, pk = _fit_limits(traj, limits)
     bound, dev = corridor_check(glob, sets, corridor, vmax=speed_bound(pk))
     return glob, pk, bound, dev
 

@@ -99,18 +99,34 @@ def _peak(c):
     best = float(lb.max())
     cand = np.flatnonzero(ub > best)
     if cand.size and n >= 2:
-        pp = PPoly(np.ascontiguousarray(c[cand, ::-1].T), np.arange(cand.size + 1.0), extrapolate=False)
-        r = pp.derivative().roots(discontinuity=False, extrapolate=False)
-        r = r[np.isfinite(r)]
-        if r.size:
-            best = max(best, float(np.nanmax(pp(r))))
+        d = c[cand, 1:] * np.arange(1.0, n + 1)                       # the derivatives (ascending)
+        lead = np.abs(d[:, -1])
+        ok = lead > 1e-9 * np.abs(d).max(1)
+        if ok.any():  # roots of the derivatives: eigenvalues of their companion matrices, in one call
+            dn = d[ok] / d[ok, -1:]
+            comp = np.zeros((dn.shape[0], n - 1, n - 1))
+            comp[:, 1:, :-1] = np.eye(n - 2)
+            comp[:, :, -1] = -dn[:, :-1]
+            ev = np.linalg.eigvals(comp) if n > 2 else -dn[:, :1]
+            real = (np.abs(ev.imag) <= 1e-6) & (ev.real >= 0.0) & (ev.real <= 1.0)
+            if real.any():
+                rows, cols = np.nonzero(real)
+                x = ev.real[rows, cols]
+                best = max(best, float(np.polynomial.polynomial.polyval(x, c[cand[ok]][rows].T, tensor=False).max()))
+        if not ok.all():  # a (near) lower degree derivative: scipy's real-root finder copes with it
+            sub = cand[~ok]
+            pp = PPoly(np.ascontiguousarray(c[sub, ::-1].T), np.arange(sub.size + 1.0), extrapolate=False)
+            r = pp.derivative().roots(discontinuity=False, extrapolate=False)
+            r = r[np.isfinite(r)]
+            if r.size:
+                best = max(best, float(np.nanmax(pp(r))))
     return best
 
 
 def _peak_norm(c):
     """max |c(s)| (Euclidean norm over the last axis) over all pieces, exactly (via its square)."""
     m, k, D = c.shape
-    outer = (c[:, :, None, :] * c[:, None, :, :]).sum(-1).reshape(m, k * k)
+    outer = np.matmul(c, c.transpose(0, 2, 1)).reshape(m, k * k)
     sq = outer @ _anti_diagonals(k)
     return float(np.sqrt(max(0.0, _peak(sq))))
 

@@ -661,3 +661,23 @@ def test_compiled_coefficients_equal_the_hermite_banded_solve():
         st, en = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
         ref = minsnap.solve_coefficients(p, T, st, en)     # planner.minsnap: a general band solve (dgbsv)
         np.testing.assert_allclose(coefficients(p, T, st, en), ref, rtol=1e-8, atol=1e-8 * np.abs(ref).max())
+
+
+def test_local_fit_keeps_the_points_meets_every_limit_and_beats_one_factor():
+    """The repair after the optimiser: pieces over a limit stretched on their own, then one
+    factor; the result passes the same points, meets every limit on dense samples (not the
+    planner's own peak code) and is no slower than the one-factor repair of the same plan."""
+    from planner import timeopt
+    w = survey(3)
+    sl = _split(w, np.full(len(w), 2.0), np.zeros((3, 3)), LIM)
+    T = sl.T0.copy()
+    T[[3, 9, 15]] *= 0.6                                   # three pieces far over the limits
+    traj = timeopt._trajectory(sl.Q0, T, np.zeros((3, 3)))
+    sets = timeopt._piece_sets(sl)
+    fixed, peaks, bound, dev = timeopt._fit_and_check(traj, LIM, sets, 10.0)
+    one, _ = timeopt._fit_limits(traj, LIM)
+    np.testing.assert_allclose(fixed.waypoints, traj.waypoints)
+    assert_within_limits(fixed)
+    assert fixed.total_time <= one.total_time * (1 + 1e-12)
+    assert fixed.total_time < 0.99 * one.total_time        # here the local stretch pays clearly
+    assert peaks["jerk"] <= LIM.jerk * (1 + 1e-9) and bound <= 0.0
