@@ -14,12 +14,15 @@ Algorithm (MINCO/GCOPTER, Wang et al. T-RO 2022, on our Hermite banded solve):
 - objective rho * sum T + J + penalties integrated along each piece (planner.penalties); the
   coefficients and the gradient come from one banded Cholesky factorisation used twice (the solve
   and its adjoint; planner.fasteval, compiled by numba when installed, else numpy; the same maths
-  as planner.minsnap + planner.adjoint, which the tests check), O(pieces); L-BFGS-B (memory 20)
-  until the objective falls by less than CONV_TOL over CONV_WINDOW iterations, at most max_iter
-  (100), so the whole plan is linear in N;
+  as planner.minsnap + planner.adjoint, which the tests check), O(pieces); L-BFGS with simple
+  bounds (planner.lbfgs: memory 20, one H0 scale per variable block, none of scipy's per-iteration
+  overhead) until the objective falls by less than CONV_TOL over CONV_WINDOW iterations, at most
+  max_iter (100), so the whole plan is linear in N;
 - the optimiser sees limits as penalties, so afterwards every sub-leg is verified exactly
-  (planner.verify) and repaired: a rest-to-rest sub-leg is time-scaled so the binding limit is
-  exactly active (the path, hence the corridor, does not change); a corridor failure re-solves
+  (planner.verify) and repaired: the pieces still over a limit are stretched on their own (a few
+  rounds, the path re-solved through the same points), then a rest-to-rest sub-leg is time-scaled
+  so the binding limit is exactly active (that factor alone when the local stretch does not pay
+  or leaves the corridor; it does not move the path); a corridor failure re-solves
   with a 10x corridor weight and a tighter margin, and as a last resort the sub-leg stops at every
   waypoint on the drawn lines (inside the corridor by construction).
 Initial point (planner.warmstart): a speed profile with a corner speed at every interior
