@@ -368,10 +368,9 @@ def plot_worst(plots, rows, out_dir, k=3):
 REF_REV = "c2b84f1"  # the planner before the issue-13 speed work (timings are compared in the same run)
 
 
-def reference_plan_leg(rev=REF_REV):
-    """plan_leg (called with PX4 limits) of the planner package at git revision `rev`, imported
-    beside the current one (as package planner_ref from a temporary folder), or None when git
-    cannot provide it."""
+def reference_planner(rev):
+    """The planner package at git revision `rev`, imported beside the current one (as package
+    planner_ref from a temporary folder), or None when git cannot provide it."""
     import importlib
     import subprocess
     import tempfile
@@ -386,14 +385,22 @@ def reference_plan_leg(rev=REF_REV):
     os.rename(os.path.join(tmp, "planner"), os.path.join(tmp, "planner_ref"))
     sys.path.insert(0, tmp)
     try:
-        ref = importlib.import_module("planner_ref")
+        return importlib.import_module("planner_ref")
     finally:
         sys.path.remove(tmp)
+
+
+def reference_plan_leg(rev=REF_REV, start=None):
+    """plan_leg (called with PX4 limits) of the planner at git revision `rev` (reference_planner),
+    from `start` (None: its default), or None when git cannot provide it."""
+    ref = reference_planner(rev)
+    if ref is None:
+        return None
     from dataclasses import asdict
     lim = ref.LegLimits(**asdict(PX4))  # its own LegLimits class (plan_leg checks the type)
 
     def plan(w, limits):
-        return ref.plan_leg(w, limits=lim)
+        return ref.plan_leg(w, limits=lim, start=start) if start else ref.plan_leg(w, limits=lim)
     return plan
 
 
@@ -404,6 +411,7 @@ def scaling(sizes=(30, 100, 300, 1000), ref="", max_iter=None):
     iterations, no stop: the planner before issue 16); with max_iter, also the learned start
     capped there; with `ref`, that git revision's plan_leg too."""
     ref_fn = reference_plan_leg(ref) if ref else None
+    ref_learned = reference_plan_leg(ref, "learned") if ref else None
     methods = [("learned", lambda w, limits: plan_leg(w, limits=limits, start="learned")),
                ("cold", plan_leg),
                ("cold it=100", lambda w, limits: plan_leg(w, limits=limits, conv_tol=0.0))]
@@ -411,9 +419,14 @@ def scaling(sizes=(30, 100, 300, 1000), ref="", max_iter=None):
         methods.append((f"learned it={max_iter}", lambda w, limits: plan_leg(w, limits=limits, start="learned",
                                                                            max_iter=max_iter)))
     methods += [(f"ref {ref}", ref_fn)] if ref_fn is not None else []
+    # that revision's planner from the learned start (the models package is this tree's: its
+    # provider is found through the same entry point)
+    methods += [(f"ref {ref} learned", ref_learned)] if ref_learned is not None else []
     plan_leg(survey(30, length=60.0), limits=PX4, start="learned", max_iter=2)   # load the model, compile
+    for name, fn in methods:
+        fn(survey(30, length=60.0), limits=PX4)                                   # and the reference's
     base = "cold it=100"
-    print(f"{'points':>6s} {'method':>14s} {'pieces':>6s} {'p50 ms':>8s} {'us/point':>9s} {'iters':>6s} {'evals':>6s} "
+    print(f"{'points':>6s} {'method':>22s} {'pieces':>6s} {'p50 ms':>8s} {'us/point':>9s} {'iters':>6s} {'evals':>6s} "
           f"{'ratio':>6s} {'dev m':>6s} {'T vs it=100':>11s} {'speed-up':>8s}  start")
     for n in sizes:
         w = survey(n, length=60.0)
@@ -430,7 +443,7 @@ def scaling(sizes=(30, 100, 300, 1000), ref="", max_iter=None):
         for name, _ in methods:
             rep = reps_out[name]
             dT = 100 * (rep.total_time / reps_out[base].total_time - 1)
-            print(f"{n:6d} {name:>14s} {rep.pieces:6d} {p50[name]:8.1f} {p50[name] * 1e3 / n:9.0f} {rep.iterations:6d} "
+            print(f"{n:6d} {name:>22s} {rep.pieces:6d} {p50[name]:8.1f} {p50[name] * 1e3 / n:9.0f} {rep.iterations:6d} "
                   f"{rep.evaluations:6d} {rep.ratio:6.3f} {rep.corridor_deviation:6.2f} {dT:+10.2f}% "
                   f"{p50[base] / p50[name]:7.2f}x  {rep.start}", flush=True)
 

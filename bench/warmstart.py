@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import fields
 import os
 import sys
 import time
@@ -47,7 +48,7 @@ from models.dataset import ACCEPTANCE, CORRIDOR, handwriting_leg  # noqa: E402
 from models.mission_shapes import mission  # noqa: E402
 
 K = (0, 5, 10, 15, 20, 30, 50, 100)
-TOLS = (1e-3, 3e-4, 1e-4, 3e-5)
+TOLS = (3e-3, 1e-3, 3e-4, 1e-4)
 TOL = 0.005        # k*: within 0.5 % of the cold 100-iteration flight time
 KEEP = 0.003       # a convergence tolerance must keep T within 0.3 % of the same start's k = 100
 SIZES = (10, 30, 100)
@@ -71,11 +72,11 @@ def held_out_legs(n_sets: int, sizes=SIZES, seed: int = 777):
     return legs
 
 
-def _run(w, lim, start, k, conv_tol, infer_ms):
+def _run(w, lim, start, k, conv_tol, infer_ms, plan_leg=None):
     t0 = time.perf_counter()
     st = start() if callable(start) else start
-    tr = planner.plan_leg(w, limits=lim, corridor=CORRIDOR, acceptance=ACCEPTANCE, max_iter=k, conv_tol=conv_tol,
-                          start=st)
+    tr = (plan_leg or planner.plan_leg)(w, limits=lim, corridor=CORRIDOR, acceptance=ACCEPTANCE, max_iter=k,
+                                        conv_tol=conv_tol, start=st)
     ms = (time.perf_counter() - t0) * 1e3
     rep = tr.report
     ok = rep.within_limits and rep.corridor_bound <= 0.0
@@ -83,7 +84,7 @@ def _run(w, lim, start, k, conv_tol, infer_ms):
                 start=rep.start, fallback=any("every waypoint" in x for x in rep.repairs))
 
 
-def leg_results(w, lim, starts):
+def leg_results(w, lim, starts, refs=None):
     out = {}
     for name, make in starts.items():
         make_start = (lambda: None) if make is None else (lambda m=make: m(w, lim))
@@ -92,6 +93,11 @@ def leg_results(w, lim, starts):
         out[name] = dict(curve=[_run(w, lim, make_start, k, 0.0, 0) for k in K],
                          default=_run(w, lim, make_start, 100, CONV_TOL, 0),
                          tols=[_run(w, lim, make_start, 100, t, 0) for t in TOLS])
+    for name, (ref, start) in (refs or {}).items():   # another revision's planner, its own CONV_TOL
+        rl = ref.LegLimits(**{f.name: getattr(lim, f.name) for f in fields(lim)})
+        out[name] = dict(curve=[_run(w, rl, start, k, 0.0, 0, ref.plan_leg) for k in K],
+                         default=_run(w, rl, start, 100, ref.timeopt.CONV_TOL, 0, ref.plan_leg),
+                         tols=[_run(w, rl, start, 100, t, 0, ref.plan_leg) for t in TOLS])
     return out
 
 
@@ -181,6 +187,8 @@ def main(argv=None) -> int:
                     help="warm-start model names under models/weights/timeopt/, or .pt paths")
     ap.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
     ap.add_argument("--json", default=None, help="also write the per-leg results here")
+    ap.add_argument("--ref", default="", help="git revision whose planner also runs, cold and from the learned "
+                    "start (rows 'REV cold', 'REV learned'; the models are this tree's), against the same reference")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     lim = planner.LegLimits()
@@ -189,13 +197,18 @@ def main(argv=None) -> int:
         ws = warmstart.load(weights=m) if m.endswith(".pt") else warmstart.load(m)
         name = Path(m).stem if m.endswith(".pt") else m
         starts[name] = lambda w, lim, ws=ws: ws.full_start(w, lim, CORRIDOR, ACCEPTANCE)
+    refs = {}
+    if a.ref:
+        from missions import reference_planner
+        ref = reference_planner(a.ref)
+        refs = {f"{a.ref} cold": (ref, None), f"{a.ref} learned": (ref, "learned")}
     sizes = tuple(a.sizes)
     legs = held_out_legs(a.sets, sizes)
     rows = []
     from tqdm import tqdm
     for src, n, w in tqdm(legs, desc="legs", file=sys.stderr):
-        rows.append(dict(source=src, n=n, n_real=len(w), res=leg_results(w, lim, starts)))
-    table = summarise(rows, list(starts), sizes)
+        rows.append(dict(source=src, n=n, n_real=len(w), res=leg_results(w, lim, starts, refs)))
+    table = summarise(rows, list(starts) + list(refs), sizes)
     print_tables(table, list(starts))
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
