@@ -13,10 +13,12 @@ process and run (starts interleaved):
             reference). k = 0 is the start itself, verified and repaired (no iterations);
   k*        the smallest k in K within 0.5 % of the reference (a miss counts as > 100), and
             the wall time of that run (the learned start's inference included);
-  default   plan_leg as the companion calls it (convergence stop CONV_TOL, cap 100): its
+  default   plan_leg as the companion calls it (its convergence stop: CONV_TOL from the hand-made
+            start, CONV_TOL_GIVEN from the learned one; cap 100): its
             iterations, T against the reference and against the same start's k = 100, ms;
-  tol       the same for each candidate convergence tolerance (what CONV_TOL was chosen from:
-            the largest that keeps every row's mean T within 0.3 % of the cold 100-iteration T,
+  tol       the same for each candidate convergence tolerance (what CONV_TOL and CONV_TOL_GIVEN
+            were chosen from, per start: the largest that keeps every row's mean T within 0.3 % of
+            the cold 100-iteration T,
             today's flown result; T against the same start's k = 100 is shown beside it).
 
 Starts: cold (plan_leg's hand-made corner-speed start) and each model in --models
@@ -41,7 +43,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 import planner  # noqa: E402
-from planner.timeopt import CONV_TOL  # noqa: E402
+from planner.timeopt import CONV_TOL, CONV_TOL_GIVEN  # noqa: E402
 from models import warmstart  # noqa: E402
 from models.curves import load_curves, split_writers  # noqa: E402
 from models.dataset import ACCEPTANCE, CORRIDOR, handwriting_leg  # noqa: E402
@@ -91,7 +93,7 @@ def leg_results(w, lim, starts, refs=None):
         if make is not None:
             make_start()  # warm-up: the first call of a size pays torch's allocations
         out[name] = dict(curve=[_run(w, lim, make_start, k, 0.0, 0) for k in K],
-                         default=_run(w, lim, make_start, 100, CONV_TOL, 0),
+                         default=_run(w, lim, make_start, 100, None, 0),   # plan_leg's own stop
                          tols=[_run(w, lim, make_start, 100, t, 0) for t in TOLS])
     for name, (ref, start) in (refs or {}).items():   # another revision's planner, its own CONV_TOL
         rl = ref.LegLimits(**{f.name: getattr(lim, f.name) for f in fields(lim)})
@@ -156,8 +158,8 @@ def print_tables(table, starts):
     print("|---|---|---|" + "---|" * len(K))
     for t in table:
         print(f"| {t['source']} | {t['n']} | {t['start']} | " + " | ".join(f"{v:+.2f}" for v in t["obj_vs_ref"]) + " |")
-    print(f"\n### As flown: convergence stop conv_tol {CONV_TOL:g} over {planner.timeopt.CONV_WINDOW} iterations, "
-          "cap 100\n")
+    print(f"\n### As flown: convergence stop over {planner.timeopt.CONV_WINDOW} iterations (conv_tol {CONV_TOL:g} "
+          f"from the hand-made start, {CONV_TOL_GIVEN:g} from a learned one), cap 100\n")
     print("| legs | n wp | start | median iterations | median ms | T vs cold k=100 % (mean) "
           "| T vs own k=100 % (max) | all within limits and corridor | stop-everywhere fallbacks |")
     print("|---|---|---|---|---|---|---|---|---|")
@@ -172,12 +174,11 @@ def print_tables(table, starts):
         print(f"| {t['source']} | {t['n']} | {t['start']} | " + " | ".join(
             f"{d:+.2f} ; {a:+.2f} / {b:+.2f} ; {c:.0f} it"
             for d, a, b, c in zip(t["tol_ref"], t["tol_mean"], t["tol_max"], t["tol_it"])) + " |")
-    shipped = starts[:2]   # cold and the first model (the shipped one)
-    worst = {x: max(t["tol_ref"][i] for t in table if t["start"] in shipped) for i, x in enumerate(TOLS)}
-    ok = [x for x in TOLS if worst[x] <= 100 * KEEP]
-    print(f"\nlargest tolerance whose every row ({' and '.join(shipped)}) keeps the mean flight time within "
-          f"{100 * KEEP:g} % of the cold start's 100-iteration one: {max(ok) if ok else 'none'} "
-          f"(shipped CONV_TOL = {CONV_TOL:g})")
+    for start, shipped in ((starts[0], f"CONV_TOL = {CONV_TOL:g}"), (starts[1], f"CONV_TOL_GIVEN = {CONV_TOL_GIVEN:g}")):
+        worst = {x: max(t["tol_ref"][i] for t in table if t["start"] == start) for i, x in enumerate(TOLS)}
+        ok = [x for x in TOLS if worst[x] <= 100 * KEEP]
+        print(f"\nlargest tolerance whose every {start} row keeps the mean flight time within "
+              f"{100 * KEEP:g} % of the cold start's 100-iteration one: {max(ok) if ok else 'none'} (shipped {shipped})")
 
 
 def main(argv=None) -> int:

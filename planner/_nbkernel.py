@@ -484,8 +484,12 @@ def coefficients(p, T, start, end):
     """Normalised coefficients (m, 8, 3) of the min-snap solution: planner.minsnap.solve_coefficients
     by the kernel's solve (the same numbers to rounding, some 10x faster on long legs)."""
     A = np.empty((T.shape[0], 8, 3))
-    if not _coefficients(np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(T, dtype=float),
-                         np.ascontiguousarray(start, dtype=float), np.ascontiguousarray(end, dtype=float),
-                         _KFF, _KC, _HM, A):
+    try:
+        ok = _coefficients(np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(T, dtype=float),
+                           np.ascontiguousarray(start, dtype=float), np.ascontiguousarray(end, dtype=float),
+                           _KFF, _KC, _HM, A)
+    except ZeroDivisionError:  # a duration that under- or overflowed (T^-7 = 0 or infinite)
+        ok = False
+    if not ok:
         raise ArithmeticError("the min-snap system is not positive definite; check the durations.")
     return A

@@ -43,7 +43,10 @@ def coefficients(p, T, start, end):
     the compiled kernel's solve when numba is installed, else planner.minsnap's (the same numbers)."""
     kernel = compiled_kernel()
     if kernel is not None and p.shape[1] == 3:
-        return kernel.coefficients(p, T, start, end)
+        try:
+            return kernel.coefficients(p, T, start, end)
+        except ArithmeticError:  # durations that over- or underflow: the general band solve says what it can
+            pass
     from .minsnap import solve_coefficients
     return solve_coefficients(p, T, start, end)
 

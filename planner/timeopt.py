@@ -127,9 +127,11 @@ STRETCH_ROUNDS = 4
 GIVEN_STRETCH_ROUNDS = 3  # a given start is only stretched locally (2 rounds do as well as 8), no global factor
 CONV_WINDOW = 5  # the convergence stop compares the objective with the one this many iterations back
 # default relative decrease of the objective over CONV_WINDOW iterations below which the optimiser
-# stops: the largest of 1e-3 / 3e-4 / 1e-4 / 3e-5 whose plans stay within 0.3 % (mean) of the same
-# start's 100-iteration flight time on bench/warmstart.py's held-out legs, cold and learned
+# stops: the largest of 3e-3 / 1e-3 / 3e-4 / 1e-4 whose plans stay within 0.3 % (mean, every row)
+# of the hand-made start's 100-iteration flight time on bench/warmstart.py's held-out legs, for
+# each start: the hand-made one (CONV_TOL) and a given one such as the learned start (CONV_TOL_GIVEN)
 CONV_TOL = 3e-4
+CONV_TOL_GIVEN = 1e-3
 MAX_CUT = 0.95   # a given corner cut is kept this far inside the optimiser's sphere (the map's edge is at infinity)
 
 
@@ -467,8 +469,14 @@ def _fit_and_check(traj: Trajectory, limits: LegLimits, sets, corridor):
     T, st, en = traj.durations, traj.start.copy(), traj.end.copy()
     best, best_total = None, np.inf
     for r in range(LOCAL_FIT_ROUNDS + 1):
-        a = coefficients(traj.waypoints, T, st, en)
-        f = np.maximum(piece_factors(a, T, limits, LOCAL_FIT_K), 1.0)
+        try:
+            a = coefficients(traj.waypoints, T, st, en)
+        except ArithmeticError:  # a stretched piece made the system singular: one factor only
+            break
+        with np.errstate(all="ignore"):
+            f = np.maximum(piece_factors(a, T, limits, LOCAL_FIT_K), 1.0)
+        if not np.isfinite(f).all():
+            break
         # what one factor on top would give (sampled peaks: at most the exact factor's total, so
         # a plan below round 0's figure is below the global factor's too)
         total = T.sum() * f.max()
@@ -614,7 +622,7 @@ def _plan_subleg(W, r, start, limits, given, corridor, rho, K, max_iter, tol, co
 def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.0, acceptance=2.0, stops=None,
              start_velocity=None, start_acceleration=None, rho: float = 1000.0, max_iter: int = 100,
              tol: float = 1e-9, samples_per_piece: int = 6, segment_times=None, start=None,
-             conv_tol: float = CONV_TOL) -> PlannedTrajectory:
+             conv_tol: float | None = None) -> PlannedTrajectory:
     """Time-optimal trajectory through `waypoints` (N, 3) NED, ending at rest at the last one.
 
     limits: planner.LegLimits (PX4 mission defaults). corridor: every point within this many
@@ -625,7 +633,8 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
     braking distance so that the vehicle may turn. rho: weight of time against snap (J + rho T).
     max_iter: the hard cap on L-BFGS-B iterations per sub-leg (0: the start itself, verified and
     repaired); conv_tol: stop once the objective fell by less than this share over the last
-    CONV_WINDOW iterations (0: run to the cap or to L-BFGS-B's own tol). samples_per_piece: K,
+    CONV_WINDOW iterations (0: run to the cap or to the optimiser's own tol; None: CONV_TOL from
+    the hand-made start, CONV_TOL_GIVEN from a given or provided one). samples_per_piece: K,
     the penalty quadrature's intervals per piece.
     start: the initial point. None: the hand-made one (planner.warmstart's corner-speed profile);
     a planner.LegStart (segment times, corner cuts), used as given; or the name of an installed
@@ -639,7 +648,7 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
     t_start = time.perf_counter()
     if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 0):
         raise ValueError(f"max_iter={max_iter!r} must be a non-negative integer number of L-BFGS iterations (e.g. 100).")
-    if not (np.isfinite(conv_tol) and conv_tol >= 0):
+    if conv_tol is not None and not (np.isfinite(conv_tol) and conv_tol >= 0):
         raise ValueError(f"conv_tol={conv_tol!r} must be a small non-negative share (e.g. 1e-4; 0 disables the stop).")
     if not (isinstance(samples_per_piece, (int, np.integer)) and samples_per_piece >= 2):
         raise ValueError(f"samples_per_piece={samples_per_piece!r} must be an integer >= 2 (e.g. 6).")
@@ -696,9 +705,10 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
         sub = None if given is None else given.part(i0, i1, len(cuts) == 2 and not start.any())
         for src in ((sub, None) if sub is not None else (None,)):
             # a given start that the verification cannot accept is planned again from the hand-made one
+            ct = conv_tol if conv_tol is not None else (CONV_TOL if src is None else CONV_TOL_GIVEN)
             sl, traj, peaks, bound, dev, ok, it, ev = _plan_subleg(w[i0:i1 + 1], r[i0:i1 + 1], start, limits, src,
                                                                   corridor, rho, samples_per_piece, max_iter, tol,
-                                                                  conv_tol, k, repairs)
+                                                                  ct, k, repairs)
             nit, nev = nit + it, nev + ev
             if ok:
                 break

@@ -681,3 +681,16 @@ def test_local_fit_keeps_the_points_meets_every_limit_and_beats_one_factor():
     assert fixed.total_time <= one.total_time * (1 + 1e-12)
     assert fixed.total_time < 0.99 * one.total_time        # here the local stretch pays clearly
     assert peaks["jerk"] <= LIM.jerk * (1 + 1e-9) and bound <= 0.0
+
+
+def test_the_default_stop_is_chosen_by_the_start():
+    from planner.timeopt import CONV_TOL, CONV_TOL_GIVEN, leg_pieces
+    w = survey(3)
+    lp = leg_pieces(w, 2.0, LIM)
+    st = planner.LegStart(np.bincount(lp["segment"], weights=lp["time"]), source="segment times")
+    assert CONV_TOL_GIVEN != CONV_TOL
+    for start, tol in ((None, CONV_TOL), (st, CONV_TOL_GIVEN)):
+        a, b = plan_leg(w, start=start), plan_leg(w, start=start, conv_tol=tol)
+        assert a.report.iterations == b.report.iterations and a.total_time == b.total_time
+    other = plan_leg(w, start=st, conv_tol=CONV_TOL)
+    assert other.report.iterations != plan_leg(w, start=st).report.iterations
