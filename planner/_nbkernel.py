@@ -493,3 +493,38 @@ def coefficients(p, T, start, end):
     if not ok:
         raise ArithmeticError("the min-snap system is not positive definite; check the durations.")
     return A
+
+
+@nb.njit(cache=True, fastmath=_FM)
+def _piece_factors(a, T, B, lim, out):
+    m = T.shape[0]
+    L = B.shape[1]
+    vh, vup, vdn, ah, aup, adn, jl = lim[0], lim[1], lim[2], lim[3], lim[4], lim[5], lim[6]
+    q = np.empty((4, 3))
+    for i in range(m):
+        iT = 1.0 / T[i]
+        f1 = -np.inf
+        f2 = -np.inf
+        f3 = -np.inf
+        for l in range(L):
+            for k in range(1, 4):
+                for d in range(3):
+                    acc = 0.0
+                    for j in range(k, 8):
+                        acc += B[k, l, j] * a[i, j, d]
+                    q[k, d] = acc
+            v2 = (q[1, 0] * q[1, 0] + q[1, 1] * q[1, 1]) * iT * iT
+            f1 = max(f1, np.sqrt(v2) / vh, -q[1, 2] * iT / vup, q[1, 2] * iT / vdn)
+            a2 = (q[2, 0] * q[2, 0] + q[2, 1] * q[2, 1]) * iT ** 4
+            f2 = max(f2, np.sqrt(a2) / ah, -q[2, 2] * iT * iT / aup, q[2, 2] * iT * iT / adn)
+            j2 = (q[3, 0] * q[3, 0] + q[3, 1] * q[3, 1] + q[3, 2] * q[3, 2]) * iT ** 6
+            f3 = max(f3, np.sqrt(j2) / jl)
+        out[i] = max(f1, np.sqrt(max(f2, 0.0)), np.cbrt(max(f3, 0.0)))
+
+
+def piece_factors(a, T, lim, B):
+    """penalties.piece_factors in one compiled pass (lim: the seven limits in PenaltySpec order;
+    B: penalties.basis(K)[0])."""
+    out = np.empty(T.shape[0])
+    _piece_factors(np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(T, dtype=float), B, lim, out)
+    return out

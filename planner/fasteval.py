@@ -21,6 +21,7 @@ from scipy.linalg.lapack import dpbtrf, dpbtrs
 
 from .hessian import _FREE, _K, _KT, _layout
 from .minsnap import _HERMITE, _Q
+from . import penalties
 from .penalties import basis, penalty_terms_flat
 
 _KERNEL = []  # [module or None], resolved on first use: importing numba is not free
@@ -49,6 +50,17 @@ def coefficients(p, T, start, end):
             pass
     from .minsnap import solve_coefficients
     return solve_coefficients(p, T, start, end)
+
+
+def piece_factors(a, T, limits, K: int = 6):
+    """planner.penalties.piece_factors (each piece's time factor from its sampled peaks) in one
+    compiled pass when numba is installed, else that numpy version."""
+    kernel = compiled_kernel()
+    if kernel is None or a.shape[-1] != 3:
+        return penalties.piece_factors(a, T, limits, K)
+    lim = np.array([limits.v_horizontal, limits.v_up, limits.v_down, limits.a_horizontal, limits.a_up,
+                    limits.a_down, limits.jerk], float)
+    return kernel.piece_factors(a, T, lim, basis(K)[0])
 
 
 _KFF = np.ascontiguousarray(_K[np.ix_(_FREE, _FREE)])

@@ -203,7 +203,8 @@ def sampled_peaks(a: np.ndarray, T: np.ndarray, K: int = 6) -> dict[str, float]:
 
 
 def piece_factors(a: np.ndarray, T: np.ndarray, limits, K: int = 6) -> np.ndarray:
-    """Per piece, the time factor (as planner.verify.time_factor) from its sampled peaks."""
+    """Per piece, the time factor (as planner.verify.time_factor) from its sampled peaks
+    (planner.fasteval.piece_factors: the same numbers in one compiled pass)."""
     q = _derivatives(a, K)
     iT = (1.0 / T)[:, None]
     v, ac, jk = q[1] * iT, q[2] * iT ** 2, q[3] * iT ** 3

@@ -48,8 +48,8 @@ from scipy.optimize import Bounds, minimize
 from . import lbfgs, minsnap
 from .adjoint import chain, snap_cost_terms
 from . import warmstart
-from .fasteval import Evaluator, coefficients
-from .penalties import PenaltySpec, penalty_terms, piece_factors, sampled_peaks
+from .fasteval import Evaluator, coefficients, piece_factors
+from .penalties import PenaltySpec, penalty_terms, sampled_peaks
 from .leginput import LegLimits, as_waypoints3, per_point, vector3
 from .stopandgo import _accel_phase, line_limits, scurve_time, scurve_times_at, stop_and_go_time
 from .trajectory import Trajectory
@@ -683,7 +683,15 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
     elif isinstance(start, warmstart.LegStart):
         given, start_name = start.check(n), start.source
     elif isinstance(start, str):
-        given, start_name = _provided_start(start, w, limits, corridor, r, n)
+        provider = start
+        if not (st[1:-1].any()):
+            given, start_name = _provided_start(start, w, limits, corridor, r, n)
+        else:  # holds: every rest-to-rest sub-leg is a leg of its own to the provider (all its pieces)
+            parts = [0] + [i for i in range(1, n - 1) if st[i]] + [n - 1]
+            given = [_provided_start(provider, w[i0:i1 + 1], limits, corridor, r[i0:i1 + 1], i1 - i0 + 1)
+                     for i0, i1 in zip(parts[:-1], parts[1:])]
+            names = sorted({nm for _, nm in given})
+            start_name = names[0] if len(names) == 1 else "; ".join(names)
     elif start is not None:
         raise ValueError(f"start is a {type(start).__name__}; pass a planner.LegStart, a start provider's name "
                          "(e.g. 'learned') or None for the hand-made start.")
@@ -702,7 +710,10 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
         start = np.zeros((3, 3))
         if k == 0:
             start[0], start[1] = v0, a0
-        sub = None if given is None else given.part(i0, i1, len(cuts) == 2 and not start.any())
+        if isinstance(given, list):   # a provider's start per sub-leg (holds)
+            sub = None if given[k][0] is None else given[k][0].part(0, i1 - i0, not start.any())
+        else:
+            sub = None if given is None else given.part(i0, i1, len(cuts) == 2 and not start.any())
         for src in ((sub, None) if sub is not None else (None,)):
             # a given start that the verification cannot accept is planned again from the hand-made one
             ct = conv_tol if conv_tol is not None else (CONV_TOL if src is None else CONV_TOL_GIVEN)

@@ -694,3 +694,46 @@ def test_the_default_stop_is_chosen_by_the_start():
         assert a.report.iterations == b.report.iterations and a.total_time == b.total_time
     other = plan_leg(w, start=st, conv_tol=CONV_TOL)
     assert other.report.iterations != plan_leg(w, start=st).report.iterations
+
+
+def test_compiled_piece_factors_equal_the_numpy_samples():
+    pytest.importorskip("numba")
+    from planner.fasteval import piece_factors
+    from planner.penalties import piece_factors as numpy_factors
+    rng = np.random.default_rng(13)
+    w = np.cumsum(rng.normal(size=(30, 3)) * [15, 15, 3], 0)
+    traj = planner.min_snap(w, rng.uniform(2.0, 20.0, 29))
+    for K in (6, 24):
+        a = piece_factors(traj.coefficients, traj.durations, LIM, K)
+        b = numpy_factors(traj.coefficients, traj.durations, LIM, K)
+        np.testing.assert_allclose(a, b, rtol=1e-10)
+        assert (b > 1).any() and (b < 1).any()     # both sides of the limits are exercised
+
+
+def test_a_provider_plans_each_rest_to_rest_sub_leg_of_a_leg_with_holds():
+    """With holds the provider is asked for every sub-leg on its own (a leg from rest to rest, all
+    its pieces), not for the whole polyline as if it flew through the hold."""
+    from planner import warmstart as ws
+    w = survey(3)
+    stops = np.zeros(len(w), bool)
+    stops[3] = True
+    seen = []
+
+    def provider(wp, limits, corridor, acceptance):
+        seen.append(np.array(wp))
+        lp = leg_pieces_of(wp, acceptance, limits)
+        Q = np.vstack([wp[:1], wp[lp["segment"]] + lp["frac"][:, None] * (wp[lp["segment"] + 1] - wp[lp["segment"]])])
+        return ws.LegStart(np.bincount(lp["segment"], weights=lp["time"]), None, lp["time"], Q, source="recording")
+
+    from planner.timeopt import leg_pieces as leg_pieces_of
+    ws.register_start("recording", provider)
+    try:
+        tr = plan_leg(w, stops=stops, start="recording")
+    finally:
+        ws._STARTS.pop("recording", None)
+    assert len(seen) == 2
+    np.testing.assert_allclose(seen[0], w[:4])
+    np.testing.assert_allclose(seen[1], w[3:])
+    rep = tr.report
+    assert rep.start == "recording" and rep.sublegs == 2 and rep.within_limits and rep.corridor_bound <= 0.0
+    assert not any("not accepted" in x for x in rep.repairs)
