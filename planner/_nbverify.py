@@ -2,8 +2,11 @@
 
 The same samples (each piece at s = j / n, n = max(1, ceil(T vmax / h))), the same Horner
 evaluation and the same distances as verify._violations, reduced per piece as the caller does:
-no per-sample arrays (a long leg has millions of samples at the fine resolution). Importing this
-module raises ImportError without numba; verify then keeps its numpy path (tests compare them).
+no per-sample arrays (a long leg has millions of samples at the fine resolution). Also the exact
+peaks' last step (verify._peak): the maximum of the candidate pieces' polynomials by branch and
+bound on their Bernstein coefficients, where numpy would solve for the derivatives' roots (some
+0.2 ms of call overhead per limit on short legs). Importing this module raises ImportError without
+numba; verify then keeps its numpy path (tests compare them).
 """
 from __future__ import annotations
 
@@ -66,3 +69,68 @@ def violations(coef, T, piece_sets, corridor, pieces, h_m, vmax):
           np.ascontiguousarray(pieces, dtype=np.int64), seg_a, seg_b, ball_c, ball_r, float(corridor), float(h_m),
           float(vmax), gm, dm, slack)
     return gm, dm, slack
+
+
+MAX_VISITS = 4000   # intervals per polynomial before the bound of the rest is taken (never met in the benches)
+
+
+@nb.njit(cache=True)
+def _max_bernstein(Bc, best, rel, max_depth):
+    """max over the rows of Bc (k, n+1) (Bernstein coefficients on [0, 1]) of the polynomials, at
+    least `best` (a value some polynomial attains): branch and bound by de Casteljau halving.
+    An interval whose coefficients (a bound of it, convex hull) cannot beat the best value found by
+    more than rel |best| is dropped; values are taken at interval ends (exact). Returns the best
+    value found, within rel |best| (and the depth limit) below the true maximum; after MAX_VISITS
+    intervals of one polynomial the bound of those left (an upper bound: conservative)."""
+    k, n1 = Bc.shape
+    n = n1 - 1
+    stack = np.empty((max_depth + 2, n1))
+    depth = np.empty(max_depth + 2, np.int64)
+    tmp = np.empty(n1)
+    left = np.empty(n1)
+    for row in range(k):
+        top = 0
+        for i in range(n1):
+            stack[0, i] = Bc[row, i]
+        depth[0] = 0
+        top = 1
+        visits = 0
+        while top > 0:
+            visits += 1
+            if visits > MAX_VISITS:  # a flat stretch at the peak: the bound of what is left
+                for t in range(top):
+                    for i in range(n1):
+                        if stack[t, i] > best:
+                            best = stack[t, i]
+                break
+            top -= 1
+            b = stack[top]
+            d = depth[top]
+            ub = b[0]
+            for i in range(1, n1):
+                if b[i] > ub:
+                    ub = b[i]
+            if b[0] > best:
+                best = b[0]
+            if b[n] > best:
+                best = b[n]
+            if ub <= best + rel * abs(best) or d >= max_depth:
+                continue
+            for i in range(n1):
+                tmp[i] = b[i]
+            left[0] = tmp[0]
+            right_n = tmp[n]
+            for r in range(1, n1):
+                for i in range(n1 - r):
+                    tmp[i] = 0.5 * (tmp[i] + tmp[i + 1])
+                left[r] = tmp[0]
+                # the right half's coefficient n - r is tmp[n - r] now
+                stack[top, n - r] = tmp[n - r]
+            stack[top, n] = right_n
+            depth[top] = d + 1
+            top += 1
+            for i in range(n1):
+                stack[top, i] = left[i]
+            depth[top] = d + 1
+            top += 1
+    return best

@@ -43,9 +43,11 @@ def limit_peaks(traj: Trajectory, *, prune: bool = True) -> dict[str, float]:
 
     prune: bound first, roots only where needed. Per piece, the polynomial's Bernstein
     coefficients on each half of the piece bound it there (convex hull property), and samples give a value it
-    reaches; the roots of the derivative are solved only on the pieces whose bound exceeds the
-    best sampled value of all pieces (the others cannot hold the peak), so the result is the
-    same exact maximum (prune=False: roots on every piece, Trajectory.peak_norm / axis_extremes)."""
+    reaches; only the pieces whose bound exceeds the best sampled value of all pieces (the others
+    cannot hold the peak) are solved: by branch and bound on the Bernstein coefficients to 1e-13
+    of the peak when numba is installed (planner._nbverify), else by the roots of the derivative,
+    so the result is the same maximum (prune=False: roots on every piece, Trajectory.peak_norm /
+    axis_extremes)."""
     if not prune:
         vz_lo, vz_hi = traj.axis_extremes(1, 2)
         az_lo, az_hi = traj.axis_extremes(2, 2)
@@ -89,6 +91,7 @@ def _bernstein_halves(n):
 
 
 _S_GRID = np.linspace(0.0, 1.0, 9)
+PEAK_REL = 1e-13   # the compiled branch and bound stops within this share of the peak (roots: rounding)
 
 
 def _peak(c):
@@ -98,6 +101,10 @@ def _peak(c):
     lb = (c @ (_S_GRID[:, None] ** np.arange(n + 1)[None, :]).T).max(1)   # includes both ends
     best = float(lb.max())
     cand = np.flatnonzero(ub > best)
+    nbv = _compiled_pass()
+    if cand.size and nbv is not None:  # branch and bound on the Bernstein coefficients, compiled
+        cand = cand[np.argsort(-ub[cand])]
+        return float(nbv._max_bernstein(np.ascontiguousarray(c[cand] @ _bernstein(n).T), best, PEAK_REL, 60))
     if cand.size and n >= 2:
         d = c[cand, 1:] * np.arange(1.0, n + 1)                       # the derivatives (ascending)
         lead = np.abs(d[:, -1])

@@ -737,3 +737,20 @@ def test_a_provider_plans_each_rest_to_rest_sub_leg_of_a_leg_with_holds():
     rep = tr.report
     assert rep.start == "recording" and rep.sublegs == 2 and rep.within_limits and rep.corridor_bound <= 0.0
     assert not any("not accepted" in x for x in rep.repairs)
+
+
+def test_compiled_branch_and_bound_finds_the_polynomials_maximum():
+    pytest.importorskip("numba")
+    from planner import _nbverify
+    from planner.verify import _bernstein
+    rng = np.random.default_rng(14)
+    for deg in (3, 8, 12):
+        c = rng.normal(size=(25, deg + 1))                     # ascending monomials on [0, 1]
+        ref = -np.inf
+        for row in c:                                          # numpy's roots of the derivative, and the ends
+            r = np.roots(np.polynomial.polynomial.polyder(row)[::-1])
+            r = r[np.isclose(r.imag, 0, atol=1e-9)].real
+            s = np.r_[0.0, 1.0, r[(r >= 0) & (r <= 1)]]
+            ref = max(ref, np.polynomial.polynomial.polyval(s, row).max())
+        got = _nbverify._max_bernstein(np.ascontiguousarray(c @ _bernstein(deg).T), -np.inf, 1e-13, 60)
+        assert got == pytest.approx(ref, rel=1e-11)
