@@ -118,7 +118,7 @@ class _SubLeg:
 
 MAXCOR = 20
 OPTIMISER = "lbfgs"   # planner.lbfgs (or "scipy": scipy's L-BFGS-B, the same method with more overhead)
-BLOCK_SCALING = True
+BLOCK_SCALING = True  # one H0 scale per variable block (times, sphere points, corridor offsets, end jerks): fewer iterations from the learned start
 W_KIN, W_COR = 1e3, 1e4  # penalty weights, in units of rho
 MARGIN = 0.1  # the optimiser keeps this fraction of the corridor and sphere radii in reserve
 PIECE_LENGTH = 2.0  # in units of the distance to reach cruise speed from rest
