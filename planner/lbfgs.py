@@ -12,7 +12,8 @@ method (Nocedal & Wright, Numerical Optimization, algorithms 7.4 / 7.5) with
   share one step length;
 - bounds by projection: a variable at a bound whose gradient points outward is held there
   (its direction component zeroed), a step is projected onto the box;
-- a backtracking Armijo line search from the unit step, extended while the step is accepted and
+- a backtracking Armijo line search from the unit step (the first, steepest-descent step moves
+  its largest component FIRST_STEP), extended while the step is accepted and
   the slope along it is still strongly negative (the curvature half of the Wolfe conditions);
   a pair with s.y <= 0 is not stored.
 Stops: max_iter, a relative decrease below ftol in one iteration (scipy's rule), the projected
@@ -79,6 +80,10 @@ def _apply(q, S, Y, rs, order, h0):
 C1, C2 = 1e-4, 0.9       # Armijo and curvature constants (Nocedal & Wright's defaults for quasi-Newton)
 MAX_BACKTRACK = 30
 MAX_EXTEND = 4
+# the first step along -g moves its largest component this far (then the unit quasi-Newton step):
+# on the planner's variables (log-times, sphere and corridor coordinates) 0.05 saves ~20 % of the
+# evaluations against a step of |g| (min(1, |g|_inf) as largest component), which needs extending
+FIRST_STEP = 0.05
 
 
 def minimize(fun, x0, lo=None, hi=None, *, max_iter=100, memory=20, ftol=1e-9, gtol=1e-9, blocks=None,
@@ -115,14 +120,14 @@ def minimize(fun, x0, lo=None, hi=None, *, max_iter=100, memory=20, ftol=1e-9, g
         if count:
             order = (newest - np.arange(count)) % memory
             d = -_apply(pg, S, Y, rs, order, h0)
-        else:  # first step (or after a reset): along -g with a step of unit length at most
-            d = -pg / max(1.0, float(np.abs(pg).max()))
+        else:  # first step (or after a reset): along -g, its largest component FIRST_STEP
+            d = -pg * (FIRST_STEP / float(np.abs(pg).max()))
         if held is not None:
             d[held] = 0.0
         slope = float(g @ d)
         if not slope < 0.0:  # not a descent direction (a stale pair): forget the memory
             count = 0
-            d = -pg / max(1.0, float(np.abs(pg).max()))
+            d = -pg * (FIRST_STEP / float(np.abs(pg).max()))
             slope = float(g @ d)
         # backtracking Armijo from the unit step; extended while the slope stays steep
         step, accepted = 1.0, None
