@@ -130,8 +130,8 @@ CONV_WINDOW = 5  # the convergence stop compares the objective with the one this
 # stops: the largest of 3e-3 / 1e-3 / 3e-4 / 1e-4 whose plans stay within 0.3 % (mean, every row)
 # of the hand-made start's 100-iteration flight time on bench/warmstart.py's held-out legs, for
 # each start: the hand-made one (CONV_TOL) and a given one such as the learned start (CONV_TOL_GIVEN)
-CONV_TOL = 3e-4
-CONV_TOL_GIVEN = 1e-3
+CONV_TOL = 1e-4       # (3e-4 passed in one of four runs of the bench, 1e-4 in all)
+CONV_TOL_GIVEN = 1e-3  # (3e-3 passed in two of four)
 MAX_CUT = 0.95   # a given corner cut is kept this far inside the optimiser's sphere (the map's edge is at infinity)
 
 
