@@ -404,7 +404,7 @@ class _Objective:
 
 
 def _optimise(sl, limits, corridor, rho, w_kin, w_cor, K, margin, x0, max_iter, tol, conv_tol=0.0):
-    """L-BFGS-B from x0, at most max_iter iterations (0: x0 itself); with conv_tol > 0 it stops
+    """L-BFGS (planner.lbfgs, or scipy's with OPTIMISER = "scipy") from x0, at most max_iter iterations (0: x0 itself); with conv_tol > 0 it stops
     once the objective fell by less than conv_tol (relative) over the last CONV_WINDOW iterations."""
     obj = _Objective(sl, limits, corridor, rho, w_kin, w_cor, K, margin)
     x0 = np.zeros(obj.n_vars()) if x0 is None else x0
@@ -631,7 +631,7 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
     the end exactly). stops: (N,) bools, a hold: passed exactly, at rest. start_velocity /
     start_acceleration: a moving start (re-plan hand-over); the start sphere is widened to the
     braking distance so that the vehicle may turn. rho: weight of time against snap (J + rho T).
-    max_iter: the hard cap on L-BFGS-B iterations per sub-leg (0: the start itself, verified and
+    max_iter: the hard cap on L-BFGS iterations per sub-leg (0: the start itself, verified and
     repaired); conv_tol: stop once the objective fell by less than this share over the last
     CONV_WINDOW iterations (0: run to the cap or to the optimiser's own tol; None: CONV_TOL from
     the hand-made start, CONV_TOL_GIVEN from a given or provided one). samples_per_piece: K,
