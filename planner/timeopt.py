@@ -404,8 +404,9 @@ class _Objective:
 
 
 def _optimise(sl, limits, corridor, rho, w_kin, w_cor, K, margin, x0, max_iter, tol, conv_tol=0.0):
-    """L-BFGS (planner.lbfgs, or scipy's with OPTIMISER = "scipy") from x0, at most max_iter iterations (0: x0 itself); with conv_tol > 0 it stops
-    once the objective fell by less than conv_tol (relative) over the last CONV_WINDOW iterations."""
+    """L-BFGS (planner.lbfgs, or scipy's with OPTIMISER = "scipy") from x0, at most max_iter
+    iterations (0: x0 itself); with conv_tol > 0 it stops once the objective fell by less than
+    conv_tol (relative) over the last CONV_WINDOW iterations."""
     obj = _Objective(sl, limits, corridor, rho, w_kin, w_cor, K, margin)
     x0 = np.zeros(obj.n_vars()) if x0 is None else x0
     if max_iter == 0:
