@@ -118,7 +118,9 @@ class _SubLeg:
 
 MAXCOR = 20
 OPTIMISER = "lbfgs"   # planner.lbfgs (or "scipy": scipy's L-BFGS-B, the same method with more overhead)
-BLOCK_SCALING = True  # one H0 scale per variable block (times, sphere points, corridor offsets, end jerks): fewer iterations from the learned start
+# one H0 scale per variable block (times, sphere points, corridor offsets, end jerks): fewer
+# iterations from the learned start
+BLOCK_SCALING = True
 W_KIN, W_COR = 1e3, 1e4  # penalty weights, in units of rho
 MARGIN = 0.1  # the optimiser keeps this fraction of the corridor and sphere radii in reserve
 PIECE_LENGTH = 2.0  # in units of the distance to reach cruise speed from rest
@@ -434,7 +436,8 @@ def _optimise(sl, limits, corridor, rho, w_kin, w_cor, K, margin, x0, max_iter, 
 
         def stop(f):
             hist.append(f)
-            return conv_tol > 0 and len(hist) > CONV_WINDOW and hist[-1 - CONV_WINDOW] - hist[-1] <= conv_tol * abs(hist[-1])
+            return conv_tol > 0 and len(hist) > CONV_WINDOW and \
+                hist[-1 - CONV_WINDOW] - hist[-1] <= conv_tol * abs(hist[-1])
 
         xs, _, nit, _ = lbfgs.minimize(obj, x0, lo, hi, max_iter=max_iter, memory=MAXCOR, ftol=tol, gtol=1e-9,
                                        blocks=blocks, callback=stop)
