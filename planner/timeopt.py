@@ -14,12 +14,15 @@ Algorithm (MINCO/GCOPTER, Wang et al. T-RO 2022, on our Hermite banded solve):
 - objective rho * sum T + J + penalties integrated along each piece (planner.penalties); the
   coefficients and the gradient come from one banded Cholesky factorisation used twice (the solve
   and its adjoint; planner.fasteval, compiled by numba when installed, else numpy; the same maths
-  as planner.minsnap + planner.adjoint, which the tests check), O(pieces); L-BFGS-B (memory 20)
-  until the objective falls by less than CONV_TOL over CONV_WINDOW iterations, at most max_iter
-  (100), so the whole plan is linear in N;
+  as planner.minsnap + planner.adjoint, which the tests check), O(pieces); L-BFGS with simple
+  bounds (planner.lbfgs: memory 20, one H0 scale per variable block, none of scipy's per-iteration
+  overhead) until the objective falls by less than CONV_TOL over CONV_WINDOW iterations, at most
+  max_iter (100), so the whole plan is linear in N;
 - the optimiser sees limits as penalties, so afterwards every sub-leg is verified exactly
-  (planner.verify) and repaired: a rest-to-rest sub-leg is time-scaled so the binding limit is
-  exactly active (the path, hence the corridor, does not change); a corridor failure re-solves
+  (planner.verify) and repaired: the pieces still over a limit are stretched on their own (a few
+  rounds, the path re-solved through the same points), then a rest-to-rest sub-leg is time-scaled
+  so the binding limit is exactly active (that factor alone when the local stretch does not pay
+  or leaves the corridor; it does not move the path); a corridor failure re-solves
   with a 10x corridor weight and a tighter margin, and as a last resort the sub-leg stops at every
   waypoint on the drawn lines (inside the corridor by construction).
 Initial point (planner.warmstart): a speed profile with a corner speed at every interior
@@ -42,11 +45,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import Bounds, minimize
 
-from . import minsnap
+from . import lbfgs, minsnap
 from .adjoint import chain, snap_cost_terms
 from . import warmstart
-from .fasteval import Evaluator
-from .penalties import PenaltySpec, penalty_terms, piece_factors, sampled_peaks
+from .fasteval import Evaluator, coefficients, piece_factors
+from .penalties import PenaltySpec, penalty_terms, sampled_peaks
 from .leginput import LegLimits, as_waypoints3, per_point, vector3
 from .stopandgo import _accel_phase, line_limits, scurve_time, scurve_times_at, stop_and_go_time
 from .trajectory import Trajectory
@@ -114,6 +117,10 @@ class _SubLeg:
 
 
 MAXCOR = 20
+OPTIMISER = "lbfgs"   # planner.lbfgs (or "scipy": scipy's L-BFGS-B, the same method with more overhead)
+# one H0 scale per variable block (times, sphere points, corridor offsets, end jerks): fewer
+# iterations from the learned start
+BLOCK_SCALING = True
 W_KIN, W_COR = 1e3, 1e4  # penalty weights, in units of rho
 MARGIN = 0.1  # the optimiser keeps this fraction of the corridor and sphere radii in reserve
 PIECE_LENGTH = 2.0  # in units of the distance to reach cruise speed from rest
@@ -122,9 +129,11 @@ STRETCH_ROUNDS = 4
 GIVEN_STRETCH_ROUNDS = 3  # a given start is only stretched locally (2 rounds do as well as 8), no global factor
 CONV_WINDOW = 5  # the convergence stop compares the objective with the one this many iterations back
 # default relative decrease of the objective over CONV_WINDOW iterations below which the optimiser
-# stops: the largest of 1e-3 / 3e-4 / 1e-4 / 3e-5 whose plans stay within 0.3 % (mean) of the same
-# start's 100-iteration flight time on bench/warmstart.py's held-out legs, cold and learned
-CONV_TOL = 3e-4
+# stops: the largest of 3e-3 / 1e-3 / 3e-4 / 1e-4 whose plans stay within 0.3 % (mean, every row)
+# of the hand-made start's 100-iteration flight time on bench/warmstart.py's held-out legs, for
+# each start: the hand-made one (CONV_TOL) and a given one such as the learned start (CONV_TOL_GIVEN)
+CONV_TOL = 1e-4       # (3e-4 passed in one of four runs of the bench, 1e-4 in all)
+CONV_TOL_GIVEN = 1e-3  # (3e-3 passed in two of four)
 MAX_CUT = 0.95   # a given corner cut is kept this far inside the optimiser's sphere (the map's edge is at infinity)
 
 
@@ -178,10 +187,11 @@ def leg_pieces(waypoints, acceptance, limits: LegLimits | None = None) -> dict:
     return dict(segment=np.repeat(np.arange(len(L)), cnt), frac=F[valid], time=np.maximum(T, 1e-2))
 
 
-def _profile_times(W, r_opt, start, limits, L, v, a, j, ts, cnt, F):
-    """Cumulative times (n_seg, k) at the piece ends of the hand-made start's speed profile."""
+def _profile_times(W, r_opt, start, limits, L, v, a, j, ts, cnt, F, profile=None):
+    """Cumulative times (n_seg, k) at the piece ends of the hand-made start's speed profile
+    (profile: warmstart.corner_profile's result when the caller has it)."""
     if WARM and len(L) > 1:
-        vc, vl, a_r, _, _ = warmstart.corner_profile(W, r_opt, float(np.linalg.norm(start[0])), limits)
+        vc, vl, a_r, _, _ = profile or warmstart.corner_profile(W, r_opt, float(np.linalg.norm(start[0])), limits)
         return warmstart.segment_times_at(vc, vl, a_r, L, F)
     tq = scurve_times_at(L, v, a, j, F * L[:, None])
     tq[np.arange(len(L)), cnt - 1] = ts
@@ -199,10 +209,11 @@ def _split(W, r, start, limits, given=None):
     n_seg = len(L)
     warm = WARM and n_seg > 1  # one straight line: its S-curve is the optimum's shape
     r_opt = r * (1.0 - MARGIN)
-    off = np.zeros((len(W), 3))
+    off, profile = np.zeros((len(W), 3)), None
     if warm:
-        off = warmstart.corner_profile(W, r_opt, float(np.linalg.norm(start[0])), limits)[4]
-    tq = _profile_times(W, r_opt, start, limits, L, v, a, j, ts, cnt, F)
+        profile = warmstart.corner_profile(W, r_opt, float(np.linalg.norm(start[0])), limits)
+        off = profile[4]
+    tq = _profile_times(W, r_opt, start, limits, L, v, a, j, ts, cnt, F, profile)
     Qs, pieces = None, None
     if given is not None:
         seg_times, cuts, pieces = given
@@ -241,7 +252,7 @@ def _split(W, r, start, limits, given=None):
         T0 = _local_stretch(Qw, T0, start, limits)
         xi0 = warmstart.sphere_coordinates(off[wp_of])
     else:
-        a = minsnap.solve_coefficients(Q0, T0, start, np.zeros((3, 3)))
+        a = coefficients(Q0, T0, start, np.zeros((3, 3)))
         T0 = T0 * max(1.0, time_factor(sampled_peaks(a, T0), limits))
     return _SubLeg(W, r, start, seg, Q0, T0, wp_idx, wp_of, in_idx, xi0, Qs)
 
@@ -272,7 +283,7 @@ def _local_stretch(Q, T, start, limits, rounds=STRETCH_ROUNDS, finish=True, end=
     end: (start, end) states with the end jerks, else the start and rest with zero jerk."""
     st, en = (start, np.zeros((3, 3))) if end is None else end
     for _ in range(rounds):
-        a = minsnap.solve_coefficients(Q, T, st, en)
+        a = coefficients(Q, T, st, en)
         f = piece_factors(a, T, limits)
         f = np.maximum(f, np.maximum(np.r_[f[1:], 1.0], np.r_[1.0, f[:-1]]) ** 0.5)
         if f.max() <= 1.0:
@@ -280,7 +291,7 @@ def _local_stretch(Q, T, start, limits, rounds=STRETCH_ROUNDS, finish=True, end=
         T = T * np.maximum(f, 1.0)
     if not finish:
         return T
-    a = minsnap.solve_coefficients(Q, T, start, np.zeros((3, 3)))
+    a = coefficients(Q, T, start, np.zeros((3, 3)))
     return T * max(1.0, time_factor(sampled_peaks(a, T), limits))
 
 
@@ -395,8 +406,9 @@ class _Objective:
 
 
 def _optimise(sl, limits, corridor, rho, w_kin, w_cor, K, margin, x0, max_iter, tol, conv_tol=0.0):
-    """L-BFGS-B from x0, at most max_iter iterations (0: x0 itself); with conv_tol > 0 it stops
-    once the objective fell by less than conv_tol (relative) over the last CONV_WINDOW iterations."""
+    """L-BFGS (planner.lbfgs, or scipy's with OPTIMISER = "scipy") from x0, at most max_iter
+    iterations (0: x0 itself); with conv_tol > 0 it stops once the objective fell by less than
+    conv_tol (relative) over the last CONV_WINDOW iterations."""
     obj = _Objective(sl, limits, corridor, rho, w_kin, w_cor, K, margin)
     x0 = np.zeros(obj.n_vars()) if x0 is None else x0
     if max_iter == 0:
@@ -414,15 +426,28 @@ def _optimise(sl, limits, corridor, rho, w_kin, w_cor, K, margin, x0, max_iter, 
                 hist[-1 - CONV_WINDOW] - hist[-1] <= conv_tol * abs(hist[-1]):
             raise StopIteration
 
-    res = minimize(obj, x0, jac=True, method="L-BFGS-B", bounds=bounds, callback=converged,
-                   options=dict(maxiter=max_iter, ftol=tol, gtol=1e-9, maxcor=MAXCOR))
-    T, Q, _, start, end = obj.unpack(res.x)
-    return res.x, _trajectory(Q, T, start, end), int(res.nit), obj.evaluations
+    if OPTIMISER == "scipy":
+        res = minimize(obj, x0, jac=True, method="L-BFGS-B", bounds=bounds, callback=converged,
+                       options=dict(maxiter=max_iter, ftol=tol, gtol=1e-9, maxcor=MAXCOR))
+        xs, nit = res.x, int(res.nit)
+    else:
+        nw, ni = len(sl.wp_idx), len(sl.in_idx)
+        blocks = np.repeat(np.arange(4), [obj.m, 3 * nw, 3 * ni, 6]) if BLOCK_SCALING else None
+
+        def stop(f):
+            hist.append(f)
+            return conv_tol > 0 and len(hist) > CONV_WINDOW and \
+                hist[-1 - CONV_WINDOW] - hist[-1] <= conv_tol * abs(hist[-1])
+
+        xs, _, nit, _ = lbfgs.minimize(obj, x0, lo, hi, max_iter=max_iter, memory=MAXCOR, ftol=tol, gtol=1e-9,
+                                       blocks=blocks, callback=stop)
+    T, Q, _, start, end = obj.unpack(xs)
+    return xs, _trajectory(Q, T, start, end), nit, obj.evaluations
 
 
 def _trajectory(Q, T, start, end=None) -> Trajectory:
     end = np.zeros((3, 3)) if end is None else end
-    a = minsnap.solve_coefficients(Q, T, start, end)
+    a = coefficients(Q, T, start, end)
     return Trajectory(Q, T, a, start, end, minsnap.cost_from_coefficients(a, T))
 
 
@@ -432,6 +457,51 @@ def _time_scaled(traj: Trajectory, eta: float) -> Trajectory:
     k = eta ** -np.arange(1.0, 4.0)[:, None]
     return Trajectory(traj.waypoints, traj.durations * eta, traj.coefficients, traj.start * k, traj.end * k,
                       traj.cost * eta ** -7.0)
+
+
+LOCAL_FIT_ROUNDS = 3   # local stretches of the pieces over a limit before the one global factor
+LOCAL_FIT_K = 24       # samples per piece for the local factors (the global fit is exact)
+
+
+def _fit_and_check(traj: Trajectory, limits: LegLimits, sets, corridor):
+    """The optimiser's plan within the limits: (trajectory, exact peaks, corridor bound, deviation).
+    The penalties leave a few pieces over a limit (between samples, or where the weight is
+    balanced by time); one time factor for the whole sub-leg then costs ~2-3 % of its flight
+    time. So first only the pieces over a limit are stretched (each by its own factor, the path
+    re-solved through the same points), then the global factor takes what is left; kept when
+    that is faster than the global factor alone and stays in the corridor."""
+    T, st, en = traj.durations, traj.start.copy(), traj.end.copy()
+    best, best_total = None, np.inf
+    for r in range(LOCAL_FIT_ROUNDS + 1):
+        try:
+            a = coefficients(traj.waypoints, T, st, en)
+        except ArithmeticError:  # a stretched piece made the system singular: one factor only
+            break
+        with np.errstate(all="ignore"):
+            f = np.maximum(piece_factors(a, T, limits, LOCAL_FIT_K), 1.0)
+        if not np.isfinite(f).all():
+            break
+        # what one factor on top would give (sampled peaks: at most the exact factor's total, so
+        # a plan below round 0's figure is below the global factor's too)
+        total = T.sum() * f.max()
+        if r == 0:
+            glob_total = total
+        if r and total < min(best_total, glob_total):
+            best, best_total = (T, st.copy(), en.copy()), total
+        if f.max() <= 1.0 or r == LOCAL_FIT_ROUNDS:
+            break
+        T = T * f
+        st[2] *= f[0] ** -3.0   # the free end jerks scale with their pieces, as under one factor
+        en[2] *= f[-1] ** -3.0
+    if best is not None:
+        loc, lpk = _fit_limits(_trajectory(traj.waypoints, *best), limits)
+        if loc.total_time < glob_total:
+            bound, dev = corridor_check(loc, sets, corridor, vmax=speed_bound(lpk))
+            if bound <= 0.0:
+                return loc, lpk, bound, dev
+    glob, pk = _fit_limits(traj, limits)
+    bound, dev = corridor_check(glob, sets, corridor, vmax=speed_bound(pk))
+    return glob, pk, bound, dev
 
 
 def _fit_limits(traj: Trajectory, limits: LegLimits) -> tuple[Trajectory, dict]:
@@ -536,8 +606,7 @@ def _plan_subleg(W, r, start, limits, given, corridor, rho, K, max_iter, tol, co
         lim_opt = limits.scaled(1.0 - 0.05 * (attempt + 1)) if start[:2].any() else limits
         x, traj, it, ev = _optimise(sl, lim_opt, corridor, rho, w_kin, w_cor, K, margin, x, max_iter, tol, conv_tol)
         nit, nev = nit + it, nev + ev
-        traj, peaks = _fit_limits(traj, limits)
-        bound, dev = corridor_check(traj, sets, corridor, vmax=speed_bound(peaks))
+        traj, peaks, bound, dev = _fit_and_check(traj, limits, sets, corridor)
         feasible = time_factor(peaks, limits) <= 1.0 + 1e-9
         if bound <= 0.0 and feasible:
             return sl, traj, peaks, bound, dev, True, nit, nev
@@ -557,7 +626,7 @@ def _plan_subleg(W, r, start, limits, given, corridor, rho, K, max_iter, tol, co
 def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.0, acceptance=2.0, stops=None,
              start_velocity=None, start_acceleration=None, rho: float = 1000.0, max_iter: int = 100,
              tol: float = 1e-9, samples_per_piece: int = 6, segment_times=None, start=None,
-             conv_tol: float = CONV_TOL) -> PlannedTrajectory:
+             conv_tol: float | None = None) -> PlannedTrajectory:
     """Time-optimal trajectory through `waypoints` (N, 3) NED, ending at rest at the last one.
 
     limits: planner.LegLimits (PX4 mission defaults). corridor: every point within this many
@@ -566,9 +635,10 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
     the end exactly). stops: (N,) bools, a hold: passed exactly, at rest. start_velocity /
     start_acceleration: a moving start (re-plan hand-over); the start sphere is widened to the
     braking distance so that the vehicle may turn. rho: weight of time against snap (J + rho T).
-    max_iter: the hard cap on L-BFGS-B iterations per sub-leg (0: the start itself, verified and
+    max_iter: the hard cap on L-BFGS iterations per sub-leg (0: the start itself, verified and
     repaired); conv_tol: stop once the objective fell by less than this share over the last
-    CONV_WINDOW iterations (0: run to the cap or to L-BFGS-B's own tol). samples_per_piece: K,
+    CONV_WINDOW iterations (0: run to the cap or to the optimiser's own tol; None: CONV_TOL from
+    the hand-made start, CONV_TOL_GIVEN from a given or provided one). samples_per_piece: K,
     the penalty quadrature's intervals per piece.
     start: the initial point. None: the hand-made one (planner.warmstart's corner-speed profile);
     a planner.LegStart (segment times, corner cuts), used as given; or the name of an installed
@@ -582,7 +652,7 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
     t_start = time.perf_counter()
     if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 0):
         raise ValueError(f"max_iter={max_iter!r} must be a non-negative integer number of L-BFGS iterations (e.g. 100).")
-    if not (np.isfinite(conv_tol) and conv_tol >= 0):
+    if conv_tol is not None and not (np.isfinite(conv_tol) and conv_tol >= 0):
         raise ValueError(f"conv_tol={conv_tol!r} must be a small non-negative share (e.g. 1e-4; 0 disables the stop).")
     if not (isinstance(samples_per_piece, (int, np.integer)) and samples_per_piece >= 2):
         raise ValueError(f"samples_per_piece={samples_per_piece!r} must be an integer >= 2 (e.g. 6).")
@@ -617,7 +687,15 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
     elif isinstance(start, warmstart.LegStart):
         given, start_name = start.check(n), start.source
     elif isinstance(start, str):
-        given, start_name = _provided_start(start, w, limits, corridor, r, n)
+        provider = start
+        if not (st[1:-1].any()):
+            given, start_name = _provided_start(start, w, limits, corridor, r, n)
+        else:  # holds: every rest-to-rest sub-leg is a leg of its own to the provider (all its pieces)
+            parts = [0] + [i for i in range(1, n - 1) if st[i]] + [n - 1]
+            given = [_provided_start(provider, w[i0:i1 + 1], limits, corridor, r[i0:i1 + 1], i1 - i0 + 1)
+                     for i0, i1 in zip(parts[:-1], parts[1:])]
+            names = sorted({nm for _, nm in given})
+            start_name = names[0] if len(names) == 1 else "; ".join(names)
     elif start is not None:
         raise ValueError(f"start is a {type(start).__name__}; pass a planner.LegStart, a start provider's name "
                          "(e.g. 'learned') or None for the hand-made start.")
@@ -636,12 +714,16 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
         start = np.zeros((3, 3))
         if k == 0:
             start[0], start[1] = v0, a0
-        sub = None if given is None else given.part(i0, i1, len(cuts) == 2 and not start.any())
+        if isinstance(given, list):   # a provider's start per sub-leg (holds)
+            sub = None if given[k][0] is None else given[k][0].part(0, i1 - i0, not start.any())
+        else:
+            sub = None if given is None else given.part(i0, i1, len(cuts) == 2 and not start.any())
         for src in ((sub, None) if sub is not None else (None,)):
             # a given start that the verification cannot accept is planned again from the hand-made one
+            ct = conv_tol if conv_tol is not None else (CONV_TOL if src is None else CONV_TOL_GIVEN)
             sl, traj, peaks, bound, dev, ok, it, ev = _plan_subleg(w[i0:i1 + 1], r[i0:i1 + 1], start, limits, src,
                                                                   corridor, rho, samples_per_piece, max_iter, tol,
-                                                                  conv_tol, k, repairs)
+                                                                  ct, k, repairs)
             nit, nev = nit + it, nev + ev
             if ok:
                 break

@@ -42,10 +42,12 @@ def limit_peaks(traj: Trajectory, *, prune: bool = True) -> dict[str, float]:
     """Exact peaks: horizontal speed/accel norm, climb/descent speed, upward/downward accel (NED), jerk norm.
 
     prune: bound first, roots only where needed. Per piece, the polynomial's Bernstein
-    coefficients bound it on the piece (convex hull property), and samples give a value it
-    reaches; the roots of the derivative are solved only on the pieces whose bound exceeds the
-    best sampled value of all pieces (the others cannot hold the peak), so the result is the
-    same exact maximum (prune=False: roots on every piece, Trajectory.peak_norm / axis_extremes)."""
+    coefficients on each half of the piece bound it there (convex hull property), and samples give a value it
+    reaches; only the pieces whose bound exceeds the best sampled value of all pieces (the others
+    cannot hold the peak) are solved: by branch and bound on the Bernstein coefficients to 1e-13
+    of the peak when numba is installed (planner._nbverify), else by the roots of the derivative,
+    so the result is the same maximum (prune=False: roots on every piece, Trajectory.peak_norm /
+    axis_extremes)."""
     if not prune:
         vz_lo, vz_hi = traj.axis_extremes(1, 2)
         az_lo, az_hi = traj.axis_extremes(2, 2)
@@ -75,29 +77,63 @@ def _bernstein(n):
     return np.array([[comb(i, j) / comb(n, j) if j <= i else 0.0 for j in range(n + 1)] for i in range(n + 1)])
 
 
+@lru_cache(maxsize=32)
+def _bernstein_halves(n):
+    """(n+1, 2 (n+1)): monomial coefficients on [0, 1] -> Bernstein coefficients on [0, 1/2] and
+    [1/2, 1] (s = (k + u) / 2): a much tighter bound where a piece stays near its peak (cruise)."""
+    from math import comb
+    out = []
+    for k in (0.0, 0.5):
+        M = np.array([[comb(i, j) * k ** (i - j) * 0.5 ** j if j <= i else 0.0 for j in range(n + 1)]
+                      for i in range(n + 1)])
+        out.append(M @ _bernstein(n).T)
+    return np.concatenate(out, axis=1)
+
+
 _S_GRID = np.linspace(0.0, 1.0, 9)
+PEAK_REL = 1e-13   # the compiled branch and bound stops within this share of the peak (roots: rounding)
 
 
 def _peak(c):
     """max over all pieces and s in [0, 1] of the polynomials c (m, n+1) (ascending), exactly."""
     n = c.shape[1] - 1
-    ub = (c @ _bernstein(n).T).max(1)
+    ub = (c @ _bernstein_halves(n)).max(1)
     lb = (c @ (_S_GRID[:, None] ** np.arange(n + 1)[None, :]).T).max(1)   # includes both ends
     best = float(lb.max())
     cand = np.flatnonzero(ub > best)
+    nbv = _compiled_pass()
+    if cand.size and nbv is not None:  # branch and bound on the Bernstein coefficients, compiled
+        cand = cand[np.argsort(-ub[cand])]
+        return float(nbv._max_bernstein(np.ascontiguousarray(c[cand] @ _bernstein(n).T), best, PEAK_REL, 60))
     if cand.size and n >= 2:
-        pp = PPoly(np.ascontiguousarray(c[cand, ::-1].T), np.arange(cand.size + 1.0), extrapolate=False)
-        r = pp.derivative().roots(discontinuity=False, extrapolate=False)
-        r = r[np.isfinite(r)]
-        if r.size:
-            best = max(best, float(np.nanmax(pp(r))))
+        d = c[cand, 1:] * np.arange(1.0, n + 1)                       # the derivatives (ascending)
+        lead = np.abs(d[:, -1])
+        ok = lead > 1e-9 * np.abs(d).max(1)
+        if ok.any():  # roots of the derivatives: eigenvalues of their companion matrices, in one call
+            dn = d[ok] / d[ok, -1:]
+            comp = np.zeros((dn.shape[0], n - 1, n - 1))
+            comp[:, 1:, :-1] = np.eye(n - 2)
+            comp[:, :, -1] = -dn[:, :-1]
+            ev = np.linalg.eigvals(comp) if n > 2 else -dn[:, :1]
+            real = (np.abs(ev.imag) <= 1e-6) & (ev.real >= 0.0) & (ev.real <= 1.0)
+            if real.any():
+                rows, cols = np.nonzero(real)
+                x = ev.real[rows, cols]
+                best = max(best, float(np.polynomial.polynomial.polyval(x, c[cand[ok]][rows].T, tensor=False).max()))
+        if not ok.all():  # a (near) lower degree derivative: scipy's real-root finder copes with it
+            sub = cand[~ok]
+            pp = PPoly(np.ascontiguousarray(c[sub, ::-1].T), np.arange(sub.size + 1.0), extrapolate=False)
+            r = pp.derivative().roots(discontinuity=False, extrapolate=False)
+            r = r[np.isfinite(r)]
+            if r.size:
+                best = max(best, float(np.nanmax(pp(r))))
     return best
 
 
 def _peak_norm(c):
     """max |c(s)| (Euclidean norm over the last axis) over all pieces, exactly (via its square)."""
     m, k, D = c.shape
-    outer = (c[:, :, None, :] * c[:, None, :, :]).sum(-1).reshape(m, k * k)
+    outer = np.matmul(c, c.transpose(0, 2, 1)).reshape(m, k * k)
     sq = outer @ _anti_diagonals(k)
     return float(np.sqrt(max(0.0, _peak(sq))))
 

@@ -621,3 +621,136 @@ def test_scurve_time_closed_form_matches_a_bisection_on_the_peak_speed():
         hi, lo = np.where(big, mid, hi), np.where(big, lo, mid)
     ref = np.where(2 * da <= d, 2 * ta + (d - 2 * da) / v, 2 * _accel_phase(hi, a, j)[0])
     np.testing.assert_allclose(scurve_time(d, v, a, j), ref, rtol=1e-12)
+
+
+def test_corner_speeds_equal_the_sequential_forward_and_backward_passes():
+    # warmstart.corner_profile's running-minimum form against the passes written out
+    from planner import warmstart
+    from planner.stopandgo import _accel_phase, line_limits
+    rng = np.random.default_rng(11)
+    for n, v0 in ((2, 0.0), (3, 2.0), (25, 0.0), (200, 4.0)):
+        W = np.cumsum(rng.normal(size=(n, 3)) * [25, 25, 3], 0)
+        vc, v, a_r, L, _ = warmstart.corner_profile(W, np.full(n, 1.8), v0, LIM)
+        d = np.diff(W, axis=0)
+        vl, al, jl = line_limits(d, LIM)
+        assert np.allclose(a_r, vl / _accel_phase(vl, al, jl)[0])
+        # the caps before the passes: corner arcs (recomputed from the same formula's inputs)
+        e = d / np.linalg.norm(d, axis=1)[:, None]
+        ref = np.zeros(n)
+        if n > 2:
+            half = np.arccos(np.clip((e[:-1] * e[1:]).sum(1), -1, 1)) / 2
+            c = np.cos(half)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                R = np.where(c < 1 - 1e-12, warmstart.DEPTH * 1.8 / (1 / np.maximum(c, 1e-9) - 1), np.inf)
+            ref[1:-1] = np.minimum(np.minimum(vl[:-1], vl[1:]), np.sqrt(warmstart.K_CORNER * LIM.a_horizontal * R))
+        ref[0] = min(v0, vl[0])
+        for i in range(1, n):
+            ref[i] = min(ref[i], np.sqrt(ref[i - 1] ** 2 + 2 * a_r[i - 1] * L[i - 1]))
+        for i in range(n - 2, -1, -1):
+            ref[i] = min(ref[i], np.sqrt(ref[i + 1] ** 2 + 2 * a_r[i] * L[i]))
+        np.testing.assert_allclose(vc, ref, rtol=1e-9, atol=1e-9)
+
+
+def test_compiled_coefficients_equal_the_hermite_banded_solve():
+    pytest.importorskip("numba")
+    from planner.fasteval import coefficients
+    rng = np.random.default_rng(12)
+    for m in (1, 2, 7, 300):
+        p = rng.normal(size=(m + 1, 3)) * 10
+        T = rng.uniform(0.3, 4.0, m)
+        st, en = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
+        ref = minsnap.solve_coefficients(p, T, st, en)     # planner.minsnap: a general band solve (dgbsv)
+        np.testing.assert_allclose(coefficients(p, T, st, en), ref, rtol=1e-8, atol=1e-8 * np.abs(ref).max())
+
+
+def test_local_fit_keeps_the_points_meets_every_limit_and_beats_one_factor():
+    """The repair after the optimiser: pieces over a limit stretched on their own, then one
+    factor; the result passes the same points, meets every limit on dense samples (not the
+    planner's own peak code) and is no slower than the one-factor repair of the same plan."""
+    from planner import timeopt
+    w = survey(3)
+    sl = _split(w, np.full(len(w), 2.0), np.zeros((3, 3)), LIM)
+    T = sl.T0.copy()
+    T[[3, 9, 15]] *= 0.6                                   # three pieces far over the limits
+    traj = timeopt._trajectory(sl.Q0, T, np.zeros((3, 3)))
+    sets = timeopt._piece_sets(sl)
+    fixed, peaks, bound, dev = timeopt._fit_and_check(traj, LIM, sets, 10.0)
+    one, _ = timeopt._fit_limits(traj, LIM)
+    np.testing.assert_allclose(fixed.waypoints, traj.waypoints)
+    assert_within_limits(fixed)
+    assert fixed.total_time <= one.total_time * (1 + 1e-12)
+    assert fixed.total_time < 0.99 * one.total_time        # here the local stretch pays clearly
+    assert peaks["jerk"] <= LIM.jerk * (1 + 1e-9) and bound <= 0.0
+
+
+def test_the_default_stop_is_chosen_by_the_start():
+    from planner.timeopt import CONV_TOL, CONV_TOL_GIVEN, leg_pieces
+    w = survey(3)
+    lp = leg_pieces(w, 2.0, LIM)
+    st = planner.LegStart(np.bincount(lp["segment"], weights=lp["time"]), source="segment times")
+    assert CONV_TOL_GIVEN != CONV_TOL
+    for start, tol in ((None, CONV_TOL), (st, CONV_TOL_GIVEN)):
+        a, b = plan_leg(w, start=start), plan_leg(w, start=start, conv_tol=tol)
+        assert a.report.iterations == b.report.iterations and a.total_time == b.total_time
+    other = plan_leg(w, start=st, conv_tol=CONV_TOL)
+    assert other.report.iterations != plan_leg(w, start=st).report.iterations
+
+
+def test_compiled_piece_factors_equal_the_numpy_samples():
+    pytest.importorskip("numba")
+    from planner.fasteval import piece_factors
+    from planner.penalties import piece_factors as numpy_factors
+    rng = np.random.default_rng(13)
+    w = np.cumsum(rng.normal(size=(30, 3)) * [15, 15, 3], 0)
+    traj = planner.min_snap(w, rng.uniform(2.0, 20.0, 29))
+    for K in (6, 24):
+        a = piece_factors(traj.coefficients, traj.durations, LIM, K)
+        b = numpy_factors(traj.coefficients, traj.durations, LIM, K)
+        np.testing.assert_allclose(a, b, rtol=1e-10)
+        assert (b > 1).any() and (b < 1).any()     # both sides of the limits are exercised
+
+
+def test_a_provider_plans_each_rest_to_rest_sub_leg_of_a_leg_with_holds():
+    """With holds the provider is asked for every sub-leg on its own (a leg from rest to rest, all
+    its pieces), not for the whole polyline as if it flew through the hold."""
+    from planner import warmstart as ws
+    w = survey(3)
+    stops = np.zeros(len(w), bool)
+    stops[3] = True
+    seen = []
+
+    def provider(wp, limits, corridor, acceptance):
+        seen.append(np.array(wp))
+        lp = leg_pieces_of(wp, acceptance, limits)
+        Q = np.vstack([wp[:1], wp[lp["segment"]] + lp["frac"][:, None] * (wp[lp["segment"] + 1] - wp[lp["segment"]])])
+        return ws.LegStart(np.bincount(lp["segment"], weights=lp["time"]), None, lp["time"], Q, source="recording")
+
+    from planner.timeopt import leg_pieces as leg_pieces_of
+    ws.register_start("recording", provider)
+    try:
+        tr = plan_leg(w, stops=stops, start="recording")
+    finally:
+        ws._STARTS.pop("recording", None)
+    assert len(seen) == 2
+    np.testing.assert_allclose(seen[0], w[:4])
+    np.testing.assert_allclose(seen[1], w[3:])
+    rep = tr.report
+    assert rep.start == "recording" and rep.sublegs == 2 and rep.within_limits and rep.corridor_bound <= 0.0
+    assert not any("not accepted" in x for x in rep.repairs)
+
+
+def test_compiled_branch_and_bound_finds_the_polynomials_maximum():
+    pytest.importorskip("numba")
+    from planner import _nbverify
+    from planner.verify import _bernstein
+    rng = np.random.default_rng(14)
+    for deg in (3, 8, 12):
+        c = rng.normal(size=(25, deg + 1))                     # ascending monomials on [0, 1]
+        ref = -np.inf
+        for row in c:                                          # numpy's roots of the derivative, and the ends
+            r = np.roots(np.polynomial.polynomial.polyder(row)[::-1])
+            r = r[np.isclose(r.imag, 0, atol=1e-9)].real
+            s = np.r_[0.0, 1.0, r[(r >= 0) & (r <= 1)]]
+            ref = max(ref, np.polynomial.polynomial.polyval(s, row).max())
+        got = _nbverify._max_bernstein(np.ascontiguousarray(c @ _bernstein(deg).T), -np.inf, 1e-13, 60)
+        assert got == pytest.approx(ref, rel=1e-11)
