@@ -11,8 +11,8 @@ from models.allocator import WEIGHTS_DIR, LearnedAllocator, WeightsError, learne
 from models.dataset import build
 from models.train import main as train_main
 
-# its module-scoped export is built once on one xdist worker, not on each
-pytestmark = pytest.mark.xdist_group("models_allocator")
+# CPU-bound, with module-scoped data: one xdist worker runs the "cpu_bound" group (sim_tests/conftest.py)
+pytestmark = pytest.mark.xdist_group("cpu_bound")
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,8 @@ import planner
 from models.curves import collocate, load_curves, split_writers
 from models.dataset import BuildParams, Dataset, Part, build
 
-# its module-scoped tiny dataset is built on one xdist worker, not on each
-pytestmark = pytest.mark.xdist_group("models_tiny_dataset")
+# CPU-bound, with module-scoped data: one xdist worker runs the "cpu_bound" group (sim_tests/conftest.py)
+pytestmark = pytest.mark.xdist_group("cpu_bound")
 
 TINY = dict(curve_limit=2500, chunk=40, seed=3)
 

@@ -18,8 +18,8 @@ from models.train import LOSSES
 from models.train import main as train_main
 from models.training_data import load_split
 
-# its module-scoped tiny dataset is built on one xdist worker, not on each
-pytestmark = pytest.mark.xdist_group("models_tiny_dataset")
+# CPU-bound, with module-scoped data: one xdist worker runs the "cpu_bound" group (sim_tests/conftest.py)
+pytestmark = pytest.mark.xdist_group("cpu_bound")
 
 
 def test_seed_transformer_has_the_published_size():
