@@ -83,7 +83,6 @@ def test_reupload_with_last_waypoint_moved_continues_at_the_current_item(autopil
         fl = start_companion(sim)
         # two waypoints passed: the autopilot's current item (kept by the companion) is the third
         assert sim.wait_for(lambda s: s.mission.current_seq >= k0 + 2, timeout=60), fl.transcript()
-        t_up = sim.now
         moved = moved_last(items)
         out: list = []
         if gcs is not None:
@@ -93,14 +92,15 @@ def test_reupload_with_last_waypoint_moved_continues_at_the_current_item(autopil
                                    linger_s=2.0, output=out) == 0
         line = fl.wait_line("the items up to it are unchanged", 10)
         assert line is not None, fl.transcript()
+        t_dec = sim.now   # the items before k were passed by now (an upload on a slow link may take seconds)
         k = int(line.split("continuing at item ")[1].split(":")[0])
         assert k >= k0 + 2
         report = fl.finish(90)
         assert report.completed, report.summary()
         wps = waypoints_ned(sim, moved)
         for seq, p, r in wps:
-            if seq < k:       # passed before the upload: never flown to again
-                assert not came_back(sim, p, t_up), f"item {seq} flown again:\n{fl.transcript()}"
+            if seq < k:       # passed before the companion took the upload: never flown to again
+                assert not came_back(sim, p, t_dec), f"item {seq} flown again:\n{fl.transcript()}"
             else:             # the rest, the moved one included
                 assert closest_approach(sim, p) <= r, (seq, closest_approach(sim, p), fl.transcript())
         assert not sim.events_of("failsafe")
