@@ -85,20 +85,6 @@ def sim_for(autopilot: str, **kw) -> SimAutopilot:
 SIM_RATE = 4.0
 
 
-def pytest_collection_modifyitems(session, config, items):
-    """The full suite runs on pytest-xdist workers (README): start the tests marked `slow`
-    (an expected wall time in seconds) first, longest first, so that the three-minute
-    real-time flight overlaps everything else instead of ending the run alone. A stable sort:
-    the rest keep their order. (Called with every collected item, tests/ included.)
-    The CPU-bound modules (training, the long heading survey, headless Chromium) share the
-    xdist_group "cpu_bound": one worker runs them one after another, so that a flight on the other
-    workers, whose timing thresholds the scaled clock tightens, always has a core to run on."""
-    def expected(item) -> float:
-        m = item.get_closest_marker("slow")
-        return float(m.args[0]) if m and m.args else 0.0
-    items.sort(key=lambda it: -expected(it))
-
-
 @pytest.fixture(autouse=True)
 def sim_clock(request):
     """The test's clock: SIM_RATE x real time, or the wall clock for tests marked wallclock."""

@@ -11,7 +11,7 @@ from models.allocator import WEIGHTS_DIR, LearnedAllocator, WeightsError, learne
 from models.dataset import build
 from models.train import main as train_main
 
-# CPU-bound, with module-scoped data: one xdist worker runs the "cpu_bound" group (sim_tests/conftest.py)
+# CPU-bound, with module-scoped data: one xdist worker runs the "cpu_bound" group (the root conftest.py)
 pytestmark = pytest.mark.xdist_group("cpu_bound")
 
 

@@ -8,7 +8,7 @@ import planner
 from models.curves import collocate, load_curves, split_writers
 from models.dataset import BuildParams, Dataset, Part, build
 
-# CPU-bound, with module-scoped data: one xdist worker runs the "cpu_bound" group (sim_tests/conftest.py)
+# CPU-bound, with module-scoped data: one xdist worker runs the "cpu_bound" group (the root conftest.py)
 pytestmark = pytest.mark.xdist_group("cpu_bound")
 
 TINY = dict(curve_limit=2500, chunk=40, seed=3)

@@ -18,7 +18,7 @@ from models.train import LOSSES
 from models.train import main as train_main
 from models.training_data import load_split
 
-# CPU-bound, with module-scoped data: one xdist worker runs the "cpu_bound" group (sim_tests/conftest.py)
+# CPU-bound, with module-scoped data: one xdist worker runs the "cpu_bound" group (the root conftest.py)
 pytestmark = pytest.mark.xdist_group("cpu_bound")
 
 

@@ -19,7 +19,7 @@ from models.features import N_PIECE_FEATURES, N_TIMEOPT_FEATURES, leg_features, 
 from models.nets import TimeoptConv, TimeoptSeed
 from models.train import main as train_main
 
-# CPU-bound, with module-scoped data: one xdist worker runs the "cpu_bound" group (sim_tests/conftest.py)
+# CPU-bound, with module-scoped data: one xdist worker runs the "cpu_bound" group (the root conftest.py)
 pytestmark = pytest.mark.xdist_group("cpu_bound")
 
 ODD = planner.LegLimits(v_horizontal=7.0, v_up=2.0, v_down=1.0, a_horizontal=2.0, a_up=3.0, a_down=2.5, jerk=6.0)

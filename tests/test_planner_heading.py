@@ -11,7 +11,7 @@ from scipy.interpolate import BPoly
 
 from planner.heading import YawLimits, plan_heading, turn_time, wrap_pi
 
-# CPU-bound: one xdist worker runs the "cpu_bound" group (sim_tests/conftest.py)
+# CPU-bound: one xdist worker runs the "cpu_bound" group (the root conftest.py)
 pytestmark = pytest.mark.xdist_group("cpu_bound")
 
 LIM = YawLimits(math.radians(60.0), math.radians(20.0))   # PX4 MPC_YAWRAUTO_MAX / _ACC defaults

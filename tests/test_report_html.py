@@ -21,7 +21,7 @@ sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from browser_check import blank_fraction, distinct_colours, need_chromium, open_page  # noqa: E402
 from shared_data import shared_file  # noqa: E402
 
-# CPU-bound: one xdist worker runs the "cpu_bound" group (sim_tests/conftest.py)
+# CPU-bound: one xdist worker runs the "cpu_bound" group (the root conftest.py)
 pytestmark = pytest.mark.xdist_group("cpu_bound")
 
 HOME = (47.397742, 8.545594, 488.0)
