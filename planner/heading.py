@@ -54,6 +54,23 @@ def turn_time(delta: float, lim: YawLimits) -> float:
     return max(RATE_PEAK * d / lim.rate, math.sqrt(ACC_PEAK * d / lim.acc), 1e-3)
 
 
+def turn_share_time(share: float) -> float:
+    """u in [0, 1] where a min-jerk turn has done `share` of its angle: the inverse of s (monotone)."""
+    x = min(max(float(share), 0.0), 1.0)
+    if x > 0.5:                              # s(1 - u) = 1 - s(u): bisect where s is steep in x, not flat
+        return 1.0 - turn_share_time(1.0 - x)
+    if x == 0.0:
+        return 0.0
+    lo, hi = 0.0, 1.0
+    for _ in range(60):                      # bisection: s is increasing on [0, 1]
+        mid = 0.5 * (lo + hi)
+        if float(_s(np.array(mid), 0)) < x:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
 def _s(u: np.ndarray, nu: int) -> np.ndarray:
     """s(u) (or its nu-th derivative in u) with u clipped to [0, 1]: 0 before, 1 (rates 0) after."""
     inside = (u > 0.0) & (u < 1.0)

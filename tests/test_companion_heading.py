@@ -13,7 +13,7 @@ from companion.flight.planning import plan_route
 from companion.flight.streamer import TYPE_MASK_POS_VEL_ACC_YAW_RATE, Streamer
 from companion.mission.model import Mission, MissionItem
 from companion.mission.route import build_route, flown_deviation, polyline_distance
-from planner.heading import wrap_pi
+from planner.heading import turn_time, wrap_pi
 
 from test_companion_streamer import FakeLink, setpoints  # noqa: E402  (tests/ is on the path)
 
@@ -186,3 +186,40 @@ def test_a_handover_mid_turn_continues_the_streamed_heading_and_rate():
     assert len(msgs) > 30
     assert np.abs(np.diff(yaws)).max() <= rule.rate * 0.02 * 1.6
     assert np.abs(np.diff(rates)).max() <= rule.acc * 0.02 * 2.5
+
+
+def closest_approaches(plan):
+    """seq -> plan time of the closest approach (horizontal) near each target's break."""
+    out = {}
+    for tg, tb in plan.target_times():
+        t = np.linspace(max(0.0, tb - 3.0), min(plan.total_time, tb + 3.0), 601)
+        d = [math.hypot(*(plan.state(x).position[:2] - tg.position[:2])) for x in t]
+        out[tg.seq] = float(t[int(np.argmin(d))])
+    return out
+
+
+def test_close_corners_get_the_time_the_heading_turn_needs():
+    """A reversal at A and the next waypoint B 10 m on (a survey's end): the heading cannot turn
+    180 deg at MPC_YAWRAUTO_MAX / _ACC in the time the path alone takes from A to B, so that
+    stretch is slowed until it can: AUTO's heading (still the old leg's) at A, the new leg's at B,
+    each within the planner's tolerance; the path keeps its limits, the rest its speed."""
+    from companion.flight.planning import HEADING_PASS_TOL, _plan_path
+    from planner.heading import YawLimits, turn_share_time
+    route = mission([(0, 0), (0, 50), (0, 40), (0, 0)])
+    plan, rule = plan_of(route, start=np.array([0.0, 0.0, -20.0]), start_yaw=math.radians(90.0))
+    fast = _plan_path(route, "timeopt", LIM, start=np.array([0.0, 0.0, -20.0]), ceiling=CEIL)
+    times, before = closest_approaches(plan), closest_approaches(fast)
+    T = turn_time(math.pi, YawLimits(rule.rate, rule.acc))
+    need = (1.0 - 2.0 * turn_share_time(HEADING_PASS_TOL / math.pi)) * T
+    assert before[2] - before[1] < need - 0.5                      # the path alone is too quick for the turn
+    assert times[2] - times[1] >= need - 0.05
+    tol = math.degrees(HEADING_PASS_TOL) + 0.5
+    assert abs(math.degrees(wrap_pi(plan.state(times[1]).yaw - math.radians(90.0)))) <= tol
+    assert abs(math.degrees(wrap_pi(plan.state(times[2]).yaw - math.radians(-90.0)))) <= tol
+    # what it costs: about the time the turn lacked (the approach to A slows a little too)
+    assert plan.total_time - fast.total_time <= 1.5 * (need - (before[2] - before[1])) + 0.2
+    assert any("close corners" in n for n in plan.notes)
+    for pl in plan.legs:
+        assert pl.trajectory.report.within_limits
+    rate, acc = plan.heading.peaks()
+    assert rate <= rule.rate * (1 + 1e-6) and acc <= rule.acc * (1 + 1e-6)

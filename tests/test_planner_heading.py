@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.interpolate import BPoly
 
-from planner.heading import YawLimits, plan_heading, turn_time, wrap_pi
+from planner.heading import YawLimits, plan_heading, turn_share_time, turn_time, wrap_pi
 
 LIM = YawLimits(math.radians(60.0), math.radians(20.0))   # PX4 MPC_YAWRAUTO_MAX / _ACC defaults
 
@@ -102,3 +102,16 @@ def test_the_one_instant_path_gives_the_same_sum_as_the_vectorised_one():
     for t in np.r_[0.0, rng.uniform(0.0, prof.end_time + 2.0, 400), prof.end_time + 5.0]:
         for nu in (0, 1, 2):
             assert prof(float(t), nu) == pytest.approx(float(prof(np.array([t]), nu)[0]), abs=1e-9)
+
+
+def test_turn_share_time_inverts_the_turn_shape():
+    """u where a turn has done a given share of its angle, against scipy's brentq on the
+    quintic BPoly (an independent route); the shape's symmetry s(1 - u) = 1 - s(u) holds."""
+    from scipy.optimize import brentq
+    ref = BPoly.from_derivatives([0.0, 1.0], [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    for share in (0.0, 0.02, 0.0556, 0.3, 0.5, 0.9, 1.0):
+        u = turn_share_time(share)
+        want = 0.0 if share == 0 else 1.0 if share == 1 else brentq(lambda x: ref(x) - share, 0.0, 1.0, xtol=1e-14)
+        assert u == pytest.approx(want, abs=1e-9)
+        assert turn_share_time(1.0 - share) == pytest.approx(1.0 - u, abs=1e-9)
+    assert turn_share_time(-1.0) == 0.0 and turn_share_time(2.0) == 1.0

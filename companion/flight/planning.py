@@ -32,7 +32,7 @@ import planner
 from companion.flight.limits import HeadingRule, Limits, heading_rule
 from companion.mission.geodesy import LocalProjection
 from companion.mission.route import Leg, Route, Target, polyline_distance
-from planner.heading import HeadingProfile, YawLimits, plan_heading, turn_time, wrap_pi
+from planner.heading import HeadingProfile, YawLimits, plan_heading, turn_share_time, turn_time, wrap_pi
 
 log = logging.getLogger(__name__)
 
@@ -390,13 +390,13 @@ def _within(v0: np.ndarray, a0: np.ndarray, lim: Limits) -> bool:
 
 
 def _plan_timeopt(i: int, leg: Leg, w: np.ndarray, lim: Limits, corridor: float, moving, t_cursor: float,
-                  reserve: float = CORRIDOR_RESERVE_M) -> PlannedLeg:
+                  reserve: float = CORRIDOR_RESERVE_M, start=TIMEOPT_START, max_iter: int = 100) -> PlannedLeg:
     """One leg with the time-optimal planner: limits and corridor verified on the polynomials."""
     v0, a0 = moving
     try:
         traj = planner.plan_leg(w, limits=planner_limits(lim), corridor=planning_corridor(corridor, reserve),
                                 acceptance=[ACCEPTANCE_SHARE * t.acceptance_radius for t in leg.targets],
-                                start_velocity=v0, start_acceleration=a0, start=TIMEOPT_START)
+                                start_velocity=v0, start_acceleration=a0, start=start, max_iter=max_iter)
     except ValueError as exc:
         raise PlanningError(f"leg {i} cannot be planned ({exc}).") from exc
     rep = traj.report
@@ -439,8 +439,70 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
                       start_acceleration=start_acceleration, ceiling=ceiling, corridor=corridor,
                       brake_first=brake_first, reserve=corridor_reserve_m)
     rule = heading if heading is not None else heading_rule(route.autopilot, {})
+    if allocator == TIMEOPT:
+        _room_for_turns(plan, route, rule, start_yaw, limits or DEFAULT_LIMITS, ceiling, corridor, corridor_reserve_m)
     attach_heading(plan, route, rule, start_yaw=start_yaw, start_rate=start_yaw_rate, start_acc=start_yaw_acc)
     return plan
+
+
+TURN_ROOM_ROUNDS = 4       # re-timings of a leg until its turns fit (each adds what is still missing)
+
+
+def _room_for_turns(plan: FlightPlan, route: Route, rule: HeadingRule, start_yaw: float | None, limits: Limits,
+                    ceiling: Limits | None, corridor: float, reserve: float) -> None:
+    """The yaw as a constraint on a corner's timing: where a corner A is followed so closely by
+    the next waypoint B that the heading cannot turn between them at the yaw limits (a reversal
+    on a survey's short cross leg), the pieces of the plan from A to B are given the time the
+    turn lacks (heading_goals' `short`) and the leg is solved again with those times (plan_leg
+    from that start, verified and repaired, no iterations); the rest of the leg keeps its times."""
+    extra: dict[int, float] = {}
+    for _ in range(TURN_ROOM_ROUNDS):
+        short: list = []
+        heading_goals(plan, route, rule, start_yaw, short)
+        changed = False
+        for i, pl in enumerate(plan.legs):
+            mine = [(a - pl.t_start, b - pl.t_start, m) for a, b, m in short
+                    if pl.t_start - 1e-6 <= a and b <= pl.t_end + 1e-6]
+            rep = getattr(pl.trajectory, "report", None)
+            if not mine or pl.allocator_asked != TIMEOPT or rep is None or rep.piece_segment is None:
+                continue
+            new = _retimed(i, pl, mine, _leg_limits(pl.leg, limits, ceiling), corridor, reserve)
+            if new is not None:
+                extra[i] = extra.get(i, 0.0) + new.trajectory.total_time - pl.trajectory.total_time
+                plan.legs[i], changed = new, True
+        if not changed:
+            break
+        t = plan.legs[0].t_start
+        for pl in plan.legs:
+            pl.t_start = t
+            t = pl.t_end + pl.hold_s
+    for i, x in extra.items():
+        plan.notes.append(f"leg {i}: {x:.1f} s more between close corners, for the heading to turn within the "
+                          "yaw limits")
+
+
+def _retimed(i: int, pl: PlannedLeg, spans, lim: Limits, corridor: float, reserve: float) -> PlannedLeg | None:
+    """`pl` solved again with the pieces overlapping each (A, B, missing) span lengthened by what
+    is missing (None: a leg that starts moving, or one the planner could not fly at those times
+    without stopping everywhere)."""
+    traj = pl.trajectory
+    dur, br = traj.durations.copy(), traj.breaks
+    for a, b, missing in spans:
+        inside = (br[1:] > a) & (br[:-1] < b)
+        if inside.any():
+            dur[inside] *= 1.0 + missing / dur[inside].sum()
+    n = len(pl.leg.targets)
+    seg_times = np.bincount(np.asarray(traj.report.piece_segment), weights=dur, minlength=n - 1)
+    if np.linalg.norm(traj(0.0, 1)) > 1e-6 or np.linalg.norm(traj(0.0, 2)) > 1e-6:
+        return None     # a moving start (a hand-over): plan_leg takes piece times only for a leg from rest
+    new = _plan_timeopt(i, pl.leg, pl.leg.waypoints, lim, corridor, (None, None), pl.t_start, reserve,
+                        start=planner.LegStart(seg_times, None, dur, traj.waypoints, source="heading room"),
+                        max_iter=0)
+    if any("stopping at every waypoint" in r for r in new.trajectory.report.repairs):
+        return None
+    new.allocator_flown, new.start, new.iterations = pl.allocator_flown, pl.start, pl.iterations
+    new.solve_ms = (pl.solve_ms or 0.0) + (new.solve_ms or 0.0)
+    return new
 
 
 def _plan_path(route: Route, allocator: str = "tvp", limits: Limits | None = None, *,
@@ -591,14 +653,26 @@ def _entry_time(plan: FlightPlan, leg_i: int, tb: float, target: Target) -> floa
     return pl.t_start + float(t[min(k + 1, len(t) - 1)])
 
 
-def heading_goals(plan: FlightPlan, route: Route, rule: HeadingRule, start_yaw: float | None):
+def _pass_time(plan: FlightPlan, leg_i: int, tb: float, target: Target) -> float:
+    """When the plan comes closest to `target` (horizontally) near its break tb: the moment a
+    waypoint is passed (the pass rule of the action timeline); a reversal's break lies before
+    the tip of the turn-around, which is where the vehicle is at the waypoint."""
+    pl = plan.legs[leg_i]
+    t = np.linspace(max(0.0, tb - 3.0), min(pl.trajectory.total_time, tb + 3.0), 301)
+    p = np.asarray(pl.trajectory(t))
+    return pl.t_start + float(t[int(np.argmin(np.hypot(p[:, 0] - target.position[0], p[:, 1] - target.position[1])))])
+
+
+def heading_goals(plan: FlightPlan, route: Route, rule: HeadingRule, start_yaw: float | None,
+                  short: list | None = None):
     """(times, headings): the heading goals the autopilot's AUTO would set along this plan.
 
     next_waypoint: on the way to each target, param4 when the rule honours it and the item sets
     it, else the bearing from the previous target (a vertical leg keeps the heading), from the
     moment the previous target's acceptance radius is entered; home / away_from_home /
     along_track: the bearing to / from home or of the planned velocity every HEADING_SAMPLE_S;
-    hold: none (the heading stays)."""
+    hold: none (the heading stays). Each turn's start: turn_window; `short` (a list) gets
+    (A's pass, B's pass, seconds missing) of every turn for which the plan is too quick."""
     if rule.mode == "hold" or not plan.legs:
         return np.zeros(0), np.zeros(0)
     if rule.mode in ("home", "away_from_home", "along_track"):
@@ -622,9 +696,9 @@ def heading_goals(plan: FlightPlan, route: Route, rule: HeadingRule, start_yaw: 
                     goals.append(g)
                     last = g
         return np.array(times), np.array(goals)
-    entries, passes, goals = [], [], []
+    entries, a_passes, passes, goals = [], [], [], []
     last = start_yaw
-    prev_t, prev_tg = 0.0, None
+    prev_t, prev_pass, prev_tg = 0.0, 0.0, None
     for i, pl in enumerate(plan.legs):
         for j, (tg, tb) in enumerate(zip(pl.leg.targets, pl.target_breaks())):
             if prev_tg is None:
@@ -639,21 +713,48 @@ def heading_goals(plan: FlightPlan, route: Route, rule: HeadingRule, start_yaw: 
                 g = math.atan2(d[1], d[0]) if math.hypot(d[0], d[1]) > HEADING_MIN_LEG_M else last
             if g is not None:
                 entries.append(prev_t)
-                passes.append(pl.t_start + tb)
+                a_passes.append(prev_pass)
+                passes.append(_pass_time(plan, i, tb, tg))
                 goals.append(g)
                 last = g
             # the next goal starts where this target's radius is entered (AUTO's switch)
             prev_t = max(prev_t, _entry_time(plan, i, tb, tg))
+            prev_pass = passes[-1] if g is not None else _pass_time(plan, i, tb, tg)
             prev_tg = tg
-    # a turn that could not end before the target it heads for (a short leg after a corner) starts
-    # earlier, so the heading arrives with the vehicle (AUTO, slower through such corners, does)
     lim = YawLimits(rule.rate, rule.acc)
-    times, prev_start, prev_goal = [], 0.0, start_yaw if start_yaw is not None else (goals[0] if goals else 0.0)
-    for k, (e, p_, g) in enumerate(zip(entries, passes, goals)):
-        t_k = e if k == 0 else max(prev_start, min(e, p_ - turn_time(float(wrap_pi(g - prev_goal)), lim)))
-        times.append(max(0.0, t_k))
+    times, prev_start = [], 0.0
+    prev_goal = start_yaw if start_yaw is not None else (goals[0] if goals else 0.0)
+    for k, (e, a, b, g) in enumerate(zip(entries, a_passes, passes, goals)):
+        t_k, missing = (e, 0.0) if k == 0 else turn_window(e, a, b, abs(float(wrap_pi(g - prev_goal))), lim)
+        if missing > 0 and short is not None:
+            short.append((a, b, missing))
+        times.append(max(0.0, prev_start, t_k))
         prev_start, prev_goal = times[-1], g
     return np.array(times), np.array(goals)
+
+
+# A turn is placed so that the heading is within this of AUTO's at both waypoints it spans (the
+# one it turns at, the one it heads for): a design margin inside the 10 deg the bench allows
+HEADING_PASS_TOL = math.radians(5.0)
+
+
+def turn_window(entry: float, a_pass: float, b_pass: float, delta: float, lim: YawLimits) -> tuple[float, float]:
+    """(start, seconds missing) of the turn by `delta` (rad) AUTO begins when the corner A's radius
+    is entered (`entry`): AUTO's start when the heading is then within HEADING_PASS_TOL of the goal
+    by the next waypoint B's pass; else as late as that allows while still within it of the old
+    heading at A's pass; else (A to B too short for the turn at the yaw limits) centred between the
+    passes, and the time A to B lacks for both passes to keep the tolerance."""
+    if delta <= HEADING_PASS_TOL:
+        return entry, 0.0
+    T = turn_time(delta, lim)
+    u_lo = turn_share_time(HEADING_PASS_TOL / delta)
+    u_hi = 1.0 - u_lo                                    # s(1 - u) = 1 - s(u)
+    if entry + u_hi * T <= b_pass:
+        return entry, 0.0
+    latest, earliest = b_pass - u_hi * T, a_pass - u_lo * T
+    if latest >= earliest:
+        return latest, 0.0
+    return 0.5 * (a_pass + b_pass) - 0.5 * T, (u_hi - u_lo) * T - (b_pass - a_pass)
 
 
 def attach_heading(plan: FlightPlan, route: Route, rule: HeadingRule, *, start_yaw: float | None = None,
