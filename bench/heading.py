@@ -62,9 +62,30 @@ def _heading_diff(a: list, b: list, free: list) -> float:
     return max(d) if d else math.nan
 
 
-def compare(name: str, comp, auto, free: list, yaw_limit_deg: float) -> list:
-    """Rows (metric, companion, AUTO, target, ok) for one mission."""
+def rule_heading(items, origin, t, pos, yaw0: float, autopilot: str = "px4") -> np.ndarray:
+    """The heading AUTO's rule commands along a given track: the simulator's AUTO heading logic
+    (companion/sim/auto_mission: PX4 FlightTaskAuto's goal towards the current waypoint, locked
+    inside its acceptance radius, switched when the vehicle enters it, turned within
+    MPC_YAWRAUTO_MAX / _ACC) driven by the track's positions instead of its own trajectory. The
+    reference for the heading choice on a flight that passes its corners at another speed than
+    AUTO's own (AUTO's heading at a corner is a transient of its own, slower, pass)."""
+    from companion.sim.auto_mission import AutoConfig, AutoMission
+    params = {k: v for k, (v, _) in personality(autopilot).params.items()}
+    m = AutoMission(items, origin, (0.0, 0.0, 0.0), AutoConfig.from_params(autopilot, params),
+                    vehicle_pos=tuple(pos[0]), vehicle_yaw=yaw0)
+    out = [m.yaw_sp]
+    for k in range(1, len(t)):
+        dt = float(t[k] - t[k - 1])
+        m.step(dt, tuple(pos[k]), tuple((pos[k] - pos[k - 1]) / max(dt, 1e-9)))
+        out.append(m.yaw_sp)
+    return np.array(out)
+
+
+def compare(name: str, comp, auto, free: list, yaw_limit_deg: float, rule=None) -> list:
+    """Rows (metric, companion, AUTO, target, ok) for one mission; rule: the figures of AUTO's rule
+    along the companion's own track (rule_heading), where known."""
     hd = _heading_diff(comp.headings, auto.headings, free) if comp.headings and auto.headings else math.nan
+    hr = _heading_diff(comp.headings, rule.headings, free) if rule is not None and rule.headings else math.nan
     hl = (_heading_diff(comp.leg_headings, auto.leg_headings, [True] * len(comp.leg_headings))
           if comp.leg_headings and auto.leg_headings else math.nan)
     yaw_bound = max(auto.yaw_rate_p99, yaw_limit_deg)
@@ -80,7 +101,9 @@ def compare(name: str, comp, auto, free: list, yaw_limit_deg: float) -> list:
          ok(comp.yaw_rate_p99 <= yaw_bound)),
         ("", "yaw rate RMS (deg/s)", f"{comp.yaw_rate_rms:.1f}", f"{auto.yaw_rate_rms:.1f}", "", ""),
         ("", "jerk RMS (m/s^3)", f"{comp.jerk_rms:.2f}", f"{auto.jerk_rms:.2f}", "<= AUTO", ok(comp.jerk_rms <= auto.jerk_rms)),
-        ("", "heading vs AUTO at the waypoints, max (deg)", f"{hd:.1f}", "0", "<= 10", ok(hd <= 10.0)),
+        ("", "heading vs AUTO's rule on the same track, at the waypoints, max (deg)", f"{hr:.1f}", "0", "<= 10",
+         ok(hr <= 10.0) if math.isfinite(hr) else ""),
+        ("", "heading vs AUTO's own flight at the waypoints, max (deg)", f"{hd:.1f}", "0", "<= 10", ok(hd <= 10.0)),
         ("", "heading vs AUTO mid-leg, max (deg)", f"{hl:.1f}", "0", "<= 10", ok(hl <= 10.0)),
     ]
 
@@ -98,10 +121,12 @@ def _sim_mission(items, origin, autopilot="px4"):
     wp = [(tg.position, tg.yaw_deg) for tg in route.targets if tg.kind == "waypoint"]
     w = np.array([q for q, _ in wp])
     comp = flight_figures(t, p, t, y[:, 0], y[:, 1], w, RADIUS)
+    ry = rule_heading(items, origin, t, p, float(y[0, 0]), autopilot)
+    by_rule = flight_figures(t, p, t, ry, np.zeros(len(t)), w, RADIUS)
     _, ta, tra, ya = fly_mission(autopilot, items, origin, home=origin[:2], timeout=plan.total_time * 3 + 60,
                                  sample=0.02, with_yaw=True)
     auto = flight_figures(ta, tra, ta, ya[:, 0], ya[:, 1], w, RADIUS)
-    return comp, auto, [yd is None for _, yd in wp], plan, rule
+    return comp, auto, [yd is None for _, yd in wp], plan, rule, by_rule
 
 
 def simulator(data: Path) -> None:
@@ -113,8 +138,8 @@ def simulator(data: Path) -> None:
                 ("demo mission", list(demo.items), tuple(demo.home))]
     rows = []
     for name, items, org in missions:
-        comp, auto, free, plan, rule = _sim_mission(items, org)
-        rows += compare(name, comp, auto, free, math.degrees(rule.rate))
+        comp, auto, free, plan, rule, by_rule = _sim_mission(items, org)
+        rows += compare(name, comp, auto, free, math.degrees(rule.rate), by_rule)
         print(f"{name}: {plan.heading_line()}")
     table("calibrated simulator: companion vs the simulator's AUTO (PX4 defaults), first to last waypoint",
           ("mission", "metric", "companion", "AUTO", "target", ""), rows)

@@ -40,6 +40,11 @@ LEARNED = ("learned", "learned+refine")
 FALLBACK = "tvp"
 TIMEOPT = "timeopt"
 TIMEOPT_START = "learned"  # timeopt starts from the learned model (planner's start provider), else hand-made
+# timeopt's weight of time against snap (J + rho T): 30, not plan_leg's 1000. With the drag
+# feed-forward the vehicle flies the plan's own jerk (the demo: 1.48 m/s^3 RMS planned, 1.50
+# flown, AUTO 1.34); at 30 the plan is 1.19 for +0.4 s first to last (bench/heading.py: jerk RMS
+# and time for rho 1000 / 60 / 30 / 10 in the README)
+TIMEOPT_RHO = 30.0
 # timeopt: the time-optimal corridor planner (planner.plan_leg): what a mission is flown with.
 # The others: the seed paper's fixed-total-time snap allocation, then one time factor per leg.
 ALLOCATORS = (TIMEOPT, "learned", "learned+refine", "optimal", "bgd", "tvp")
@@ -396,7 +401,8 @@ def _plan_timeopt(i: int, leg: Leg, w: np.ndarray, lim: Limits, corridor: float,
     try:
         traj = planner.plan_leg(w, limits=planner_limits(lim), corridor=planning_corridor(corridor, reserve),
                                 acceptance=[ACCEPTANCE_SHARE * t.acceptance_radius for t in leg.targets],
-                                start_velocity=v0, start_acceleration=a0, start=start, max_iter=max_iter)
+                                start_velocity=v0, start_acceleration=a0, start=start, max_iter=max_iter,
+                                rho=TIMEOPT_RHO)
     except ValueError as exc:
         raise PlanningError(f"leg {i} cannot be planned ({exc}).") from exc
     rep = traj.report
@@ -456,20 +462,27 @@ def _room_for_turns(plan: FlightPlan, route: Route, rule: HeadingRule, start_yaw
     turn lacks (heading_goals' `short`) and the leg is solved again with those times (plan_leg
     from that start, verified and repaired, no iterations); the rest of the leg keeps its times."""
     extra: dict[int, float] = {}
+    failed: set = set()
     for _ in range(TURN_ROOM_ROUNDS):
         short: list = []
         heading_goals(plan, route, rule, start_yaw, short)
         changed = False
         for i, pl in enumerate(plan.legs):
             mine = [(a - pl.t_start, b - pl.t_start, m) for a, b, m in short
-                    if pl.t_start - 1e-6 <= a and b <= pl.t_end + 1e-6]
+                    if pl.t_start - 1e-6 <= a and b <= pl.t_end + 1e-6 and (i, round(a - pl.t_start, 1)) not in failed]
             rep = getattr(pl.trajectory, "report", None)
             if not mine or pl.allocator_asked != TIMEOPT or rep is None or rep.piece_segment is None:
                 continue
-            new = _retimed(i, pl, mine, _leg_limits(pl.leg, limits, ceiling), corridor, reserve)
-            if new is not None:
+            # one span at a time (the next round finds the others where they moved): a span the
+            # planner cannot slow within the corridor is left as it is, the others still get theirs
+            for span in mine:
+                new = _retimed(i, pl, [span], _leg_limits(pl.leg, limits, ceiling), corridor, reserve)
+                if new is None:
+                    failed.add((i, round(span[0], 1)))
+                    continue
                 extra[i] = extra.get(i, 0.0) + new.trajectory.total_time - pl.trajectory.total_time
                 plan.legs[i], changed = new, True
+                break
         if not changed:
             break
         t = plan.legs[0].t_start
@@ -481,28 +494,55 @@ def _room_for_turns(plan: FlightPlan, route: Route, rule: HeadingRule, start_yaw
                           "yaw limits")
 
 
-def _retimed(i: int, pl: PlannedLeg, spans, lim: Limits, corridor: float, reserve: float) -> PlannedLeg | None:
-    """`pl` solved again with the pieces overlapping each (A, B, missing) span lengthened by what
-    is missing (None: a leg that starts moving, or one the planner could not fly at those times
-    without stopping everywhere)."""
-    traj = pl.trajectory
-    dur, br = traj.durations.copy(), traj.breaks
+TURN_ROOM_RAMPS_S = (0.0, 3.0)   # how far outside the slowed stretch the clock eases, tried in turn
+# the slowed path is the same shape re-solved through the same points: where the plan already
+# touched its corridor the re-solve may bulge a centimetre past it; it may take this much of the
+# corridor reserve (rather than being refused and the corner left too quick for the heading)
+TURN_ROOM_SLACK_M = 0.05
+
+
+def _warped_durations(breaks: np.ndarray, spans, ramp: float) -> np.ndarray:
+    """Piece durations after slowing the plan's clock in each (A, B, missing) span by `missing`
+    seconds: the clock's extra rate a raised cosine over the span widened by `ramp` either side
+    (ramp 0: all of the time between A and B, none before A), scaled to add `missing` between
+    A and B. A smooth warp keeps the re-solved path on the same shape (a few pieces stretched
+    alone make it bulge out of the corridor)."""
+    fine = np.linspace(0.0, float(breaks[-1]), 20001)
+    extra = np.zeros_like(fine)
     for a, b, missing in spans:
-        inside = (br[1:] > a) & (br[:-1] < b)
-        if inside.any():
-            dur[inside] *= 1.0 + missing / dur[inside].sum()
-    n = len(pl.leg.targets)
-    seg_times = np.bincount(np.asarray(traj.report.piece_segment), weights=dur, minlength=n - 1)
+        lo, hi = a - ramp, b + ramp
+        inside = (fine > lo) & (fine < hi)
+        w = np.zeros_like(fine)
+        w[inside] = 0.5 - 0.5 * np.cos(2.0 * np.pi * (fine[inside] - lo) / (hi - lo))
+        mid = (fine >= a) & (fine <= b)
+        area = float(np.sum(0.5 * (w[1:] + w[:-1]) * np.diff(fine) * mid[1:]))
+        if area > 0:
+            extra += w * missing / area
+    warped = fine + np.concatenate([[0.0], np.cumsum(0.5 * (extra[1:] + extra[:-1]) * np.diff(fine))])
+    return np.diff(np.interp(breaks, fine, warped))
+
+
+def _retimed(i: int, pl: PlannedLeg, spans, lim: Limits, corridor: float, reserve: float) -> PlannedLeg | None:
+    """`pl` solved again (plan_leg from its own pieces, no iterations) on a clock slowed by what
+    is missing in each (A, B, missing) span (_warped_durations). None: a leg that starts moving
+    (plan_leg takes piece times only for a leg from rest), or one the planner could not fly at
+    those times within the corridor."""
+    traj = pl.trajectory
     if np.linalg.norm(traj(0.0, 1)) > 1e-6 or np.linalg.norm(traj(0.0, 2)) > 1e-6:
-        return None     # a moving start (a hand-over): plan_leg takes piece times only for a leg from rest
-    new = _plan_timeopt(i, pl.leg, pl.leg.waypoints, lim, corridor, (None, None), pl.t_start, reserve,
-                        start=planner.LegStart(seg_times, None, dur, traj.waypoints, source="heading room"),
-                        max_iter=0)
-    if any("stopping at every waypoint" in r for r in new.trajectory.report.repairs):
         return None
-    new.allocator_flown, new.start, new.iterations = pl.allocator_flown, pl.start, pl.iterations
-    new.solve_ms = (pl.solve_ms or 0.0) + (new.solve_ms or 0.0)
-    return new
+    n = len(pl.leg.targets)
+    for ramp in TURN_ROOM_RAMPS_S:
+        dur = _warped_durations(traj.breaks, spans, ramp)
+        seg_times = np.bincount(np.asarray(traj.report.piece_segment), weights=dur, minlength=n - 1)
+        new = _plan_timeopt(i, pl.leg, pl.leg.waypoints, lim, corridor, (None, None), pl.t_start,
+                            reserve - TURN_ROOM_SLACK_M,
+                            start=planner.LegStart(seg_times, None, dur, traj.waypoints, source="heading room"),
+                            max_iter=0)
+        if not new.trajectory.report.repairs:        # accepted as given: the same path, slowed
+            new.allocator_flown, new.start, new.iterations = pl.allocator_flown, pl.start, pl.iterations
+            new.solve_ms = (pl.solve_ms or 0.0) + (new.solve_ms or 0.0)
+            return new
+    return None
 
 
 def _plan_path(route: Route, allocator: str = "tvp", limits: Limits | None = None, *,
