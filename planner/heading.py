@@ -29,6 +29,8 @@ ACC_PEAK = 10.0 / math.sqrt(3.0)      # max of |s''(u)| (at u = 1/2 -+ sqrt(3)/6
 CHECK_DT = 0.02                       # s: grid on which the summed profile is checked
 STRETCH = 1.12                        # lengthening per check round of a turn that breaks a limit
 MAX_ROUNDS = 60
+MIN_TURN = 1e-3                       # rad: a smaller goal change is no turn (its minimum-time turn would sit at the
+                                      # acceleration limit and, overlapping a real turn, get that one stretched)
 
 
 @dataclass(frozen=True)
@@ -239,10 +241,10 @@ def plan_heading(goal_times, goals, lim: YawLimits, *, start_yaw: float, start_r
     prev = first
     for tk, g in zip(goal_times[1:], goals[1:]):
         d = float(wrap_pi(g - prev))
-        if abs(d) > 1e-6:
+        if abs(d) > MIN_TURN:           # smaller changes (a collinear leg's rounding) add up until they are one
             starts.append(float(tk))
             deltas.append(d)
-        prev = prev + d
+            prev = prev + d
     durations = np.array([turn_time(d, lim) for d in deltas])
     prof = HeadingProfile(start_yaw, q0, T0, starts, deltas, durations)
     _enforce(prof, rate_cap, acc_cap)

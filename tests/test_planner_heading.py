@@ -115,3 +115,13 @@ def test_turn_share_time_inverts_the_turn_shape():
         assert u == pytest.approx(want, abs=1e-9)
         assert turn_share_time(1.0 - share) == pytest.approx(1.0 - u, abs=1e-9)
     assert turn_share_time(-1.0) == 0.0 and turn_share_time(2.0) == 1.0
+
+
+def test_rounding_sized_goal_changes_are_no_turn_but_still_add_up():
+    """A collinear leg's bearing differs from the last by rounding (4e-6 rad): no turn of its own,
+    so the real turn it overlaps keeps its minimum duration; many small changes add up."""
+    big = plan_heading([0.0, 1.0, 2.0], [0.0, math.pi, math.pi - 4e-6], LIM, start_yaw=0.0)
+    assert len(big.starts) == 1 and big.durations[0] == pytest.approx(turn_time(math.pi, LIM))
+    steps = np.arange(40) * 4e-4                          # 0.4 mrad a step, 15.6 mrad in all
+    drift = plan_heading(np.arange(40.0), steps, LIM, start_yaw=0.0)
+    assert drift(60.0) == pytest.approx(steps[-1], abs=1e-3)
