@@ -56,6 +56,11 @@ def turn_time(delta: float, lim: YawLimits) -> float:
     return max(RATE_PEAK * d / lim.rate, math.sqrt(ACC_PEAK * d / lim.acc), 1e-3)
 
 
+def turn_share(u: float) -> float:
+    """The share of its angle a min-jerk turn has done at u = (t - start) / duration (0 before, 1 after)."""
+    return float(_s(np.array(float(u)), 0))
+
+
 def turn_share_time(share: float) -> float:
     """u in [0, 1] where a min-jerk turn has done `share` of its angle: the inverse of s (monotone)."""
     x = min(max(float(share), 0.0), 1.0)

@@ -198,27 +198,44 @@ def closest_approaches(plan):
     return out
 
 
+def rule_heading_along(plan, points, t):
+    """PX4 AUTO's heading rule (the simulator's independent re-statement, companion/sim/auto_mission)
+    driven along the plan's positions: the heading AUTO would choose on this very path."""
+    from companion.sim.auto_mission import AutoConfig, AutoMission
+    items = [MissionItem(i, 3, 16, 0.0, 0.0, 0.0, math.nan, ORIGIN[0] + n * DLAT, ORIGIN[1] + e * DLON, 20.0)
+             for i, (n, e) in enumerate(points)]
+    m = AutoMission(items, ORIGIN, (0.0, 0.0, 0.0), AutoConfig.from_params("px4", {}),
+                    vehicle_pos=tuple(plan.state(0.0).position), vehicle_yaw=plan.state(0.0).yaw)
+    out = [m.yaw_sp]
+    for a, b in zip(t[:-1], t[1:]):
+        m.step(b - a, tuple(plan.state(b).position), (0.0, 0.0, 0.0))
+        out.append(m.yaw_sp)
+    return np.array(out)
+
+
 def test_close_corners_get_the_time_the_heading_turn_needs():
     """A reversal at A and the next waypoint B 10 m on (a survey's end): the heading cannot turn
     180 deg at MPC_YAWRAUTO_MAX / _ACC in the time the path alone takes from A to B, so that
-    stretch is slowed until it can: AUTO's heading (still the old leg's) at A, the new leg's at B,
-    each within the planner's tolerance; the path keeps its limits, the rest its speed."""
+    stretch is slowed until it can; at both passes the planned heading is AUTO's rule's on the
+    same path (the simulator's AUTO logic, an independent statement of it) within the planner's
+    tolerance; the path keeps its limits."""
     from companion.flight.planning import HEADING_PASS_TOL, _plan_path
-    from planner.heading import YawLimits, turn_share_time
-    route = mission([(0, 0), (0, 50), (0, 40), (0, 0)])
+    points = [(0, 0), (0, 50), (0, 40), (0, 0)]
+    route = mission(points)
     plan, rule = plan_of(route, start=np.array([0.0, 0.0, -20.0]), start_yaw=math.radians(90.0))
     fast = _plan_path(route, "timeopt", LIM, start=np.array([0.0, 0.0, -20.0]), ceiling=CEIL)
-    times, before = closest_approaches(plan), closest_approaches(fast)
-    T = turn_time(math.pi, YawLimits(rule.rate, rule.acc))
-    need = (1.0 - 2.0 * turn_share_time(HEADING_PASS_TOL / math.pi)) * T
-    assert before[2] - before[1] < need - 0.5                      # the path alone is too quick for the turn
-    assert times[2] - times[1] >= need - 0.05
-    tol = math.degrees(HEADING_PASS_TOL) + 0.5
-    assert abs(math.degrees(wrap_pi(plan.state(times[1]).yaw - math.radians(90.0)))) <= tol
-    assert abs(math.degrees(wrap_pi(plan.state(times[2]).yaw - math.radians(-90.0)))) <= tol
-    # what it costs: about the time the turn lacked (the approach to A slows a little too)
-    assert plan.total_time - fast.total_time <= 1.5 * (need - (before[2] - before[1])) + 0.2
+    ca, before = closest_approaches(plan), closest_approaches(fast)
     assert any("close corners" in n for n in plan.notes)
+    assert ca[2] - ca[1] > before[2] - before[1] + 0.5              # A to B given more time
+    assert plan.total_time - fast.total_time <= 3.5                  # and no more than that costs
+    t = np.arange(0.0, plan.total_time, 0.02)
+    ref = rule_heading_along(plan, points, t)
+    tol = 10.0                 # issue 18's target; the planner aims at HEADING_PASS_TOL on its own statement of the rule
+    assert math.degrees(HEADING_PASS_TOL) < tol
+    for seq in (1, 2):
+        k = int(np.searchsorted(t, ca[seq]))
+        assert abs(math.degrees(wrap_pi(plan.state(t[k]).yaw - ref[k]))) <= tol, seq
+    assert abs(math.degrees(wrap_pi(plan.state(ca[2]).yaw + math.pi / 2))) <= tol   # facing the new leg at B
     for pl in plan.legs:
         assert pl.trajectory.report.within_limits
     rate, acc = plan.heading.peaks()

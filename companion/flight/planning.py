@@ -32,7 +32,7 @@ import planner
 from companion.flight.limits import HeadingRule, Limits, heading_rule
 from companion.mission.geodesy import LocalProjection
 from companion.mission.route import Leg, Route, Target, polyline_distance
-from planner.heading import HeadingProfile, YawLimits, plan_heading, turn_share_time, turn_time, wrap_pi
+from planner.heading import HeadingProfile, YawLimits, plan_heading, turn_share, turn_share_time, turn_time, wrap_pi
 
 log = logging.getLogger(__name__)
 
@@ -736,7 +736,7 @@ def heading_goals(plan: FlightPlan, route: Route, rule: HeadingRule, start_yaw: 
                     goals.append(g)
                     last = g
         return np.array(times), np.array(goals)
-    entries, a_passes, passes, goals = [], [], [], []
+    entries, a_passes, passes, goals, heads = [], [], [], [], []
     last = start_yaw
     prev_t, prev_pass, prev_tg = 0.0, 0.0, None
     for i, pl in enumerate(plan.legs):
@@ -756,6 +756,7 @@ def heading_goals(plan: FlightPlan, route: Route, rule: HeadingRule, start_yaw: 
                 a_passes.append(prev_pass)
                 passes.append(_pass_time(plan, i, tb, tg))
                 goals.append(g)
+                heads.append(None if (rule.param4 and tg.yaw_deg is not None) else tg)
                 last = g
             # the next goal starts where this target's radius is entered (AUTO's switch)
             prev_t = max(prev_t, _entry_time(plan, i, tb, tg))
@@ -764,8 +765,13 @@ def heading_goals(plan: FlightPlan, route: Route, rule: HeadingRule, start_yaw: 
     lim = YawLimits(rule.rate, rule.acc)
     times, prev_start = [], 0.0
     prev_goal = start_yaw if start_yaw is not None else (goals[0] if goals else 0.0)
+    at_a = _rule_heading_at(plan, heads, a_passes, lim, prev_goal)
     for k, (e, a, b, g) in enumerate(zip(entries, a_passes, passes, goals)):
-        t_k, missing = (e, 0.0) if k == 0 else turn_window(e, a, b, abs(float(wrap_pi(g - prev_goal))), lim)
+        delta = float(wrap_pi(g - prev_goal))
+        share = 0.0
+        if k > 0 and at_a[k] is not None and abs(delta) > HEADING_PASS_TOL:
+            share = min(max(float(wrap_pi(at_a[k] - prev_goal)) / delta, 0.0), MAX_SHARE_AT_CORNER)
+        t_k, missing = (e, 0.0) if k == 0 else turn_window(e, a, b, abs(delta), lim, share)
         if missing > 0 and short is not None:
             short.append((a, b, missing))
         times.append(max(0.0, prev_start, t_k))
@@ -778,23 +784,69 @@ def heading_goals(plan: FlightPlan, route: Route, rule: HeadingRule, start_yaw: 
 HEADING_PASS_TOL = math.radians(5.0)
 
 
-def turn_window(entry: float, a_pass: float, b_pass: float, delta: float, lim: YawLimits) -> tuple[float, float]:
-    """(start, seconds missing) of the turn by `delta` (rad) AUTO begins when the corner A's radius
-    is entered (`entry`): AUTO's start when the heading is then within HEADING_PASS_TOL of the goal
-    by the next waypoint B's pass; else as late as that allows while still within it of the old
-    heading at A's pass; else (A to B too short for the turn at the yaw limits) centred between the
-    passes, and the time A to B lacks for both passes to keep the tolerance."""
+MAX_SHARE_AT_CORNER = 0.5   # AUTO's rule is at most half through a corner's turn when it passes the corner
+
+
+def turn_window(entry: float, a_pass: float, b_pass: float, delta: float, lim: YawLimits,
+                share_at_a: float = 0.0) -> tuple[float, float]:
+    """(start, seconds missing) of the turn by `delta` (rad) at corner A towards the next waypoint B.
+    share_at_a: how far through the turn AUTO's rule is when the plan passes A (_rule_heading_at;
+    0: AUTO's own start, when A's radius is entered, `entry`). The turn starts so that it has done
+    that share at A's pass, and no later than lets it be within HEADING_PASS_TOL of the goal by B's
+    pass; where that is earlier than keeps it within the tolerance at A, (A to B too short for the
+    turn at the yaw limits) it is centred on the two errors, and the time A to B lacks for both
+    passes to keep the tolerance is returned."""
     if delta <= HEADING_PASS_TOL:
         return entry, 0.0
     T = turn_time(delta, lim)
-    u_lo = turn_share_time(HEADING_PASS_TOL / delta)
-    u_hi = 1.0 - u_lo                                    # s(1 - u) = 1 - s(u)
-    if entry + u_hi * T <= b_pass:
-        return entry, 0.0
-    latest, earliest = b_pass - u_hi * T, a_pass - u_lo * T
+    tol = HEADING_PASS_TOL / delta
+    u_hi = 1.0 - turn_share_time(tol)                    # s(1 - u) = 1 - s(u)
+    want = a_pass - T * turn_share_time(share_at_a) if share_at_a > 0 else entry
+    latest = b_pass - u_hi * T
+    if want <= latest:
+        return want, 0.0
+    u_a = turn_share_time(min(share_at_a + tol, 1.0))
+    earliest = a_pass - u_a * T
     if latest >= earliest:
         return latest, 0.0
-    return 0.5 * (a_pass + b_pass) - 0.5 * T, (u_hi - u_lo) * T - (b_pass - a_pass)
+    # centred: the same error at A (from share_at_a) and at B (from the goal)
+    lo, hi = latest, earliest
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        err_a = turn_share((a_pass - mid) / T) - share_at_a
+        err_b = 1.0 - turn_share((b_pass - mid) / T)
+        lo, hi = (lo, mid) if err_a < err_b else (mid, hi)
+    return 0.5 * (lo + hi), (u_hi - u_a) * T - (b_pass - a_pass)
+
+
+def _rule_heading_at(plan: FlightPlan, heads, when, lim: YawLimits, yaw0: float, dt: float = 0.05) -> list:
+    """AUTO's own rule along this plan (PX4 FlightTaskAuto, MPC_YAW_MODE 0): the goal is the bearing
+    from where the vehicle is to the current waypoint, held once inside its acceptance radius,
+    the next waypoint's from entering it; the heading setpoint turns to the goal within the yaw
+    rate and acceleration limits, braking in time. Its heading at each time when[k] (None for a
+    goal that is not the rule's: a param4 heading)."""
+    out: list = [None] * len(heads)
+    if not heads or not any(h is not None for h in heads):
+        return out
+    order = sorted(range(len(when)), key=lambda k: when[k])
+    t, yaw, rate, goal, k, nxt = 0.0, yaw0, 0.0, yaw0, 0, 0
+    while nxt < len(order) and t <= plan.total_time + dt:
+        p = plan._path_state(t).position
+        while k < len(heads) and (heads[k] is None or math.hypot(*(p[:2] - heads[k].position[:2]))
+                                  < heads[k].acceptance_radius):
+            k += 1                                       # entered (or not the rule's): the next one
+        if k < len(heads):
+            d = heads[k].position[:2] - p[:2]
+            goal = math.atan2(d[1], d[0])
+        err = float(wrap_pi(goal - yaw))
+        want = math.copysign(min(lim.rate, math.sqrt(2.0 * lim.acc * abs(err))), err)
+        rate += max(-lim.acc * dt, min(lim.acc * dt, want - rate))
+        yaw += rate * dt
+        while nxt < len(order) and when[order[nxt]] <= t:
+            out[order[nxt]] = yaw if heads[order[nxt]] is not None else None
+            nxt += 1
+        t += dt
+    return out
 
 
 def attach_heading(plan: FlightPlan, route: Route, rule: HeadingRule, *, start_yaw: float | None = None,
