@@ -531,8 +531,19 @@ def _retimed(i: int, pl: PlannedLeg, spans, lim: Limits, corridor: float, reserv
     if np.linalg.norm(traj(0.0, 1)) > 1e-6 or np.linalg.norm(traj(0.0, 2)) > 1e-6:
         return None
     n = len(pl.leg.targets)
+    w = pl.leg.waypoints
+    radii = [ACCEPTANCE_SHARE * t.acceptance_radius for t in pl.leg.targets]
+    allowed = planning_corridor(corridor, reserve - TURN_ROOM_SLACK_M)
     for ramp in TURN_ROOM_RAMPS_S:
         dur = _warped_durations(traj.breaks, spans, ramp)
+        # a quick look first (the same min-snap solve through the same points, sampled): plan_leg
+        # would only refuse a start that leaves the corridor and plan the leg again from scratch
+        try:
+            probe = planner.min_snap(traj.waypoints, dur)
+        except ValueError:
+            continue
+        if polyline_deviation(probe, w, radii, dt=0.05) > allowed - 0.02:
+            continue
         seg_times = np.bincount(np.asarray(traj.report.piece_segment), weights=dur, minlength=n - 1)
         new = _plan_timeopt(i, pl.leg, pl.leg.waypoints, lim, corridor, (None, None), pl.t_start,
                             reserve - TURN_ROOM_SLACK_M,
@@ -829,9 +840,12 @@ def _rule_heading_at(plan: FlightPlan, heads, when, lim: YawLimits, yaw0: float,
     if not heads or not any(h is not None for h in heads):
         return out
     order = sorted(range(len(when)), key=lambda k: when[k])
-    t, yaw, rate, goal, k, nxt = 0.0, yaw0, 0.0, yaw0, 0, 0
-    while nxt < len(order) and t <= plan.total_time + dt:
-        p = plan._path_state(t).position
+    grid = np.arange(0.0, plan.total_time + dt, dt)
+    pos = _positions(plan, grid)
+    yaw, rate, goal, k, nxt = yaw0, 0.0, yaw0, 0, 0
+    for t, p in zip(grid, pos):
+        if nxt >= len(order):
+            break
         while k < len(heads) and (heads[k] is None or math.hypot(*(p[:2] - heads[k].position[:2]))
                                   < heads[k].acceptance_radius):
             k += 1                                       # entered (or not the rule's): the next one
@@ -845,7 +859,18 @@ def _rule_heading_at(plan: FlightPlan, heads, when, lim: YawLimits, yaw0: float,
         while nxt < len(order) and when[order[nxt]] <= t:
             out[order[nxt]] = yaw if heads[order[nxt]] is not None else None
             nxt += 1
-        t += dt
+    return out
+
+
+def _positions(plan: FlightPlan, t: np.ndarray) -> np.ndarray:
+    """The plan's positions at the times t (sorted), one vectorised evaluation per leg."""
+    out = np.empty((len(t), 3))
+    out[:] = plan.legs[-1].trajectory.waypoints[-1]
+    for pl in plan.legs:
+        m = (t >= pl.t_start) & (t <= pl.t_end + pl.hold_s)
+        if m.any():
+            tau = np.minimum(t[m] - pl.t_start, pl.trajectory.total_time)
+            out[m] = np.asarray(pl.trajectory(tau)).reshape(-1, 3)
     return out
 
 
