@@ -9,9 +9,14 @@ What a pilot checks, each against AUTO flying the same file on the same simulate
   between lines - no DO_SET_CAM_TRIGG_DIST 0 there - so AUTO too takes a photo on a crossing;
   the photos are therefore checked against the whole drawn path, their spacing on the lines.)
 - first to last survey waypoint no slower than AUTO (entry into each 2 m acceptance radius);
-- the flight itself passes assert_flew (every waypoint, the drawn lines, no failsafe).
+- the flight itself passes assert_flew (every waypoint, the drawn lines, no failsafe);
+- the heading at every survey waypoint is AUTO's choice within 10 deg (issue 18): AUTO's rule
+  (the simulator's AUTO heading logic: towards the current waypoint from where the vehicle is,
+  within MPC_YAWRAUTO_MAX / _ACC) run along the companion's own flown track.
 """
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
@@ -26,7 +31,8 @@ from conftest import (
 )
 
 from companion.logs.reader import read_mission
-from companion.sim.calibration import entry_times, fly_mission
+from companion.sim.auto_mission import AutoConfig, AutoMission
+from companion.sim.calibration import entry_times, flight_figures, fly_mission
 
 ORIGIN = (47.397742, 8.545594, 489.4)   # the SITL flights' home
 # a quicker climb to the survey's 50 m (both flights alike) keeps each test near a minute
@@ -102,9 +108,33 @@ def check_photos(shots, sim, items, auto_photos, command_times):
     assert all(abs(g - SPACING) <= SPACING_TOL * SPACING for g in gaps), [round(g, 1) for g in gaps]
 
 
+HEADING_TOL_DEG = 10.0
+
+
+def assert_heading_as_auto(sim, items):
+    """The vehicle's heading at each waypoint's closest approach against AUTO's rule run along
+    the same flown track (the heading AUTO would have chosen on this flight)."""
+    hist = [s for s in list(sim.history) if s.armed]
+    t = np.array([s.t for s in hist])
+    pos = np.array([s.position for s in hist])
+    yaw = np.unwrap([s.yaw for s in hist])
+    rule = AutoMission(items, sim.origin, tuple(sim.home_ned), AutoConfig.from_params("px4", sim.params),
+                       vehicle_pos=tuple(pos[0]), vehicle_yaw=float(yaw[0]))
+    ref = [rule.yaw_sp]
+    for k in range(1, len(t)):
+        rule.step(float(t[k] - t[k - 1]), tuple(pos[k]), (0.0, 0.0, 0.0))
+        ref.append(rule.yaw_sp)
+    w = np.array([p for _, p, _ in waypoints_ned(sim, items)])
+    ours = flight_figures(t, pos, t, yaw, np.zeros(len(t)), w, 2.0).headings
+    auto = flight_figures(t, pos, t, np.unwrap(ref), np.zeros(len(t)), w, 2.0).headings
+    off = [abs((a - b + 180.0) % 360.0 - 180.0) for a, b in zip(ours, auto)]
+    assert len(off) == len(w) and max(off) <= HEADING_TOL_DEG, [round(x, 1) for x in off]
+
+
 def fly_companion(sim, items, auto_flight):
     report = start_companion(sim).finish(240)
     assert_flew(sim, items, report)
+    assert_heading_as_auto(sim, items)
     path = sim.flown_path()
     check_photos(sim.photos(), sim, items, auto_flight["photos"],
                  [t for t, c, _ in sim.command_acks if c == TRIGG_DIST])

@@ -240,3 +240,23 @@ def test_close_corners_get_the_time_the_heading_turn_needs():
         assert pl.trajectory.report.within_limits
     rate, acc = plan.heading.peaks()
     assert rate <= rule.rate * (1 + 1e-6) and acc <= rule.acc * (1 + 1e-6)
+
+
+def test_turn_window_places_a_turn_between_two_passes():
+    """The three cases of planning.turn_window, checked on the profile planner.heading makes of
+    the turn it places (the turn's share at a time, not the placement's own arithmetic)."""
+    from companion.flight.planning import HEADING_PASS_TOL, turn_window
+    from planner.heading import YawLimits, plan_heading
+    lim = YawLimits(math.radians(60.0), math.radians(20.0))
+    d = math.pi / 2
+    share = lambda start, t: plan_heading([0.0, start], [0.0, d], lim, start_yaw=0.0)(t) / d   # noqa: E731
+    assert turn_window(10.0, 10.5, 30.0, d, lim) == (10.0, 0.0)            # room: AUTO's own start
+    s, missing = turn_window(10.0, 10.5, 30.0, d, lim, 0.2)                # AUTO's rule 20 % through at A
+    assert missing == 0.0 and share(s, 10.5) == pytest.approx(0.2, abs=1e-6)
+    s, missing = turn_window(10.0, 10.5, 12.5, d, lim, 0.2)                # B 2 s after A: too short
+    tol = HEADING_PASS_TOL / d
+    err_a, err_b = share(s, 10.5) - 0.2, 1.0 - share(s, 12.5)
+    assert missing > 0 and err_a == pytest.approx(err_b, abs=1e-6) and err_a > tol
+    s, again = turn_window(10.0, 10.5, 12.5 + missing, d, lim, 0.2)        # given the time it lacked
+    assert again == pytest.approx(0.0, abs=1e-9)
+    assert abs(share(s, 10.5) - 0.2) <= tol + 1e-6 and 1.0 - share(s, 12.5 + missing) <= tol + 1e-6

@@ -803,10 +803,11 @@ def turn_window(entry: float, a_pass: float, b_pass: float, delta: float, lim: Y
     """(start, seconds missing) of the turn by `delta` (rad) at corner A towards the next waypoint B.
     share_at_a: how far through the turn AUTO's rule is when the plan passes A (_rule_heading_at;
     0: AUTO's own start, when A's radius is entered, `entry`). The turn starts so that it has done
-    that share at A's pass, and no later than lets it be within HEADING_PASS_TOL of the goal by B's
-    pass; where that is earlier than keeps it within the tolerance at A, (A to B too short for the
-    turn at the yaw limits) it is centred on the two errors, and the time A to B lacks for both
-    passes to keep the tolerance is returned."""
+    that share at A's pass, but late enough only if it is then within HEADING_PASS_TOL of the goal
+    by B's pass; otherwise earlier, as long as it stays within the tolerance of that share at A.
+    Where both cannot hold (A to B too short for the turn at the yaw limits) the turn is placed
+    with equal errors at A and B, and the seconds A to B lacks for both to keep the tolerance are
+    returned."""
     if delta <= HEADING_PASS_TOL:
         return entry, 0.0
     T = turn_time(delta, lim)
