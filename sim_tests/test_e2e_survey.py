@@ -16,8 +16,6 @@ What a pilot checks, each against AUTO flying the same file on the same simulate
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 from conftest import (
