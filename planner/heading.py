@@ -29,6 +29,8 @@ ACC_PEAK = 10.0 / math.sqrt(3.0)      # max of |s''(u)| (at u = 1/2 -+ sqrt(3)/6
 CHECK_DT = 0.02                       # s: grid on which the summed profile is checked
 STRETCH = 1.12                        # lengthening per check round of a turn that breaks a limit
 MAX_ROUNDS = 60
+MIN_TURN = 1e-3                       # rad: a smaller goal change is no turn (its minimum-time turn would sit at the
+                                      # acceleration limit and, overlapping a real turn, get that one stretched)
 
 
 @dataclass(frozen=True)
@@ -52,6 +54,28 @@ def turn_time(delta: float, lim: YawLimits) -> float:
     """Shortest duration of a min-jerk turn by `delta` within the limits."""
     d = abs(delta)
     return max(RATE_PEAK * d / lim.rate, math.sqrt(ACC_PEAK * d / lim.acc), 1e-3)
+
+
+def turn_share(u: float) -> float:
+    """The share of its angle a min-jerk turn has done at u = (t - start) / duration (0 before, 1 after)."""
+    return float(_s(np.array(float(u)), 0))
+
+
+def turn_share_time(share: float) -> float:
+    """u in [0, 1] where a min-jerk turn has done `share` of its angle: the inverse of s (monotone)."""
+    x = min(max(float(share), 0.0), 1.0)
+    if x > 0.5:                              # s(1 - u) = 1 - s(u): bisect where s is steep in x, not flat
+        return 1.0 - turn_share_time(1.0 - x)
+    if x == 0.0:
+        return 0.0
+    lo, hi = 0.0, 1.0
+    for _ in range(60):                      # bisection: s is increasing on [0, 1]
+        mid = 0.5 * (lo + hi)
+        if float(_s(np.array(mid), 0)) < x:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
 
 
 def _s(u: np.ndarray, nu: int) -> np.ndarray:
@@ -222,10 +246,10 @@ def plan_heading(goal_times, goals, lim: YawLimits, *, start_yaw: float, start_r
     prev = first
     for tk, g in zip(goal_times[1:], goals[1:]):
         d = float(wrap_pi(g - prev))
-        if abs(d) > 1e-6:
+        if abs(d) > MIN_TURN:           # smaller changes (a collinear leg's rounding) add up until they are one
             starts.append(float(tk))
             deltas.append(d)
-        prev = prev + d
+            prev = prev + d
     durations = np.array([turn_time(d, lim) for d in deltas])
     prof = HeadingProfile(start_yaw, q0, T0, starts, deltas, durations)
     _enforce(prof, rate_cap, acc_cap)

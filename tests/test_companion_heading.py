@@ -13,7 +13,7 @@ from companion.flight.planning import plan_route
 from companion.flight.streamer import TYPE_MASK_POS_VEL_ACC_YAW_RATE, Streamer
 from companion.mission.model import Mission, MissionItem
 from companion.mission.route import build_route, flown_deviation, polyline_distance
-from planner.heading import wrap_pi
+from planner.heading import turn_time, wrap_pi
 
 from test_companion_streamer import FakeLink, setpoints  # noqa: E402  (tests/ is on the path)
 
@@ -186,3 +186,77 @@ def test_a_handover_mid_turn_continues_the_streamed_heading_and_rate():
     assert len(msgs) > 30
     assert np.abs(np.diff(yaws)).max() <= rule.rate * 0.02 * 1.6
     assert np.abs(np.diff(rates)).max() <= rule.acc * 0.02 * 2.5
+
+
+def closest_approaches(plan):
+    """seq -> plan time of the closest approach (horizontal) near each target's break."""
+    out = {}
+    for tg, tb in plan.target_times():
+        t = np.linspace(max(0.0, tb - 3.0), min(plan.total_time, tb + 3.0), 601)
+        d = [math.hypot(*(plan.state(x).position[:2] - tg.position[:2])) for x in t]
+        out[tg.seq] = float(t[int(np.argmin(d))])
+    return out
+
+
+def rule_heading_along(plan, points, t):
+    """PX4 AUTO's heading rule (the simulator's independent re-statement, companion/sim/auto_mission)
+    driven along the plan's positions: the heading AUTO would choose on this very path."""
+    from companion.sim.auto_mission import AutoConfig, AutoMission
+    items = [MissionItem(i, 3, 16, 0.0, 0.0, 0.0, math.nan, ORIGIN[0] + n * DLAT, ORIGIN[1] + e * DLON, 20.0)
+             for i, (n, e) in enumerate(points)]
+    m = AutoMission(items, ORIGIN, (0.0, 0.0, 0.0), AutoConfig.from_params("px4", {}),
+                    vehicle_pos=tuple(plan.state(0.0).position), vehicle_yaw=plan.state(0.0).yaw)
+    out = [m.yaw_sp]
+    for a, b in zip(t[:-1], t[1:]):
+        m.step(b - a, tuple(plan.state(b).position), (0.0, 0.0, 0.0))
+        out.append(m.yaw_sp)
+    return np.array(out)
+
+
+def test_close_corners_get_the_time_the_heading_turn_needs():
+    """A reversal at A and the next waypoint B 10 m on (a survey's end): the heading cannot turn
+    180 deg at MPC_YAWRAUTO_MAX / _ACC in the time the path alone takes from A to B, so that
+    stretch is slowed until it can; at both passes the planned heading is AUTO's rule's on the
+    same path (the simulator's AUTO logic, an independent statement of it) within the planner's
+    tolerance; the path keeps its limits."""
+    from companion.flight.planning import HEADING_PASS_TOL, _plan_path
+    points = [(0, 0), (0, 50), (0, 40), (0, 0)]
+    route = mission(points)
+    plan, rule = plan_of(route, start=np.array([0.0, 0.0, -20.0]), start_yaw=math.radians(90.0))
+    fast = _plan_path(route, "timeopt", LIM, start=np.array([0.0, 0.0, -20.0]), ceiling=CEIL)
+    ca, before = closest_approaches(plan), closest_approaches(fast)
+    assert any("close corners" in n for n in plan.notes)
+    assert ca[2] - ca[1] > before[2] - before[1] + 0.5              # A to B given more time
+    assert plan.total_time - fast.total_time <= 3.5                  # and no more than that costs
+    t = np.arange(0.0, plan.total_time, 0.02)
+    ref = rule_heading_along(plan, points, t)
+    tol = 10.0                 # issue 18's target; the planner aims at HEADING_PASS_TOL on its own statement of the rule
+    assert math.degrees(HEADING_PASS_TOL) < tol
+    for seq in (1, 2):
+        k = int(np.searchsorted(t, ca[seq]))
+        assert abs(math.degrees(wrap_pi(plan.state(t[k]).yaw - ref[k]))) <= tol, seq
+    assert abs(math.degrees(wrap_pi(plan.state(ca[2]).yaw + math.pi / 2))) <= tol   # facing the new leg at B
+    for pl in plan.legs:
+        assert pl.trajectory.report.within_limits
+    rate, acc = plan.heading.peaks()
+    assert rate <= rule.rate * (1 + 1e-6) and acc <= rule.acc * (1 + 1e-6)
+
+
+def test_turn_window_places_a_turn_between_two_passes():
+    """The three cases of planning.turn_window, checked on the profile planner.heading makes of
+    the turn it places (the turn's share at a time, not the placement's own arithmetic)."""
+    from companion.flight.planning import HEADING_PASS_TOL, turn_window
+    from planner.heading import YawLimits, plan_heading
+    lim = YawLimits(math.radians(60.0), math.radians(20.0))
+    d = math.pi / 2
+    share = lambda start, t: plan_heading([0.0, start], [0.0, d], lim, start_yaw=0.0)(t) / d   # noqa: E731
+    assert turn_window(10.0, 10.5, 30.0, d, lim) == (10.0, 0.0)            # room: AUTO's own start
+    s, missing = turn_window(10.0, 10.5, 30.0, d, lim, 0.2)                # AUTO's rule 20 % through at A
+    assert missing == 0.0 and share(s, 10.5) == pytest.approx(0.2, abs=1e-6)
+    s, missing = turn_window(10.0, 10.5, 12.5, d, lim, 0.2)                # B 2 s after A: too short
+    tol = HEADING_PASS_TOL / d
+    err_a, err_b = share(s, 10.5) - 0.2, 1.0 - share(s, 12.5)
+    assert missing > 0 and err_a == pytest.approx(err_b, abs=1e-6) and err_a > tol
+    s, again = turn_window(10.0, 10.5, 12.5 + missing, d, lim, 0.2)        # given the time it lacked
+    assert again == pytest.approx(0.0, abs=1e-9)
+    assert abs(share(s, 10.5) - 0.2) <= tol + 1e-6 and 1.0 - share(s, 12.5 + missing) <= tol + 1e-6

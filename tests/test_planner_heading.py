@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.interpolate import BPoly
 
-from planner.heading import YawLimits, plan_heading, turn_time, wrap_pi
+from planner.heading import YawLimits, plan_heading, turn_share_time, turn_time, wrap_pi
 
 # CPU-bound: one xdist worker runs the "cpu_bound" group (the root conftest.py)
 pytestmark = pytest.mark.xdist_group("cpu_bound")
@@ -106,3 +106,26 @@ def test_the_one_instant_path_gives_the_same_sum_as_the_vectorised_one():
     for t in np.r_[0.0, rng.uniform(0.0, prof.end_time + 2.0, 400), prof.end_time + 5.0]:
         for nu in (0, 1, 2):
             assert prof(float(t), nu) == pytest.approx(float(prof(np.array([t]), nu)[0]), abs=1e-9)
+
+
+def test_turn_share_time_inverts_the_turn_shape():
+    """u where a turn has done a given share of its angle, against scipy's brentq on the
+    quintic BPoly (an independent route); the shape's symmetry s(1 - u) = 1 - s(u) holds."""
+    from scipy.optimize import brentq
+    ref = BPoly.from_derivatives([0.0, 1.0], [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    for share in (0.0, 0.02, 0.0556, 0.3, 0.5, 0.9, 1.0):
+        u = turn_share_time(share)
+        want = 0.0 if share == 0 else 1.0 if share == 1 else brentq(lambda x: ref(x) - share, 0.0, 1.0, xtol=1e-14)
+        assert u == pytest.approx(want, abs=1e-9)
+        assert turn_share_time(1.0 - share) == pytest.approx(1.0 - u, abs=1e-9)
+    assert turn_share_time(-1.0) == 0.0 and turn_share_time(2.0) == 1.0
+
+
+def test_rounding_sized_goal_changes_are_no_turn_but_still_add_up():
+    """A collinear leg's bearing differs from the last by rounding (4e-6 rad): no turn of its own,
+    so the real turn it overlaps keeps its minimum duration; many small changes add up."""
+    big = plan_heading([0.0, 1.0, 2.0], [0.0, math.pi, math.pi - 4e-6], LIM, start_yaw=0.0)
+    assert len(big.starts) == 1 and big.durations[0] == pytest.approx(turn_time(math.pi, LIM))
+    steps = np.arange(40) * 4e-4                          # 0.4 mrad a step, 15.6 mrad in all
+    drift = plan_heading(np.arange(40.0), steps, LIM, start_yaw=0.0)
+    assert drift(60.0) == pytest.approx(steps[-1], abs=1e-3)

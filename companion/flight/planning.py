@@ -32,7 +32,7 @@ import planner
 from companion.flight.limits import HeadingRule, Limits, heading_rule
 from companion.mission.geodesy import LocalProjection
 from companion.mission.route import Leg, Route, Target, polyline_distance
-from planner.heading import HeadingProfile, YawLimits, plan_heading, turn_time, wrap_pi
+from planner.heading import HeadingProfile, YawLimits, plan_heading, turn_share, turn_share_time, turn_time, wrap_pi
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +40,11 @@ LEARNED = ("learned", "learned+refine")
 FALLBACK = "tvp"
 TIMEOPT = "timeopt"
 TIMEOPT_START = "learned"  # timeopt starts from the learned model (planner's start provider), else hand-made
+# timeopt's weight of time against snap (J + rho T): 30, not plan_leg's 1000. With the drag
+# feed-forward the vehicle flies the plan's own jerk (the demo: 1.48 m/s^3 RMS planned, 1.50
+# flown, AUTO 1.34); at 30 the plan is 1.19 for +0.4 s first to last (bench/heading.py: jerk RMS
+# and time for rho 1000 / 60 / 30 / 10 in the README)
+TIMEOPT_RHO = 30.0
 # timeopt: the time-optimal corridor planner (planner.plan_leg): what a mission is flown with.
 # The others: the seed paper's fixed-total-time snap allocation, then one time factor per leg.
 ALLOCATORS = (TIMEOPT, "learned", "learned+refine", "optimal", "bgd", "tvp")
@@ -390,13 +395,14 @@ def _within(v0: np.ndarray, a0: np.ndarray, lim: Limits) -> bool:
 
 
 def _plan_timeopt(i: int, leg: Leg, w: np.ndarray, lim: Limits, corridor: float, moving, t_cursor: float,
-                  reserve: float = CORRIDOR_RESERVE_M) -> PlannedLeg:
+                  reserve: float = CORRIDOR_RESERVE_M, start=TIMEOPT_START, max_iter: int = 100) -> PlannedLeg:
     """One leg with the time-optimal planner: limits and corridor verified on the polynomials."""
     v0, a0 = moving
     try:
         traj = planner.plan_leg(w, limits=planner_limits(lim), corridor=planning_corridor(corridor, reserve),
                                 acceptance=[ACCEPTANCE_SHARE * t.acceptance_radius for t in leg.targets],
-                                start_velocity=v0, start_acceleration=a0, start=TIMEOPT_START)
+                                start_velocity=v0, start_acceleration=a0, start=start, max_iter=max_iter,
+                                rho=TIMEOPT_RHO)
     except ValueError as exc:
         raise PlanningError(f"leg {i} cannot be planned ({exc}).") from exc
     rep = traj.report
@@ -439,8 +445,115 @@ def plan_route(route: Route, allocator: str = "tvp", limits: Limits | None = Non
                       start_acceleration=start_acceleration, ceiling=ceiling, corridor=corridor,
                       brake_first=brake_first, reserve=corridor_reserve_m)
     rule = heading if heading is not None else heading_rule(route.autopilot, {})
+    if allocator == TIMEOPT:
+        _room_for_turns(plan, route, rule, start_yaw, limits or DEFAULT_LIMITS, ceiling, corridor, corridor_reserve_m)
     attach_heading(plan, route, rule, start_yaw=start_yaw, start_rate=start_yaw_rate, start_acc=start_yaw_acc)
     return plan
+
+
+TURN_ROOM_ROUNDS = 4       # re-timings of a leg until its turns fit (each adds what is still missing)
+
+
+def _room_for_turns(plan: FlightPlan, route: Route, rule: HeadingRule, start_yaw: float | None, limits: Limits,
+                    ceiling: Limits | None, corridor: float, reserve: float) -> None:
+    """The yaw as a constraint on a corner's timing: where a corner A is followed so closely by
+    the next waypoint B that the heading cannot turn between them at the yaw limits (a reversal
+    on a survey's short cross leg), the pieces of the plan from A to B are given the time the
+    turn lacks (heading_goals' `short`) and the leg is solved again with those times (plan_leg
+    from that start, verified and repaired, no iterations); the rest of the leg keeps its times."""
+    extra: dict[int, float] = {}
+    failed: set = set()
+    for _ in range(TURN_ROOM_ROUNDS):
+        short: list = []
+        heading_goals(plan, route, rule, start_yaw, short)
+        changed = False
+        for i, pl in enumerate(plan.legs):
+            mine = [(a - pl.t_start, b - pl.t_start, m) for a, b, m in short
+                    if pl.t_start - 1e-6 <= a and b <= pl.t_end + 1e-6 and (i, round(a - pl.t_start, 1)) not in failed]
+            rep = getattr(pl.trajectory, "report", None)
+            if not mine or pl.allocator_asked != TIMEOPT or rep is None or rep.piece_segment is None:
+                continue
+            # one span at a time (the next round finds the others where they moved): a span the
+            # planner cannot slow within the corridor is left as it is, the others still get theirs
+            for span in mine:
+                new = _retimed(i, pl, [span], _leg_limits(pl.leg, limits, ceiling), corridor, reserve)
+                if new is None:
+                    failed.add((i, round(span[0], 1)))
+                    continue
+                extra[i] = extra.get(i, 0.0) + new.trajectory.total_time - pl.trajectory.total_time
+                plan.legs[i], changed = new, True
+                break
+        if not changed:
+            break
+        t = plan.legs[0].t_start
+        for pl in plan.legs:
+            pl.t_start = t
+            t = pl.t_end + pl.hold_s
+    for i, x in extra.items():
+        plan.notes.append(f"leg {i}: {x:.1f} s more between close corners, for the heading to turn within the "
+                          "yaw limits")
+
+
+TURN_ROOM_RAMPS_S = (0.0, 3.0)   # how far outside the slowed stretch the clock eases, tried in turn
+# the slowed path is the same shape re-solved through the same points: where the plan already
+# touched its corridor the re-solve may bulge a centimetre past it; it may take this much of the
+# corridor reserve (rather than being refused and the corner left too quick for the heading)
+TURN_ROOM_SLACK_M = 0.05
+
+
+def _warped_durations(breaks: np.ndarray, spans, ramp: float) -> np.ndarray:
+    """Piece durations after slowing the plan's clock in each (A, B, missing) span by `missing`
+    seconds: the clock's extra rate a raised cosine over the span widened by `ramp` either side
+    (ramp 0: all of the time between A and B, none before A), scaled to add `missing` between
+    A and B. A smooth warp keeps the re-solved path on the same shape (a few pieces stretched
+    alone make it bulge out of the corridor)."""
+    fine = np.linspace(0.0, float(breaks[-1]), 20001)
+    extra = np.zeros_like(fine)
+    for a, b, missing in spans:
+        lo, hi = a - ramp, b + ramp
+        inside = (fine > lo) & (fine < hi)
+        w = np.zeros_like(fine)
+        w[inside] = 0.5 - 0.5 * np.cos(2.0 * np.pi * (fine[inside] - lo) / (hi - lo))
+        mid = (fine >= a) & (fine <= b)
+        area = float(np.sum(0.5 * (w[1:] + w[:-1]) * np.diff(fine) * mid[1:]))
+        if area > 0:
+            extra += w * missing / area
+    warped = fine + np.concatenate([[0.0], np.cumsum(0.5 * (extra[1:] + extra[:-1]) * np.diff(fine))])
+    return np.diff(np.interp(breaks, fine, warped))
+
+
+def _retimed(i: int, pl: PlannedLeg, spans, lim: Limits, corridor: float, reserve: float) -> PlannedLeg | None:
+    """`pl` solved again (plan_leg from its own pieces, no iterations) on a clock slowed by what
+    is missing in each (A, B, missing) span (_warped_durations). None: a leg that starts moving
+    (plan_leg takes piece times only for a leg from rest), or one the planner could not fly at
+    those times within the corridor."""
+    traj = pl.trajectory
+    if np.linalg.norm(traj(0.0, 1)) > 1e-6 or np.linalg.norm(traj(0.0, 2)) > 1e-6:
+        return None
+    n = len(pl.leg.targets)
+    w = pl.leg.waypoints
+    radii = [ACCEPTANCE_SHARE * t.acceptance_radius for t in pl.leg.targets]
+    allowed = planning_corridor(corridor, reserve - TURN_ROOM_SLACK_M)
+    for ramp in TURN_ROOM_RAMPS_S:
+        dur = _warped_durations(traj.breaks, spans, ramp)
+        # a quick look first (the same min-snap solve through the same points, sampled): plan_leg
+        # would only refuse a start that leaves the corridor and plan the leg again from scratch
+        try:
+            probe = planner.min_snap(traj.waypoints, dur)
+        except ValueError:
+            continue
+        if polyline_deviation(probe, w, radii, dt=0.05) > allowed - 0.02:
+            continue
+        seg_times = np.bincount(np.asarray(traj.report.piece_segment), weights=dur, minlength=n - 1)
+        new = _plan_timeopt(i, pl.leg, pl.leg.waypoints, lim, corridor, (None, None), pl.t_start,
+                            reserve - TURN_ROOM_SLACK_M,
+                            start=planner.LegStart(seg_times, None, dur, traj.waypoints, source="heading room"),
+                            max_iter=0)
+        if not new.trajectory.report.repairs:        # accepted as given: the same path, slowed
+            new.allocator_flown, new.start, new.iterations = pl.allocator_flown, pl.start, pl.iterations
+            new.solve_ms = (pl.solve_ms or 0.0) + (new.solve_ms or 0.0)
+            return new
+    return None
 
 
 def _plan_path(route: Route, allocator: str = "tvp", limits: Limits | None = None, *,
@@ -591,14 +704,26 @@ def _entry_time(plan: FlightPlan, leg_i: int, tb: float, target: Target) -> floa
     return pl.t_start + float(t[min(k + 1, len(t) - 1)])
 
 
-def heading_goals(plan: FlightPlan, route: Route, rule: HeadingRule, start_yaw: float | None):
+def _pass_time(plan: FlightPlan, leg_i: int, tb: float, target: Target) -> float:
+    """When the plan comes closest to `target` (horizontally) near its break tb: the moment a
+    waypoint is passed (the pass rule of the action timeline); a reversal's break lies before
+    the tip of the turn-around, which is where the vehicle is at the waypoint."""
+    pl = plan.legs[leg_i]
+    t = np.linspace(max(0.0, tb - 3.0), min(pl.trajectory.total_time, tb + 3.0), 301)
+    p = np.asarray(pl.trajectory(t))
+    return pl.t_start + float(t[int(np.argmin(np.hypot(p[:, 0] - target.position[0], p[:, 1] - target.position[1])))])
+
+
+def heading_goals(plan: FlightPlan, route: Route, rule: HeadingRule, start_yaw: float | None,
+                  short: list | None = None):
     """(times, headings): the heading goals the autopilot's AUTO would set along this plan.
 
     next_waypoint: on the way to each target, param4 when the rule honours it and the item sets
     it, else the bearing from the previous target (a vertical leg keeps the heading), from the
     moment the previous target's acceptance radius is entered; home / away_from_home /
     along_track: the bearing to / from home or of the planned velocity every HEADING_SAMPLE_S;
-    hold: none (the heading stays)."""
+    hold: none (the heading stays). Each turn's start: turn_window; `short` (a list) gets
+    (A's pass, B's pass, seconds missing) of every turn for which the plan is too quick."""
     if rule.mode == "hold" or not plan.legs:
         return np.zeros(0), np.zeros(0)
     if rule.mode in ("home", "away_from_home", "along_track"):
@@ -622,9 +747,9 @@ def heading_goals(plan: FlightPlan, route: Route, rule: HeadingRule, start_yaw: 
                     goals.append(g)
                     last = g
         return np.array(times), np.array(goals)
-    entries, passes, goals = [], [], []
+    entries, a_passes, passes, goals, heads = [], [], [], [], []
     last = start_yaw
-    prev_t, prev_tg = 0.0, None
+    prev_t, prev_pass, prev_tg = 0.0, 0.0, None
     for i, pl in enumerate(plan.legs):
         for j, (tg, tb) in enumerate(zip(pl.leg.targets, pl.target_breaks())):
             if prev_tg is None:
@@ -639,21 +764,115 @@ def heading_goals(plan: FlightPlan, route: Route, rule: HeadingRule, start_yaw: 
                 g = math.atan2(d[1], d[0]) if math.hypot(d[0], d[1]) > HEADING_MIN_LEG_M else last
             if g is not None:
                 entries.append(prev_t)
-                passes.append(pl.t_start + tb)
+                a_passes.append(prev_pass)
+                passes.append(_pass_time(plan, i, tb, tg))
                 goals.append(g)
+                heads.append(None if (rule.param4 and tg.yaw_deg is not None) else tg)
                 last = g
             # the next goal starts where this target's radius is entered (AUTO's switch)
             prev_t = max(prev_t, _entry_time(plan, i, tb, tg))
+            prev_pass = passes[-1] if g is not None else _pass_time(plan, i, tb, tg)
             prev_tg = tg
-    # a turn that could not end before the target it heads for (a short leg after a corner) starts
-    # earlier, so the heading arrives with the vehicle (AUTO, slower through such corners, does)
     lim = YawLimits(rule.rate, rule.acc)
-    times, prev_start, prev_goal = [], 0.0, start_yaw if start_yaw is not None else (goals[0] if goals else 0.0)
-    for k, (e, p_, g) in enumerate(zip(entries, passes, goals)):
-        t_k = e if k == 0 else max(prev_start, min(e, p_ - turn_time(float(wrap_pi(g - prev_goal)), lim)))
-        times.append(max(0.0, t_k))
+    times, prev_start = [], 0.0
+    prev_goal = start_yaw if start_yaw is not None else (goals[0] if goals else 0.0)
+    at_a = _rule_heading_at(plan, heads, a_passes, lim, prev_goal)
+    for k, (e, a, b, g) in enumerate(zip(entries, a_passes, passes, goals)):
+        delta = float(wrap_pi(g - prev_goal))
+        share = 0.0
+        if k > 0 and at_a[k] is not None and abs(delta) > HEADING_PASS_TOL:
+            share = min(max(float(wrap_pi(at_a[k] - prev_goal)) / delta, 0.0), MAX_SHARE_AT_CORNER)
+        t_k, missing = (e, 0.0) if k == 0 else turn_window(e, a, b, abs(delta), lim, share)
+        if missing > 0 and short is not None:
+            short.append((a, b, missing))
+        times.append(max(0.0, prev_start, t_k))
         prev_start, prev_goal = times[-1], g
     return np.array(times), np.array(goals)
+
+
+# A turn is placed so that the heading is within this of AUTO's at both waypoints it spans (the
+# one it turns at, the one it heads for): a design margin inside the 10 deg the bench allows
+HEADING_PASS_TOL = math.radians(5.0)
+
+
+MAX_SHARE_AT_CORNER = 0.5   # AUTO's rule is at most half through a corner's turn when it passes the corner
+
+
+def turn_window(entry: float, a_pass: float, b_pass: float, delta: float, lim: YawLimits,
+                share_at_a: float = 0.0) -> tuple[float, float]:
+    """(start, seconds missing) of the turn by `delta` (rad) at corner A towards the next waypoint B.
+    share_at_a: how far through the turn AUTO's rule is when the plan passes A (_rule_heading_at;
+    0: AUTO's own start, when A's radius is entered, `entry`). The turn starts so that it has done
+    that share at A's pass, but late enough only if it is then within HEADING_PASS_TOL of the goal
+    by B's pass; otherwise earlier, as long as it stays within the tolerance of that share at A.
+    Where both cannot hold (A to B too short for the turn at the yaw limits) the turn is placed
+    with equal errors at A and B, and the seconds A to B lacks for both to keep the tolerance are
+    returned."""
+    if delta <= HEADING_PASS_TOL:
+        return entry, 0.0
+    T = turn_time(delta, lim)
+    tol = HEADING_PASS_TOL / delta
+    u_hi = 1.0 - turn_share_time(tol)                    # s(1 - u) = 1 - s(u)
+    want = a_pass - T * turn_share_time(share_at_a) if share_at_a > 0 else entry
+    latest = b_pass - u_hi * T
+    if want <= latest:
+        return want, 0.0
+    u_a = turn_share_time(min(share_at_a + tol, 1.0))
+    earliest = a_pass - u_a * T
+    if latest >= earliest:
+        return latest, 0.0
+    # centred: the same error at A (from share_at_a) and at B (from the goal)
+    lo, hi = latest, earliest
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        err_a = turn_share((a_pass - mid) / T) - share_at_a
+        err_b = 1.0 - turn_share((b_pass - mid) / T)
+        lo, hi = (lo, mid) if err_a < err_b else (mid, hi)
+    return 0.5 * (lo + hi), (u_hi - u_a) * T - (b_pass - a_pass)
+
+
+def _rule_heading_at(plan: FlightPlan, heads, when, lim: YawLimits, yaw0: float, dt: float = 0.05) -> list:
+    """AUTO's own rule along this plan (PX4 FlightTaskAuto, MPC_YAW_MODE 0): the goal is the bearing
+    from where the vehicle is to the current waypoint, held once inside its acceptance radius,
+    the next waypoint's from entering it; the heading setpoint turns to the goal within the yaw
+    rate and acceleration limits, braking in time. Its heading at each time when[k] (None for a
+    goal that is not the rule's: a param4 heading)."""
+    out: list = [None] * len(heads)
+    if not heads or not any(h is not None for h in heads):
+        return out
+    order = sorted(range(len(when)), key=lambda k: when[k])
+    grid = np.arange(0.0, plan.total_time + dt, dt)
+    pos = _positions(plan, grid)
+    yaw, rate, goal, k, nxt = yaw0, 0.0, yaw0, 0, 0
+    for t, p in zip(grid, pos):
+        if nxt >= len(order):
+            break
+        while k < len(heads) and (heads[k] is None or math.hypot(*(p[:2] - heads[k].position[:2]))
+                                  < heads[k].acceptance_radius):
+            k += 1                                       # entered (or not the rule's): the next one
+        if k < len(heads):
+            d = heads[k].position[:2] - p[:2]
+            goal = math.atan2(d[1], d[0])
+        err = float(wrap_pi(goal - yaw))
+        want = math.copysign(min(lim.rate, math.sqrt(2.0 * lim.acc * abs(err))), err)
+        rate += max(-lim.acc * dt, min(lim.acc * dt, want - rate))
+        yaw += rate * dt
+        while nxt < len(order) and when[order[nxt]] <= t:
+            out[order[nxt]] = yaw if heads[order[nxt]] is not None else None
+            nxt += 1
+    return out
+
+
+def _positions(plan: FlightPlan, t: np.ndarray) -> np.ndarray:
+    """The plan's positions at the times t (sorted), one vectorised evaluation per leg."""
+    out = np.empty((len(t), 3))
+    out[:] = plan.legs[-1].trajectory.waypoints[-1]
+    for pl in plan.legs:
+        m = (t >= pl.t_start) & (t <= pl.t_end + pl.hold_s)
+        if m.any():
+            tau = np.minimum(t[m] - pl.t_start, pl.trajectory.total_time)
+            out[m] = np.asarray(pl.trajectory(tau)).reshape(-1, 3)
+    return out
 
 
 def attach_heading(plan: FlightPlan, route: Route, rule: HeadingRule, *, start_yaw: float | None = None,
