@@ -27,7 +27,6 @@ def _fly(rate: float) -> dict:
                     closest=[closest_approach(sim, p) for _, p, _ in wps])
 
 
-@pytest.mark.slow(26)
 @pytest.mark.wallclock
 def test_the_same_flight_on_the_wall_clock_and_scaled():
     wall, scaled = _fly(1.0), _fly(SIM_RATE)

@@ -131,7 +131,6 @@ def test_reupload_changing_a_passed_item_restarts_at_the_autopilots_current_item
         assert gcs.wait_text("restarting at item", 3), gcs.texts
 
 
-@pytest.mark.slow(25)
 @pytest.mark.wallclock   # "re-planned within 1 s": wall-clock timing is the subject (conftest.py)
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_set_current_mid_flight_goes_to_that_item_and_skips_the_actions_between(autopilot, mavsdk_gcs, tmp_path):

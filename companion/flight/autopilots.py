@@ -55,7 +55,7 @@ class ArduPilot:
     LABELS = {"offboard": "GUIDED"}
     streams = {  # message id -> Hz; ArduPilot sends little on a port until asked
         mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
-        mavlink.MAVLINK_MSG_ID_ATTITUDE: 10.0, mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: 4.0,
+        mavlink.MAVLINK_MSG_ID_ATTITUDE: 10.0, mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: 10.0,
         mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
         mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 5.0, mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
     }
