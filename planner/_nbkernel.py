@@ -24,7 +24,7 @@ _KC = np.ascontiguousarray(_K)
 _KTC = np.ascontiguousarray(_KT)
 
 
-@nb.njit(cache=True, fastmath=_FM)
+@nb.njit(cache=True, nogil=True, fastmath=_FM)
 def _hermite(p, T, start, end, KFF, KC, Tp, iT7, U, Lb, sc):
     """The min-snap solution's Hermite data U (m, 8, 3) through the points p with durations T,
     and the Jacobi-scaled Cholesky factor (Lb, sc) of f_xx (reused by the adjoint). Fills the
@@ -112,7 +112,7 @@ def _hermite(p, T, start, end, KFF, KC, Tp, iT7, U, Lb, sc):
     return True
 
 
-@nb.njit(cache=True, fastmath=_FM)
+@nb.njit(cache=True, nogil=True, fastmath=_FM)
 def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_cor, B, wq, rho,
               KFF, KC, KTC, HM, QC, dp, dT, ds, de):
     m = T.shape[0]
@@ -310,7 +310,7 @@ def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_co
     return F
 
 
-@nb.njit(cache=True, inline="always", fastmath=_FM)
+@nb.njit(cache=True, nogil=True, inline="always", fastmath=_FM)
 def _mm(M, X, out):
     """out (8, 3) = M (8, 8) @ X (8, 3), k outermost: 24 independent sums, not 24 chains of 8."""
     for j in range(8):
@@ -327,7 +327,7 @@ def _mm(M, X, out):
             out[j, 2] += h * x2
 
 
-@nb.njit(cache=True, inline="always", fastmath=_FM)
+@nb.njit(cache=True, nogil=True, inline="always", fastmath=_FM)
 def _mmt(M, X, out):
     """out (8, 3) = M.T @ X (8, 3)."""
     for j in range(8):
@@ -344,7 +344,7 @@ def _mmt(M, X, out):
             out[j, 2] += h * x2
 
 
-@nb.njit(cache=True, inline="always", fastmath=_FM)
+@nb.njit(cache=True, nogil=True, inline="always", fastmath=_FM)
 def _kin(q, G, k, H, DN, UP, w_kin):
     """Horizontal norm, descent and climb penalties of derivative k at one sample; adds to G."""
     phi = 0.0
@@ -365,7 +365,7 @@ def _kin(q, G, k, H, DN, UP, w_kin):
     return phi
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _solve(Lb, sc, b, n):
     """Solve (S A S) y = S b, x = S y in place, with Lb the Cholesky factor's lower band; the
     three right-hand sides advance together (independent chains: the substitutions are latency
@@ -415,7 +415,7 @@ def evaluate(p, T, start, end, spec, lim, B, wq, rho):
     return F, dp, dT, ds, de
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _unpack(x, T0, Q0, wp_idx, wp_c, r2, in_idx, in_c, c, jl, start0, T, Q, start, end, n1):
     """timeopt._Objective.unpack into preallocated arrays (see there)."""
     m = T0.shape[0]
@@ -441,7 +441,7 @@ def _unpack(x, T0, Q0, wp_idx, wp_c, r2, in_idx, in_c, c, jl, start0, T, Q, star
         end[2, d] = jl * x[nx - 3 + d]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _pack(x, T, n1, wp_idx, r2, in_idx, c, jl, dQ, dT, ds, de, scale, g):
     """timeopt._Objective's gradient in the packed variables, divided by scale."""
     m = T.shape[0]
@@ -466,7 +466,7 @@ def _pack(x, T, n1, wp_idx, r2, in_idx, c, jl, dQ, dT, ds, de, scale, g):
         g[nx - 3 + d] = jl * de[2, d] / scale
 
 
-@nb.njit(cache=True, fastmath=_FM)
+@nb.njit(cache=True, nogil=True, fastmath=_FM)
 def _coefficients(p, T, start, end, KFF, KC, HM, A):
     m = T.shape[0]
     n = 3 * (m - 1)
@@ -495,7 +495,7 @@ def coefficients(p, T, start, end):
     return A
 
 
-@nb.njit(cache=True, fastmath=_FM)
+@nb.njit(cache=True, nogil=True, fastmath=_FM)
 def _piece_factors(a, T, B, lim, out):
     m = T.shape[0]
     L = B.shape[1]

@@ -14,7 +14,7 @@ import numpy as np
 import numba as nb
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _pass(coef, T, pieces, seg_a, seg_b, ball_c, ball_r, corridor, h_m, vmax, gm, dm, slack):
     S = seg_a.shape[1]
     NB = ball_c.shape[1]
@@ -74,7 +74,7 @@ def violations(coef, T, piece_sets, corridor, pieces, h_m, vmax):
 MAX_VISITS = 4000   # intervals per polynomial before the bound of the rest is taken (never met in the benches)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _max_bernstein(Bc, best, rel, max_depth):
     """max over the rows of Bc (k, n+1) (Bernstein coefficients on [0, 1]) of the polynomials, at
     least `best` (a value some polynomial attains): branch and bound by de Casteljau halving.

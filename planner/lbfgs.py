@@ -57,7 +57,7 @@ def _two_loop_py(q, S, Y, rs, order, h0, out):
             out[i] += b * S[j, i]
 
 
-_two_loop = _nb.njit(cache=True)(_two_loop_py) if _nb is not None else None
+_two_loop = _nb.njit(cache=True, nogil=True)(_two_loop_py) if _nb is not None else None
 
 
 def _apply(q, S, Y, rs, order, h0):

@@ -188,6 +188,9 @@ def _violations(traj: Trajectory, piece_sets, corridor: float, pieces: np.ndarra
     return idx, np.minimum(caps - corridor, balls), caps, balls, slack
 
 
+MAX_SAMPLES = 5e6
+
+
 def corridor_check(traj: Trajectory, piece_sets, corridor: float, *, vmax: float | None = None,
                    lipschitz_m: float = 0.05, compiled: bool = True):
     """(bound, deviation): bound = certified max over all t of the allowed-set violation g
@@ -208,7 +211,10 @@ def corridor_check(traj: Trajectory, piece_sets, corridor: float, *, vmax: float
         gm, dm, sl = np.full(m, -np.inf), np.zeros(m), np.zeros(m)
         nbv = _compiled_pass() if compiled else None
         n_samples = np.maximum(1.0, np.ceil(traj.durations[todo] * vmax / (2.0 * h_slack))).sum() + todo.size
-        if not n_samples < 1e8:  # a diverged plan (huge speeds or times): not certifiable, refuse it
+        # a diverged plan (huge speeds or times) is not certifiable: refuse it before sampling it.
+        # 5e6 samples at the finest spacing is ~15 h of flight at 10 m/s; past it a check would
+        # run for seconds (it ran 2.8 s inside a re-plan in flight)
+        if not n_samples < MAX_SAMPLES:
             return math.inf, math.inf
         if nbv is not None:
             gm[todo], dm[todo], sl[todo] = nbv.violations(traj.coefficients, traj.durations, piece_sets,
