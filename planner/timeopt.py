@@ -43,7 +43,6 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import Bounds, minimize
 
 from . import lbfgs, minsnap
 from .adjoint import chain, snap_cost_terms
@@ -117,10 +116,6 @@ class _SubLeg:
 
 
 MAXCOR = 20
-OPTIMISER = "lbfgs"   # planner.lbfgs (or "scipy": scipy's L-BFGS-B, the same method with more overhead)
-# one H0 scale per variable block (times, sphere points, corridor offsets, end jerks): fewer
-# iterations from the learned start
-BLOCK_SCALING = True
 W_KIN, W_COR = 1e3, 1e4  # penalty weights, in units of rho
 MARGIN = 0.1  # the optimiser keeps this fraction of the corridor and sphere radii in reserve
 PIECE_LENGTH = 2.0  # in units of the distance to reach cruise speed from rest
@@ -406,7 +401,7 @@ class _Objective:
 
 
 def _optimise(sl, limits, corridor, rho, w_kin, w_cor, K, margin, x0, max_iter, tol, conv_tol=0.0):
-    """L-BFGS (planner.lbfgs, or scipy's with OPTIMISER = "scipy") from x0, at most max_iter
+    """L-BFGS with simple bounds (planner.lbfgs) from x0, at most max_iter
     iterations (0: x0 itself); with conv_tol > 0 it stops once the objective fell by less than
     conv_tol (relative) over the last CONV_WINDOW iterations."""
     obj = _Objective(sl, limits, corridor, rho, w_kin, w_cor, K, margin)
@@ -417,30 +412,19 @@ def _optimise(sl, limits, corridor, rho, w_kin, w_cor, K, margin, x0, max_iter, 
     lo, hi = np.full(obj.n_vars(), -np.inf), np.full(obj.n_vars(), np.inf)
     lo[:obj.m], hi[:obj.m] = -4.0, 4.0
     lo[-6:], hi[-6:] = -1.0, 1.0
-    bounds = Bounds(lo, hi)  # arrays: a list of (lo, hi) pairs costs a Python loop per variable
+    # one H0 scale per variable block (times, sphere points, corridor offsets, end jerks): fewer
+    # iterations from the learned start
+    nw, ni = len(sl.wp_idx), len(sl.in_idx)
+    blocks = np.repeat(np.arange(4), [obj.m, 3 * nw, 3 * ni, 6])
     hist = []
 
-    def converged(intermediate_result):
-        hist.append(float(intermediate_result.fun))
-        if conv_tol > 0 and len(hist) > CONV_WINDOW and \
-                hist[-1 - CONV_WINDOW] - hist[-1] <= conv_tol * abs(hist[-1]):
-            raise StopIteration
+    def stop(f):
+        hist.append(f)
+        return conv_tol > 0 and len(hist) > CONV_WINDOW and \
+            hist[-1 - CONV_WINDOW] - hist[-1] <= conv_tol * abs(hist[-1])
 
-    if OPTIMISER == "scipy":
-        res = minimize(obj, x0, jac=True, method="L-BFGS-B", bounds=bounds, callback=converged,
-                       options=dict(maxiter=max_iter, ftol=tol, gtol=1e-9, maxcor=MAXCOR))
-        xs, nit = res.x, int(res.nit)
-    else:
-        nw, ni = len(sl.wp_idx), len(sl.in_idx)
-        blocks = np.repeat(np.arange(4), [obj.m, 3 * nw, 3 * ni, 6]) if BLOCK_SCALING else None
-
-        def stop(f):
-            hist.append(f)
-            return conv_tol > 0 and len(hist) > CONV_WINDOW and \
-                hist[-1 - CONV_WINDOW] - hist[-1] <= conv_tol * abs(hist[-1])
-
-        xs, _, nit, _ = lbfgs.minimize(obj, x0, lo, hi, max_iter=max_iter, memory=MAXCOR, ftol=tol, gtol=1e-9,
-                                       blocks=blocks, callback=stop)
+    xs, _, nit, _ = lbfgs.minimize(obj, x0, lo, hi, max_iter=max_iter, memory=MAXCOR, ftol=tol, gtol=1e-9,
+                                   blocks=blocks, callback=stop)
     T, Q, _, start, end = obj.unpack(xs)
     return xs, _trajectory(Q, T, start, end), nit, obj.evaluations
 
