@@ -126,7 +126,10 @@ def test_stream_sends_the_planned_heading_with_its_yawspeed_and_the_drag_feedfor
         turning += abs(m.yaw_rate) > 0.1
     assert turning > 3
     yaws = np.unwrap([m.yaw for m in msgs])
-    assert np.abs(np.diff(yaws)).max() <= rule.rate * 0.02 * 1.5      # never a step (50 Hz ticks)
+    # never a step: each message turns at most what the yaw rate allows since the one before
+    # (50 Hz ticks; a tick late under load carries the time it waited)
+    dt = np.maximum(np.diff([m.time_boot_ms for m in msgs]) / 1000.0, 0.02)
+    assert np.all(np.abs(np.diff(yaws)) <= rule.rate * dt * 1.5), np.abs(np.diff(yaws)).max()
     assert math.degrees(wrap_pi(yaws[-1])) == pytest.approx(90.0, abs=1.0)
 
 
