@@ -58,6 +58,25 @@ def test_corrupted_duplicated_reordered_delayed_link_ardupilot():
         assert not sim.handler_errors
 
 
+def test_takeoff_ack_lost_and_the_retry_refused_in_the_air_ardupilot():
+    """ArduPilot answers a second NAV_TAKEOFF FAILED once it has left the ground. When the first
+    ACK is lost, the companion's retransmission gets that FAILED: the climb is the answer."""
+    items = short_mission("ardupilot")
+    with sim_for("ardupilot") as sim:
+        upload(sim, items)
+        cut = []
+
+        def lose_the_takeoff_ack(s, link, m):
+            if link == "onboard" and m.get_type() == "COMMAND_LONG" and m.command == 22 and not cut:
+                cut.append(s.now)
+                s.links["onboard"].cut(1.8)          # the ACK and the first retries are lost
+        sim.observers.append(lose_the_takeoff_ack)
+        report = start_companion(sim).finish(90)
+        assert cut, "the companion never asked for a takeoff"
+        assert [e for e in sim.events if e[1] == "takeoff"], "the first takeoff request was not taken"
+        assert_flew(sim, items, report)
+
+
 def test_three_second_outage_mid_download_then_flies():
     items = short_mission("px4", legs=[(6.0 * k, 2.0 * (k % 2)) for k in range(1, 5)])
     with sim_for("px4") as sim:

@@ -147,12 +147,12 @@ class Commander:
     def take_off(self, alt: float) -> bool:
         """MAV_CMD_NAV_TAKEOFF to `alt` metres and wait until 95 % of it; False if stopped first."""
         st = self.link.state
+        start_z = st.position[2] if st.position else 0.0
         ack = self.link.command_long(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, alt, timeout=0.5, retries=5)
-        if ack is None or ack.result != mavlink.MAV_RESULT_ACCEPTED:
+        if (ack is None or ack.result != mavlink.MAV_RESULT_ACCEPTED) and not self._leaving_ground(start_z):
             raise CompanionError(f"the autopilot refused the takeoff to {alt:.1f} m "
                                  f"({'no answer' if ack is None else result_name(ack.result)}{self.why()}).")
         self.status(f"taking off to {alt:.1f} m")
-        start_z = st.position[2] if st.position else 0.0
         deadline = clock.monotonic() + self.cfg.takeoff_timeout_s
         while clock.monotonic() < deadline and not self.stopped():
             if st.position is not None and start_z - st.position[2] >= 0.95 * alt:
@@ -162,6 +162,21 @@ class Commander:
         if not self.stopped():
             raise CompanionError(f"the vehicle did not reach the takeoff altitude {alt:.1f} m within "
                                  f"{self.cfg.takeoff_timeout_s:g} s.")
+        return False
+
+    def _leaving_ground(self, start_z: float, within_s: float = 3.0) -> bool:
+        """Whether the vehicle is climbing anyway after a takeoff request that was not acknowledged
+        as accepted: the accepting ACK was lost and a retransmission (or a duplicate on the link)
+        reached an autopilot already off the ground, which refuses a second takeoff (ArduPilot:
+        FAILED once not landed). Evidence: EXTENDED_SYS_STATE says TAKEOFF/IN_AIR, or 0.3 m of climb."""
+        st = self.link.state
+        deadline = clock.monotonic() + within_s
+        while clock.monotonic() < deadline and not self.stopped():
+            if st.landed_state in (mavlink.MAV_LANDED_STATE_IN_AIR, mavlink.MAV_LANDED_STATE_TAKEOFF):
+                return True
+            if st.position is not None and start_z - st.position[2] >= 0.3:
+                return True
+            clock.sleep(0.05)
         return False
 
     def request_end_action(self, action: str, persist_s: float = 0.0):
