@@ -16,7 +16,12 @@ Real time (`@pytest.mark.wallclock`) is kept where wall-clock timing is the subj
 (test_demo.py runs `companion demo` in its own process, as a user does: the wall clock by nature.)
 Real GCS clients in their own processes (MAVProxy, mavsdk_server) keep the wall clock; they only
 upload (their retries are slower than the simulator's, never faster), so the flights after their
-uploads run scaled."""
+uploads run scaled.
+Every test's clock, scaled or wall, is paced (companion/clock.py): a pause of the whole test
+process by the OS (another test worker or a CI neighbour took the CPU) is left off the clock,
+because at 4x a 0.3 s pause would be 1.2 s without setpoints or positions, which no vehicle sees
+from this cause. A thread that holds the GIL and computes is not a pause: that stall still counts,
+as it would on a companion computer. On a vehicle the clock is never paced."""
 from __future__ import annotations
 
 import math
@@ -87,9 +92,9 @@ SIM_RATE = 4.0
 
 @pytest.fixture(autouse=True)
 def sim_clock(request):
-    """The test's clock: SIM_RATE x real time, or the wall clock for tests marked wallclock."""
+    """The test's clock: SIM_RATE x real time, or the wall clock for tests marked wallclock; paced."""
     rate = 1.0 if request.node.get_closest_marker("wallclock") else SIM_RATE
-    with clock.scaled(rate):
+    with clock.scaled(rate, paced=True):
         yield rate
 
 

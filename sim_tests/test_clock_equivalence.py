@@ -12,7 +12,7 @@ from companion.sim.gcs import Gcs
 
 def _fly(rate: float) -> dict:
     items = short_mission("px4", legs=((15.0, 0.0), (15.0, 12.0), (0.0, 12.0)))
-    with clock.scaled(rate), sim_for("px4", seed=3) as sim:
+    with clock.scaled(rate, paced=True), sim_for("px4", seed=3) as sim:
         with Gcs(sim.url("gcs")) as g:
             g.wait_heartbeat()
             assert g.upload(items).accepted

@@ -13,5 +13,5 @@ RATE = 4.0   # the same rate as sim_tests/conftest.py's SIM_RATE
 
 @pytest.fixture
 def sim_clock():
-    with clock.scaled(RATE):
+    with clock.scaled(RATE, paced=True):   # OS pauses left out, as in sim_tests
         yield RATE

@@ -51,3 +51,78 @@ def test_a_bad_rate_is_refused_in_one_sentence():
         with pytest.raises(ValueError, match="positive number of clock seconds per wall second"):
             clock.set_rate(bad)
     assert clock.rate() == 1.0
+
+
+_PAUSED_CHILD = r"""
+import sys, time
+from companion import clock
+with clock.scaled(4.0, paced=sys.argv[1] == "paced"):
+    print("ready", flush=True)
+    w0, c0 = time.monotonic(), clock.monotonic()
+    last, worst = c0, 0.0
+    while time.monotonic() - w0 < 1.5:
+        c = clock.monotonic()
+        worst, last = max(worst, c - last), c
+        time.sleep(0.001)
+    print(time.monotonic() - w0, clock.monotonic() - c0, worst, flush=True)
+"""
+
+
+def _run_paused(mode: str) -> tuple[float, float, float]:
+    """A child process reading the clock, stopped by the OS (SIGSTOP) for 0.5 s of its 1.5 s."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    child = subprocess.Popen([sys.executable, "-c", _PAUSED_CHILD, mode], stdout=subprocess.PIPE, text=True)
+    assert child.stdout.readline().strip() == "ready"
+    time.sleep(0.4)
+    os.kill(child.pid, signal.SIGSTOP)
+    time.sleep(0.5)
+    os.kill(child.pid, signal.SIGCONT)
+    out, _ = child.communicate(timeout=20)
+    wall_s, clock_s, worst_step = map(float, out.split())
+    return wall_s, clock_s, worst_step
+
+
+def test_a_paced_clock_leaves_an_os_pause_out_and_an_unpaced_one_does_not():
+    wall_s, clock_s, worst = _run_paused("paced")
+    assert wall_s >= 1.5
+    assert clock_s == pytest.approx(4.0 * (wall_s - 0.5), abs=0.4)     # the 0.5 s pause is not clock time
+    assert worst < 4.0 * 0.1                                            # no jump over it
+    wall_s, clock_s, worst = _run_paused("unpaced")
+    assert clock_s == pytest.approx(4.0 * wall_s, abs=0.2)
+    assert worst > 4.0 * 0.4                                            # the pause is one jump
+
+
+def test_a_paced_clock_counts_a_thread_that_holds_the_gil_and_computes():
+    # builtin sum over a range runs in C without releasing the GIL: the stall a GIL-holding
+    # re-plan causes must stay visible as flight time, not be forgiven like an OS pause
+    with clock.scaled(4.0, paced=True):
+        assert clock.paced()
+        w0, c0 = time.monotonic(), clock.monotonic()
+        sum(range(20_000_000))
+        w1, c1 = time.monotonic(), clock.monotonic()
+    assert w1 - w0 > 0.1
+    assert (c1 - c0) == pytest.approx(4.0 * (w1 - w0), rel=0.1)
+    assert not clock.paced() and abs(clock.monotonic() - time.monotonic()) < 0.05
+
+
+def test_paced_sleep_wait_and_queue_get_last_their_clock_seconds():
+    import queue
+
+    from companion.mavlink.link import Subscription
+    with clock.scaled(4.0, paced=True):
+        c0 = clock.monotonic()
+        clock.sleep(0.4)
+        c1 = clock.monotonic()
+        assert clock.wait(threading.Event(), 0.4) is False
+        c2 = clock.monotonic()
+        sub = Subscription.__new__(Subscription)
+        sub.q = queue.Queue()
+        assert sub.get(0.4) is None
+        c3 = clock.monotonic()
+        sub.q.put("m")
+        assert sub.get(0.0) == "m"
+    for d in (c1 - c0, c2 - c1, c3 - c2):
+        assert 0.4 <= d < 0.6

@@ -149,8 +149,13 @@ class Subscription:
 
     def get(self, timeout: float):
         """Next message, or None after `timeout` seconds."""
+        for w in clock.slices(timeout):
+            try:
+                return self.q.get(timeout=w)
+            except queue.Empty:
+                pass
         try:
-            return self.q.get(timeout=clock.wall(timeout))
+            return self.q.get_nowait()
         except queue.Empty:
             return None
 
