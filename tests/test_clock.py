@@ -98,13 +98,15 @@ def test_a_paced_clock_leaves_an_os_pause_out_and_an_unpaced_one_does_not():
 def test_a_paced_clock_counts_a_thread_that_holds_the_gil_and_computes():
     # builtin sum over a range runs in C without releasing the GIL: the stall a GIL-holding
     # re-plan causes must stay visible as flight time, not be forgiven like an OS pause
+    # (on a loaded machine the OS also pauses the computation: that share is left out, the CPU
+    # time the process spent is not)
     with clock.scaled(4.0, paced=True):
         assert clock.paced()
-        w0, c0 = time.monotonic(), clock.monotonic()
+        w0, c0, p0 = time.monotonic(), clock.monotonic(), time.process_time()
         sum(range(20_000_000))
-        w1, c1 = time.monotonic(), clock.monotonic()
-    assert w1 - w0 > 0.1
-    assert (c1 - c0) == pytest.approx(4.0 * (w1 - w0), rel=0.1)
+        w1, c1, p1 = time.monotonic(), clock.monotonic(), time.process_time()
+    assert p1 - p0 > 0.1
+    assert 4.0 * 0.9 * (p1 - p0) <= c1 - c0 <= 4.0 * (w1 - w0) + 0.05
     assert not clock.paced() and abs(clock.monotonic() - time.monotonic()) < 0.05
 
 
