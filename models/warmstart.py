@@ -24,7 +24,8 @@ import torch
 
 from .weightfiles import TIMEOPT_TASK as TASK, WEIGHTS_DIR, WeightsError, _fail, read_metadata
 from .features import leg_features, piece_inputs
-from .nets import TIMEOPT_ARCHITECTURES, build_timeopt_model
+from .conv_numpy import NumpyTimeoptConv
+from .nets import TIMEOPT_ARCHITECTURES, TimeoptConv, build_timeopt_model
 
 DEFAULT_MODEL = "timeopt_conv"
 TIMEOPT_WEIGHTS_DIR = WEIGHTS_DIR / "timeopt"
@@ -57,17 +58,27 @@ class WarmStart:
         self.model.eval()
         self.meta, self.path, self.kind = meta, pt, ck["kind"]
         self.pieces = bool(ck["config"].get("pieces"))
+        self.fast = NumpyTimeoptConv(self.model) if self.kind == TimeoptConv.kind and self.pieces else None
 
-    def encodings(self, features: np.ndarray) -> torch.Tensor:
+    def _encode(self, x: np.ndarray) -> np.ndarray:
+        """(B, m, d) encodings of (B, m, 16) float32 features, every token real: in numpy for the
+        conv network (models.conv_numpy: torch's per-call overhead is most of its time), else torch."""
+        if self.fast is not None:
+            return self.fast.encode(x)
+        with torch.inference_mode():
+            xt = torch.from_numpy(x)
+            return self.model.encode(xt, torch.ones(xt.shape[:2], dtype=torch.bool)).numpy()
+
+    def encodings(self, features: np.ndarray) -> np.ndarray:
         """(m, d) segment encodings of a leg's features (m, 16). Up to WINDOW segments in one
         pass (as trained: legs of 3..30 waypoints); a longer leg in overlapping windows of WINDOW
         segments, batched, each segment taken from the window where it has the most context on
         both sides (at least CONTEXT): linear in m where one pass over all would be quadratic
         (attention), and no segment sees more context than training ever showed."""
-        x = torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32))
+        x = np.ascontiguousarray(features, dtype=np.float32)
         m = x.shape[0]
         if m <= WINDOW:
-            return self.model.encode(x[None], torch.ones(1, m, dtype=torch.bool))[0]
+            return self._encode(x[None])[0]
         core = WINDOW - 2 * CONTEXT
         s0 = np.minimum(np.arange(0, m - 2 * CONTEXT, core), m - WINDOW)
         s0 = np.unique(np.r_[s0, m - WINDOW])
@@ -77,9 +88,8 @@ class WarmStart:
         right = np.where(s0[None] == m - WINDOW, m, s0[None] + WINDOW - 1 - i)
         ctx = np.where((i >= s0[None]) & (i < s0[None] + WINDOW), np.minimum(left, right), -1)
         k = ctx.argmax(1)
-        h = self.model.encode(x[torch.from_numpy(s0[:, None] + np.arange(WINDOW)[None])],
-                              torch.ones(len(s0), WINDOW, dtype=torch.bool))
-        return h[torch.from_numpy(k), torch.from_numpy(np.arange(m) - s0[k])]
+        h = self._encode(x[s0[:, None] + np.arange(WINDOW)[None]])
+        return h[k, np.arange(m) - s0[k]]
 
     def log_ratios(self, features: np.ndarray) -> np.ndarray:
         if self.pieces:
@@ -105,10 +115,14 @@ class WarmStart:
         f, _ = leg_features(w, limits, corridor, float(np.mean(acceptance)))
         p = piece_inputs(w, limits, corridor, acceptance)
         m = len(p["time"])
-        with torch.inference_mode():
-            h = self.encodings(f)
-            out = self.model.piece_head(h[None], torch.zeros(m, dtype=torch.long), torch.from_numpy(p["segment"]).long(),
-                                        torch.from_numpy(p["features"])).numpy().astype(float)
+        h = self.encodings(f)
+        if self.fast is not None:
+            out = self.fast.piece_head(h, p["segment"], p["features"]).astype(float)
+        else:
+            with torch.inference_mode():
+                out = self.model.piece_head(torch.from_numpy(h)[None], torch.zeros(m, dtype=torch.long),
+                                            torch.from_numpy(p["segment"]).long(),
+                                            torch.from_numpy(p["features"])).numpy().astype(float)
         T = p["time"] * np.exp(np.clip(out[:, 0], *PIECE_LOG_RANGE))
         off = out[:, 1:]
         lim = np.where(p["is_wp"], MAX_WP_OFFSET, MAX_IN_OFFSET)

@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import lbfgs, minsnap
+from .memo import memo
 from .adjoint import chain, snap_cost_terms
 from . import warmstart
 from .fasteval import Evaluator, coefficients, piece_factors
@@ -132,6 +133,7 @@ CONV_TOL_GIVEN = 1e-3  # (3e-3 passed in two of four)
 MAX_CUT = 0.95   # a given corner cut is kept this far inside the optimiser's sphere (the map's edge is at infinity)
 
 
+@memo
 def _pieces(W, moving: bool, limits):
     """The piece structure of a sub-leg through W: per drawn segment its pieces' end fractions
     F (n_seg, k) (valid where `valid`), their count, and the lines' figures."""

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .memo import memo
 from .stopandgo import _accel_phase, line_limits
 
 K_CORNER = 0.7     # centripetal acceleration at a corner, in units of the horizontal limit
@@ -22,6 +23,7 @@ DEPTH = 0.5        # how far inside the (optimiser's) sphere the arc's middle li
 GRID = 48          # speed-profile cells per drawn segment
 
 
+@memo
 def corner_profile(W, r_opt, start_speed, limits):
     """(corner speeds (n,), per-segment line speed, ramp acceleration, unit bisector offsets
     (n, 3) scaled in [0, 1) of the sphere radius) for the sub-leg through W (n, 3)."""
