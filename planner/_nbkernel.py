@@ -152,7 +152,15 @@ def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_co
         for k in range(4):
             for j in range(8):
                 Bl[l, k, j] = B[k, l, j]
-    al = np.empty((8, 3))
+    # every sample's derivatives of a piece in one product with the coefficient index outermost:
+    # 4 L x 3 independent sums (vectorised), not 4 L x 3 chains of up to 8 dependent terms
+    R = 4 * L
+    BT = np.zeros((8, R))
+    for l in range(L):
+        for k in range(4):
+            for j in range(8):
+                BT[j, 4 * l + k] = B[k, l, j]
+    QS = np.empty((3, R))
     for i in range(m):
         t = T[i]
         iT = 1.0 / t
@@ -167,23 +175,20 @@ def _evaluate(p, T, start, end, lim, seg_a, seg_b, ball_r, corridor, w_kin, w_co
         scale[1] = iT
         scale[2] = iT * iT
         scale[3] = iT * iT * iT
+        for d in range(3):
+            for r in range(R):
+                QS[d, r] = 0.0
         for j in range(8):
             for d in range(3):
-                al[j, d] = A[i, j, d]
+                x = A[i, j, d]
+                for r in range(R):
+                    QS[d, r] += BT[j, r] * x
         for l in range(L):
             for k in range(4):
                 sk = scale[k]
-                a0 = 0.0
-                a1 = 0.0
-                a2 = 0.0
-                for j in range(k, 8):
-                    bj = Bl[l, k, j]
-                    a0 += bj * al[j, 0]
-                    a1 += bj * al[j, 1]
-                    a2 += bj * al[j, 2]
-                q[k, 0] = a0 * sk
-                q[k, 1] = a1 * sk
-                q[k, 2] = a2 * sk
+                q[k, 0] = QS[0, 4 * l + k] * sk
+                q[k, 1] = QS[1, 4 * l + k] * sk
+                q[k, 2] = QS[2, 4 * l + k] * sk
                 G[k, 0] = 0.0
                 G[k, 1] = 0.0
                 G[k, 2] = 0.0

@@ -431,9 +431,10 @@ def _optimise(sl, limits, corridor, rho, w_kin, w_cor, K, margin, x0, max_iter, 
     return xs, _trajectory(Q, T, start, end), nit, obj.evaluations
 
 
-def _trajectory(Q, T, start, end=None) -> Trajectory:
+def _trajectory(Q, T, start, end=None, a=None) -> Trajectory:
+    """The min-snap trajectory through Q with durations T (a: its coefficients when solved already)."""
     end = np.zeros((3, 3)) if end is None else end
-    a = coefficients(Q, T, start, end)
+    a = coefficients(Q, T, start, end) if a is None else a
     return Trajectory(Q, T, a, start, end, minsnap.cost_from_coefficients(a, T))
 
 
@@ -459,8 +460,8 @@ def _fit_and_check(traj: Trajectory, limits: LegLimits, sets, corridor):
     T, st, en = traj.durations, traj.start.copy(), traj.end.copy()
     best, best_total = None, np.inf
     for r in range(LOCAL_FIT_ROUNDS + 1):
-        try:
-            a = coefficients(traj.waypoints, T, st, en)
+        try:   # round 0: the optimiser's plan itself, its coefficients already solved
+            a = traj.coefficients if r == 0 else coefficients(traj.waypoints, T, st, en)
         except ArithmeticError:  # a stretched piece made the system singular: one factor only
             break
         with np.errstate(all="ignore"):
@@ -473,14 +474,14 @@ def _fit_and_check(traj: Trajectory, limits: LegLimits, sets, corridor):
         if r == 0:
             glob_total = total
         if r and total < min(best_total, glob_total):
-            best, best_total = (T, st.copy(), en.copy()), total
+            best, best_total = (T, st.copy(), en.copy(), a), total
         if f.max() <= 1.0 or r == LOCAL_FIT_ROUNDS:
             break
         T = T * f
         st[2] *= f[0] ** -3.0   # the free end jerks scale with their pieces, as under one factor
         en[2] *= f[-1] ** -3.0
     if best is not None:
-        loc, lpk = _fit_limits(_trajectory(traj.waypoints, *best), limits)
+        loc, lpk = _fit_limits(_trajectory(traj.waypoints, *best), limits)   # (its coefficients kept)
         if loc.total_time < glob_total:
             bound, dev = corridor_check(loc, sets, corridor, vmax=speed_bound(lpk))
             if bound <= 0.0:
