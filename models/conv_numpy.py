@@ -21,9 +21,9 @@ def _gelu(x):
 
 
 def _layer_norm(x, w, b, eps):
-    mu = x.mean(-1, keepdims=True)
-    xc = x - mu
-    var = (xc * xc).mean(-1, keepdims=True)
+    inv = np.float32(1.0 / x.shape[-1])   # sums, not np.mean (its Python wrapper costs more than the sum here)
+    xc = x - x.sum(-1, keepdims=True) * inv
+    var = (xc * xc).sum(-1, keepdims=True) * inv
     return xc / np.sqrt(var + eps) * w + b
 
 

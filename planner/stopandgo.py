@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .leginput import LegLimits, as_waypoints3
+from .memo import memo
 
 
 def line_limits(d: np.ndarray, limits):
@@ -74,7 +75,11 @@ def stop_and_go_time(waypoints, limits) -> float:
     every waypoint, each segment an S-curve at `limits` (planner.LegLimits)."""
     if not isinstance(limits, LegLimits):
         raise ValueError(f"limits is a {type(limits).__name__}; pass a planner.LegLimits.")
-    w = as_waypoints3(waypoints)
+    return _stop_and_go(as_waypoints3(waypoints), limits)
+
+
+@memo
+def _stop_and_go(w, limits) -> float:
     d = np.diff(w, axis=0)
     v, a, j = line_limits(d, limits)
     return float(scurve_time(np.linalg.norm(d, axis=1), v, a, j).sum())

@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import lbfgs, minsnap
-from .memo import memo
+from .memo import memo, scope as memo_scope
 from .adjoint import chain, snap_cost_terms
 from . import warmstart
 from .fasteval import Evaluator, coefficients, piece_factors
@@ -636,6 +636,13 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
     corridor deviation and certified bound, exact peaks against the limits, iterations, solve ms
     (the start provider's time included), the start used, repairs made.
     """
+    with memo_scope():   # the start provider's features and the split share the leg's figures
+        return _plan_leg(waypoints, limits, corridor, acceptance, stops, start_velocity, start_acceleration, rho,
+                         max_iter, tol, samples_per_piece, segment_times, start, conv_tol)
+
+
+def _plan_leg(waypoints, limits, corridor, acceptance, stops, start_velocity, start_acceleration, rho, max_iter, tol,
+              samples_per_piece, segment_times, start, conv_tol):
     t_start = time.perf_counter()
     if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 0):
         raise ValueError(f"max_iter={max_iter!r} must be a non-negative integer number of L-BFGS iterations (e.g. 100).")

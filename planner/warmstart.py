@@ -60,6 +60,7 @@ def corner_profile(W, r_opt, start_speed, limits):
     return np.sqrt(np.maximum(u, 0.0)), v, a_r, L, off
 
 
+@memo
 def segment_times_at(vc, v, a_r, L, fracs):
     """Times at the fractions fracs (n_seg, k) (in [0, 1]) of each segment along the profile."""
     g = (np.arange(GRID) + 0.5) / GRID

@@ -266,17 +266,34 @@ def test_long_legs_are_encoded_in_windows_that_each_segment_sees_with_context(mo
     monkeypatch.setattr(warmstart, "CONTEXT", 4)
     for n in (10, 17, 60):
         f, _ = leg_features(leg(9, n=n + 1), planner.LegLimits())
+        h = ws.encodings(f)
+        assert h.shape == (n, ws.model.config["d_model"])
+        if n <= 16:
+            assert np.array_equal(h, ws._encode(f[None])[0])
+            continue
+        for i in range(n):  # some window with enough context reproduces this segment's row
+            ok = False
+            for s in range(0, n - 16 + 1):
+                if (i - s >= 4 or s == 0) and (s + 15 - i >= 4 or s == n - 16) and s <= i < s + 16:
+                    hw = ws._encode(f[None, s:s + 16])[0]
+                    ok = ok or np.allclose(h[i], hw[i - s], atol=1e-5)
+            assert ok, f"segment {i} of {n}"
+
+
+def test_the_numpy_inference_is_the_torch_network():
+    """models.conv_numpy (what full_start runs) against the torch module it was read from: the
+    encodings of single legs and of a batch of windows, and the piece head's outputs."""
+    ws = warmstart.load()
+    assert ws.fast is not None   # the shipped model is the conv network with the piece head
+    for seed, n in ((1, 4), (2, 31), (3, 90)):
+        f, _ = leg_features(leg(seed, n=n), planner.LegLimits())
+        x = np.stack([f, f[::-1]])   # a batch of two (windows are batched)
         with torch.inference_mode():
-            h = ws.encodings(f)
-            assert h.shape == (n, ws.model.config["d_model"])
-            if n <= 16:
-                full = ws.model.encode(torch.from_numpy(f)[None], torch.ones(1, n, dtype=torch.bool))[0]
-                assert torch.equal(h, full)
-                continue
-            for i in range(n):  # some window with enough context reproduces this segment's row
-                ok = False
-                for s in range(0, n - 16 + 1):
-                    if (i - s >= 4 or s == 0) and (s + 15 - i >= 4 or s == n - 16) and s <= i < s + 16:
-                        hw = ws.model.encode(torch.from_numpy(f[s:s + 16])[None], torch.ones(1, 16, dtype=torch.bool))[0]
-                        ok = ok or torch.allclose(h[i], hw[i - s], atol=1e-5)
-                assert ok, f"segment {i} of {n}"
+            ref = ws.model.encode(torch.from_numpy(x), torch.ones(2, n - 1, dtype=torch.bool)).numpy()
+        got = ws.fast.encode(x)
+        assert np.abs(got - ref).max() < 2e-5
+        p = piece_inputs(leg(seed, n=n), planner.LegLimits())
+        with torch.inference_mode():
+            out = ws.model.piece_head(torch.from_numpy(ref[:1]), torch.zeros(len(p["segment"]), dtype=torch.long),
+                                      torch.from_numpy(p["segment"]).long(), torch.from_numpy(p["features"])).numpy()
+        assert np.abs(ws.fast.piece_head(ref[0], p["segment"], p["features"]) - out).max() < 2e-5
