@@ -60,6 +60,72 @@ def _two_loop_py(q, S, Y, rs, order, h0, out):
 _two_loop = _nb.njit(cache=True, nogil=True)(_two_loop_py) if _nb is not None else None
 
 
+def _direction_py(x, g, lo, hi, S, Y, rs, order, h0, first_step, d):
+    """The search direction d (filled) and its slope g.d: the projected gradient (a variable at
+    a bound whose gradient points outward is held), H times it by the two-loop recursion over
+    the pairs in `order` (none: along -g, its largest component first_step), held components
+    zeroed. Returns (largest projected-gradient component, slope); the loop's numpy steps in one
+    compiled call (some 20 small array operations per iteration otherwise)."""
+    n = x.shape[0]
+    pg = np.empty(n)
+    gmax = 0.0
+    for i in range(n):
+        held = (x[i] <= lo[i] and g[i] > 0.0) or (x[i] >= hi[i] and g[i] < 0.0)
+        pg[i] = 0.0 if held else g[i]
+        if abs(pg[i]) > gmax:
+            gmax = abs(pg[i])
+    if not gmax > 0.0:
+        for i in range(n):
+            d[i] = 0.0
+        return gmax, 0.0
+    if order.shape[0]:
+        _two_loop(pg, S, Y, rs, order, h0, d)
+        for i in range(n):
+            d[i] = 0.0 if pg[i] == 0.0 and g[i] != 0.0 else -d[i]
+    else:
+        for i in range(n):
+            d[i] = -pg[i] * (first_step / gmax)
+    slope = 0.0
+    for i in range(n):
+        slope += g[i] * d[i]
+    return gmax, slope
+
+
+def _store_py(x, xn, g, gn, S, Y, rs, slot, h0, starts):
+    """Store the pair s = xn - x, y = gn - g in row `slot` if s.y > 1e-10 y.y (then the per-block
+    H0 scales: s_b.y_b / y_b.y_b, the whole pair's where a block's is not positive); returns
+    whether it was stored."""
+    n = x.shape[0]
+    sy = 0.0
+    yy = 0.0
+    for i in range(n):
+        si = xn[i] - x[i]
+        yi = gn[i] - g[i]
+        sy += si * yi
+        yy += yi * yi
+    if not sy > 1e-10 * yy:   # not stored: the slot may still hold the oldest pair in use
+        return False
+    for i in range(n):
+        S[slot, i] = xn[i] - x[i]
+        Y[slot, i] = gn[i] - g[i]
+    rs[slot] = 1.0 / sy
+    gamma = sy / yy
+    for b in range(starts.shape[0] - 1):
+        sb = 0.0
+        yb = 0.0
+        for i in range(starts[b], starts[b + 1]):
+            sb += S[slot, i] * Y[slot, i]
+            yb += Y[slot, i] * Y[slot, i]
+        h = sb / yb if sb > 0.0 and yb > 0.0 else gamma
+        for i in range(starts[b], starts[b + 1]):
+            h0[i] = h
+    return True
+
+
+_direction = _nb.njit(cache=True, nogil=True)(_direction_py) if _nb is not None else None
+_store = _nb.njit(cache=True, nogil=True)(_store_py) if _nb is not None else None
+
+
 def _apply(q, S, Y, rs, order, h0):
     out = np.empty_like(q)
     if _two_loop is not None:
@@ -106,29 +172,46 @@ def minimize(fun, x0, lo=None, hi=None, *, max_iter=100, memory=20, ftol=1e-9, g
     S, Y, rs = np.zeros((memory, n)), np.zeros((memory, n)), np.zeros(memory)
     count, newest = 0, -1
     h0 = np.ones(n)
+    # compiled bookkeeping (numba installed, contiguous blocks): direction and pair update in one call each
+    fast = _direction is not None and all(isinstance(sel, slice) for sel in sels)
+    if fast:
+        starts = np.array(sorted([sel.start for sel in sels]) + [n], np.int64)
+        d = np.empty(n)
+        no_pairs = np.empty(0, np.int64)
     f, g = fun(x)
     nfev = 1
     it = 0
     while it < max_iter:
-        if bounded:
-            held = ((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0))
-            pg = np.where(held, 0.0, g)
+        if fast:
+            if not np.isfinite(f):
+                break
+            order = (newest - np.arange(count)) % memory if count else no_pairs
+            gmax, slope = _direction(x, g, lo, hi, S, Y, rs, order, h0, FIRST_STEP, d)
+            if gmax <= gtol:
+                break
+            if not slope < 0.0:  # not a descent direction (a stale pair): forget the memory
+                count = 0
+                gmax, slope = _direction(x, g, lo, hi, S, Y, rs, no_pairs, h0, FIRST_STEP, d)
         else:
-            held, pg = None, g
-        if not np.isfinite(f) or np.abs(pg).max() <= gtol:
-            break
-        if count:
-            order = (newest - np.arange(count)) % memory
-            d = -_apply(pg, S, Y, rs, order, h0)
-        else:  # first step (or after a reset): along -g, its largest component FIRST_STEP
-            d = -pg * (FIRST_STEP / float(np.abs(pg).max()))
-        if held is not None:
-            d[held] = 0.0
-        slope = float(g @ d)
-        if not slope < 0.0:  # not a descent direction (a stale pair): forget the memory
-            count = 0
-            d = -pg * (FIRST_STEP / float(np.abs(pg).max()))
+            if bounded:
+                held = ((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0))
+                pg = np.where(held, 0.0, g)
+            else:
+                held, pg = None, g
+            if not np.isfinite(f) or np.abs(pg).max() <= gtol:
+                break
+            if count:
+                order = (newest - np.arange(count)) % memory
+                d = -_apply(pg, S, Y, rs, order, h0)
+            else:  # first step (or after a reset): along -g, its largest component FIRST_STEP
+                d = -pg * (FIRST_STEP / float(np.abs(pg).max()))
+            if held is not None:
+                d[held] = 0.0
             slope = float(g @ d)
+            if not slope < 0.0:  # not a descent direction (a stale pair): forget the memory
+                count = 0
+                d = -pg * (FIRST_STEP / float(np.abs(pg).max()))
+                slope = float(g @ d)
         # backtracking Armijo from the unit step; extended while the slope stays steep
         step, accepted = 1.0, None
         for _ in range(MAX_BACKTRACK):
@@ -156,9 +239,15 @@ def minimize(fun, x0, lo=None, hi=None, *, max_iter=100, memory=20, ftol=1e-9, g
             step *= 2.0
             accepted = (xt, ft, gt)
         xn, fn, gn = accepted
-        s, y = xn - x, gn - g
-        sy = float(s @ y)
-        if sy > 1e-10 * float(y @ y):
+        if fast:
+            if _store(x, xn, g, gn, S, Y, rs, (newest + 1) % memory, h0, starts):
+                newest = (newest + 1) % memory
+                count = min(count + 1, memory)
+            s = sy = None
+        else:
+            s, y = xn - x, gn - g
+            sy = float(s @ y)
+        if sy is not None and sy > 1e-10 * float(y @ y):
             newest = (newest + 1) % memory
             S[newest], Y[newest], rs[newest] = s, y, 1.0 / sy
             count = min(count + 1, memory)

@@ -359,6 +359,12 @@ class _Objective:
         return T, Q.copy(), (xi, n1), start.copy(), end.copy()
 
     def __call__(self, x):
+        if self.fast.compiled:   # one compiled call: no numpy warnings to silence (errstate costs ~10 us)
+            self.evaluations += 1
+            try:
+                return self._evaluate_compiled(x)
+            except ZeroDivisionError:  # the compiled kernel's scalar division (a piece time underflowed)
+                return 1e30, np.zeros_like(x)
         with np.errstate(all="ignore"):  # a trial step far out may overflow: it is then rejected
             try:
                 return self._evaluate(x)
