@@ -19,11 +19,17 @@ def _pass(coef, T, pieces, seg_a, seg_b, ball_c, ball_r, corridor, h_m, vmax, gm
     S = seg_a.shape[1]
     NB = ball_c.shape[1]
     p = np.empty(3)
+    ab = np.empty((S, 3))
+    inv = np.empty(S)
     for ii in range(pieces.shape[0]):
         i = pieces[ii]
         n = max(1, int(np.ceil(T[i] * vmax / h_m)))
         g_hi = -np.inf
         d_hi = 0.0
+        for q in range(S):   # the piece's segments: their directions and inverse squared lengths, once
+            for d in range(3):
+                ab[q, d] = seg_b[i, q, d] - seg_a[i, q, d]
+            inv[q] = 1.0 / max(ab[q, 0] * ab[q, 0] + ab[q, 1] * ab[q, 1] + ab[q, 2] * ab[q, 2], 1e-300)
         for jj in range(n + 1):
             s = jj / n
             for d in range(3):
@@ -31,29 +37,36 @@ def _pass(coef, T, pieces, seg_a, seg_b, ball_c, ball_r, corridor, h_m, vmax, gm
                 for k in range(6, -1, -1):
                     acc = acc * s + coef[i, k, d]
                 p[d] = acc
-            caps = np.inf
+            caps2 = np.inf   # the nearest segment by squared distance: one square root per sample
             for q in range(S):
                 apx = p[0] - seg_a[i, q, 0]
                 apy = p[1] - seg_a[i, q, 1]
                 apz = p[2] - seg_a[i, q, 2]
-                abx = seg_b[i, q, 0] - seg_a[i, q, 0]
-                aby = seg_b[i, q, 1] - seg_a[i, q, 1]
-                abz = seg_b[i, q, 2] - seg_a[i, q, 2]
-                t = (apx * abx + apy * aby + apz * abz) / max(abx * abx + aby * aby + abz * abz, 1e-300)
+                abx = ab[q, 0]
+                aby = ab[q, 1]
+                abz = ab[q, 2]
+                t = (apx * abx + apy * aby + apz * abz) * inv[q]
                 t = min(max(t, 0.0), 1.0)
                 dx = apx - t * abx
                 dy = apy - t * aby
                 dz = apz - t * abz
-                caps = min(caps, np.sqrt(dx * dx + dy * dy + dz * dz))
-            balls = np.inf
-            for q in range(NB):
-                bx = p[0] - ball_c[i, q, 0]
-                by = p[1] - ball_c[i, q, 1]
-                bz = p[2] - ball_c[i, q, 2]
-                balls = min(balls, np.sqrt(bx * bx + by * by + bz * bz) - ball_r[i, q])
-            g_hi = max(g_hi, min(caps - corridor, balls))
-            if balls > 0.0:
-                d_hi = max(d_hi, caps)
+                caps2 = min(caps2, dx * dx + dy * dy + dz * dz)
+            caps = np.sqrt(caps2)
+            # the spheres only matter where this sample could raise the piece's maximum g
+            # (g <= caps - corridor) or its deviation (caps above the largest so far)
+            need_g = caps - corridor > g_hi
+            need_d = caps > d_hi
+            if need_g or need_d:
+                balls = np.inf
+                for q in range(NB):
+                    bx = p[0] - ball_c[i, q, 0]
+                    by = p[1] - ball_c[i, q, 1]
+                    bz = p[2] - ball_c[i, q, 2]
+                    balls = min(balls, np.sqrt(bx * bx + by * by + bz * bz) - ball_r[i, q])
+                if need_g:
+                    g_hi = max(g_hi, min(caps - corridor, balls))
+                if need_d and balls > 0.0:
+                    d_hi = caps
         gm[ii] = g_hi
         dm[ii] = d_hi
         slack[ii] = vmax * (T[i] / n) / 2.0
