@@ -13,6 +13,7 @@ from .leginput import LegLimits, as_waypoints3
 from .memo import memo
 
 
+@memo
 def line_limits(d: np.ndarray, limits):
     """(v, a, j) along each segment direction d (k, 3): each component within its own limit."""
     L = np.linalg.norm(d, axis=1)

@@ -91,6 +91,12 @@ def _bernstein_halves(n):
 
 
 _S_GRID = np.linspace(0.0, 1.0, 9)
+
+
+@lru_cache(maxsize=32)
+def _grid_powers(n):
+    """(n+1, 9): the powers 0..n of the sample grid _S_GRID (values of c at the samples: c @ this)."""
+    return np.ascontiguousarray((_S_GRID[:, None] ** np.arange(n + 1)[None, :]).T)
 PEAK_REL = 1e-13   # the compiled branch and bound stops within this share of the peak (roots: rounding)
 
 
@@ -98,7 +104,7 @@ def _peak(c):
     """max over all pieces and s in [0, 1] of the polynomials c (m, n+1) (ascending), exactly."""
     n = c.shape[1] - 1
     ub = (c @ _bernstein_halves(n)).max(1)
-    lb = (c @ (_S_GRID[:, None] ** np.arange(n + 1)[None, :]).T).max(1)   # includes both ends
+    lb = (c @ _grid_powers(n)).max(1)   # includes both ends
     best = float(lb.max())
     cand = np.flatnonzero(ub > best)
     nbv = _compiled_pass()
