@@ -55,10 +55,10 @@ def limit_peaks(traj: Trajectory, *, prune: bool = True) -> dict[str, float]:
                     a_horizontal=traj.peak_norm(2, (0, 1)), a_up=max(0.0, -az_lo), a_down=max(0.0, az_hi),
                     jerk=traj.peak_norm(3))
     a, T = traj.coefficients, traj.durations
-    vz = _derivative(a, T, 1)[:, :, 2]
-    az = _derivative(a, T, 2)[:, :, 2]
-    return dict(v_horizontal=_peak_norm(_derivative(a, T, 1)[:, :, :2]), v_up=max(0.0, _peak(-vz)),
-                v_down=max(0.0, _peak(vz)), a_horizontal=_peak_norm(_derivative(a, T, 2)[:, :, :2]),
+    v, acc = _derivative(a, T, 1), _derivative(a, T, 2)
+    vz, az = v[:, :, 2], acc[:, :, 2]
+    return dict(v_horizontal=_peak_norm(v[:, :, :2]), v_up=max(0.0, _peak(-vz)),
+                v_down=max(0.0, _peak(vz)), a_horizontal=_peak_norm(acc[:, :, :2]),
                 a_up=max(0.0, _peak(-az)), a_down=max(0.0, _peak(az)), jerk=_peak_norm(_derivative(a, T, 3)))
 
 
@@ -139,7 +139,11 @@ def _peak(c):
 def _peak_norm(c):
     """max |c(s)| (Euclidean norm over the last axis) over all pieces, exactly (via its square)."""
     m, k, D = c.shape
-    outer = np.matmul(c, c.transpose(0, 2, 1)).reshape(m, k * k)
+    # the outer products summed over the components (numpy's batched matmul of tiny matrices is slower)
+    outer = c[:, :, None, 0] * c[:, None, :, 0]
+    for d in range(1, D):
+        outer += c[:, :, None, d] * c[:, None, :, d]
+    outer = outer.reshape(m, k * k)
     sq = outer @ _anti_diagonals(k)
     return float(np.sqrt(max(0.0, _peak(sq))))
 
