@@ -18,55 +18,55 @@ import numba as nb
 def _pass(coef, T, pieces, seg_a, seg_b, ball_c, ball_r, corridor, h_m, vmax, gm, dm, slack):
     S = seg_a.shape[1]
     NB = ball_c.shape[1]
-    p = np.empty(3)
-    ab = np.empty((S, 3))
-    inv = np.empty(S)
+    nmax = 1
+    for ii in range(pieces.shape[0]):
+        nmax = max(nmax, int(np.ceil(T[pieces[ii]] * vmax / h_m)))
+    # a piece's samples stage by stage over arrays (positions, then each segment, then each
+    # sphere): loops without branches or carried values, which the compiler vectorises
+    px = np.empty(nmax + 1)
+    py = np.empty(nmax + 1)
+    pz = np.empty(nmax + 1)
+    caps2 = np.empty(nmax + 1)
+    balls = np.empty(nmax + 1)
     for ii in range(pieces.shape[0]):
         i = pieces[ii]
         n = max(1, int(np.ceil(T[i] * vmax / h_m)))
-        g_hi = -np.inf
-        d_hi = 0.0
-        for q in range(S):   # the piece's segments: their directions and inverse squared lengths, once
-            for d in range(3):
-                ab[q, d] = seg_b[i, q, d] - seg_a[i, q, d]
-            inv[q] = 1.0 / max(ab[q, 0] * ab[q, 0] + ab[q, 1] * ab[q, 1] + ab[q, 2] * ab[q, 2], 1e-300)
+        for d, out in ((0, px), (1, py), (2, pz)):
+            c0, c1, c2, c3 = coef[i, 0, d], coef[i, 1, d], coef[i, 2, d], coef[i, 3, d]
+            c4, c5, c6, c7 = coef[i, 4, d], coef[i, 5, d], coef[i, 6, d], coef[i, 7, d]
+            for jj in range(n + 1):
+                s = jj / n
+                out[jj] = ((((((c7 * s + c6) * s + c5) * s + c4) * s + c3) * s + c2) * s + c1) * s + c0
         for jj in range(n + 1):
-            s = jj / n
-            for d in range(3):
-                acc = coef[i, 7, d]
-                for k in range(6, -1, -1):
-                    acc = acc * s + coef[i, k, d]
-                p[d] = acc
-            caps2 = np.inf   # the nearest segment by squared distance: one square root per sample
-            for q in range(S):
-                apx = p[0] - seg_a[i, q, 0]
-                apy = p[1] - seg_a[i, q, 1]
-                apz = p[2] - seg_a[i, q, 2]
-                abx = ab[q, 0]
-                aby = ab[q, 1]
-                abz = ab[q, 2]
-                t = (apx * abx + apy * aby + apz * abz) * inv[q]
-                t = min(max(t, 0.0), 1.0)
+            caps2[jj] = np.inf
+            balls[jj] = np.inf
+        for q in range(S):
+            ax, ay, az = seg_a[i, q, 0], seg_a[i, q, 1], seg_a[i, q, 2]
+            abx, aby, abz = seg_b[i, q, 0] - ax, seg_b[i, q, 1] - ay, seg_b[i, q, 2] - az
+            ab2 = max(abx * abx + aby * aby + abz * abz, 1e-300)
+            for jj in range(n + 1):
+                apx = px[jj] - ax
+                apy = py[jj] - ay
+                apz = pz[jj] - az
+                t = min(max((apx * abx + apy * aby + apz * abz) / ab2, 0.0), 1.0)
                 dx = apx - t * abx
                 dy = apy - t * aby
                 dz = apz - t * abz
-                caps2 = min(caps2, dx * dx + dy * dy + dz * dz)
-            caps = np.sqrt(caps2)
-            # the spheres only matter where this sample could raise the piece's maximum g
-            # (g <= caps - corridor) or its deviation (caps above the largest so far)
-            need_g = caps - corridor > g_hi
-            need_d = caps > d_hi
-            if need_g or need_d:
-                balls = np.inf
-                for q in range(NB):
-                    bx = p[0] - ball_c[i, q, 0]
-                    by = p[1] - ball_c[i, q, 1]
-                    bz = p[2] - ball_c[i, q, 2]
-                    balls = min(balls, np.sqrt(bx * bx + by * by + bz * bz) - ball_r[i, q])
-                if need_g:
-                    g_hi = max(g_hi, min(caps - corridor, balls))
-                if need_d and balls > 0.0:
-                    d_hi = caps
+                caps2[jj] = min(caps2[jj], dx * dx + dy * dy + dz * dz)
+        for q in range(NB):
+            cx, cy, cz, r = ball_c[i, q, 0], ball_c[i, q, 1], ball_c[i, q, 2], ball_r[i, q]
+            for jj in range(n + 1):
+                bx = px[jj] - cx
+                by = py[jj] - cy
+                bz = pz[jj] - cz
+                balls[jj] = min(balls[jj], np.sqrt(bx * bx + by * by + bz * bz) - r)
+        g_hi = -np.inf
+        d_hi = 0.0
+        for jj in range(n + 1):
+            caps = np.sqrt(caps2[jj])
+            g_hi = max(g_hi, min(caps - corridor, balls[jj]))
+            if balls[jj] > 0.0:
+                d_hi = max(d_hi, caps)
         gm[ii] = g_hi
         dm[ii] = d_hi
         slack[ii] = vmax * (T[i] / n) / 2.0
