@@ -5,7 +5,8 @@ wraps each iteration in some 0.3 ms of Python (its bounds conversion alone is a 
 over every variable), more than the objective itself on short legs. This is the textbook
 method (Nocedal & Wright, Numerical Optimization, algorithms 7.4 / 7.5) with
 
-- the two-loop recursion over the last `memory` pairs (s, y), compiled when numba is installed;
+- the two-loop recursion over the last `memory` pairs (s, y); with numba the whole direction
+  (projection, recursion, slope) and the pair update are one compiled call each;
 - a diagonal initial matrix H0 with one scale per variable block (blocks: the caller's groups,
   e.g. log-times, sphere coordinates, corridor offsets, end jerks): gamma_b = s_b.y_b / y_b.y_b,
   the usual scalar scaling taken per block, so that badly scaled groups of variables do not
