@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import lbfgs, minsnap
+from .memo import memo, scope as memo_scope
 from .adjoint import chain, snap_cost_terms
 from . import warmstart
 from .fasteval import Evaluator, coefficients, piece_factors
@@ -132,6 +133,7 @@ CONV_TOL_GIVEN = 1e-3  # (3e-3 passed in two of four)
 MAX_CUT = 0.95   # a given corner cut is kept this far inside the optimiser's sphere (the map's edge is at infinity)
 
 
+@memo
 def _pieces(W, moving: bool, limits):
     """The piece structure of a sub-leg through W: per drawn segment its pieces' end fractions
     F (n_seg, k) (valid where `valid`), their count, and the lines' figures."""
@@ -357,6 +359,12 @@ class _Objective:
         return T, Q.copy(), (xi, n1), start.copy(), end.copy()
 
     def __call__(self, x):
+        if self.fast.compiled:   # one compiled call: no numpy warnings to silence (errstate costs ~10 us)
+            self.evaluations += 1
+            try:
+                return self._evaluate_compiled(x)
+            except ZeroDivisionError:  # the compiled kernel's scalar division (a piece time underflowed)
+                return 1e30, np.zeros_like(x)
         with np.errstate(all="ignore"):  # a trial step far out may overflow: it is then rejected
             try:
                 return self._evaluate(x)
@@ -429,9 +437,10 @@ def _optimise(sl, limits, corridor, rho, w_kin, w_cor, K, margin, x0, max_iter, 
     return xs, _trajectory(Q, T, start, end), nit, obj.evaluations
 
 
-def _trajectory(Q, T, start, end=None) -> Trajectory:
+def _trajectory(Q, T, start, end=None, a=None) -> Trajectory:
+    """The min-snap trajectory through Q with durations T (a: its coefficients when solved already)."""
     end = np.zeros((3, 3)) if end is None else end
-    a = coefficients(Q, T, start, end)
+    a = coefficients(Q, T, start, end) if a is None else a
     return Trajectory(Q, T, a, start, end, minsnap.cost_from_coefficients(a, T))
 
 
@@ -457,8 +466,8 @@ def _fit_and_check(traj: Trajectory, limits: LegLimits, sets, corridor):
     T, st, en = traj.durations, traj.start.copy(), traj.end.copy()
     best, best_total = None, np.inf
     for r in range(LOCAL_FIT_ROUNDS + 1):
-        try:
-            a = coefficients(traj.waypoints, T, st, en)
+        try:   # round 0: the optimiser's plan itself, its coefficients already solved
+            a = traj.coefficients if r == 0 else coefficients(traj.waypoints, T, st, en)
         except ArithmeticError:  # a stretched piece made the system singular: one factor only
             break
         with np.errstate(all="ignore"):
@@ -471,14 +480,14 @@ def _fit_and_check(traj: Trajectory, limits: LegLimits, sets, corridor):
         if r == 0:
             glob_total = total
         if r and total < min(best_total, glob_total):
-            best, best_total = (T, st.copy(), en.copy()), total
+            best, best_total = (T, st.copy(), en.copy(), a), total
         if f.max() <= 1.0 or r == LOCAL_FIT_ROUNDS:
             break
         T = T * f
         st[2] *= f[0] ** -3.0   # the free end jerks scale with their pieces, as under one factor
         en[2] *= f[-1] ** -3.0
     if best is not None:
-        loc, lpk = _fit_limits(_trajectory(traj.waypoints, *best), limits)
+        loc, lpk = _fit_limits(_trajectory(traj.waypoints, *best), limits)   # (its coefficients kept)
         if loc.total_time < glob_total:
             bound, dev = corridor_check(loc, sets, corridor, vmax=speed_bound(lpk))
             if bound <= 0.0:
@@ -633,6 +642,13 @@ def plan_leg(waypoints, *, limits: LegLimits | None = None, corridor: float = 2.
     corridor deviation and certified bound, exact peaks against the limits, iterations, solve ms
     (the start provider's time included), the start used, repairs made.
     """
+    with memo_scope():   # the start provider's features and the split share the leg's figures
+        return _plan_leg(waypoints, limits, corridor, acceptance, stops, start_velocity, start_acceleration, rho,
+                         max_iter, tol, samples_per_piece, segment_times, start, conv_tol)
+
+
+def _plan_leg(waypoints, limits, corridor, acceptance, stops, start_velocity, start_acceleration, rho, max_iter, tol,
+              samples_per_piece, segment_times, start, conv_tol):
     t_start = time.perf_counter()
     if not (isinstance(max_iter, (int, np.integer)) and max_iter >= 0):
         raise ValueError(f"max_iter={max_iter!r} must be a non-negative integer number of L-BFGS iterations (e.g. 100).")

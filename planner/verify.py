@@ -55,10 +55,10 @@ def limit_peaks(traj: Trajectory, *, prune: bool = True) -> dict[str, float]:
                     a_horizontal=traj.peak_norm(2, (0, 1)), a_up=max(0.0, -az_lo), a_down=max(0.0, az_hi),
                     jerk=traj.peak_norm(3))
     a, T = traj.coefficients, traj.durations
-    vz = _derivative(a, T, 1)[:, :, 2]
-    az = _derivative(a, T, 2)[:, :, 2]
-    return dict(v_horizontal=_peak_norm(_derivative(a, T, 1)[:, :, :2]), v_up=max(0.0, _peak(-vz)),
-                v_down=max(0.0, _peak(vz)), a_horizontal=_peak_norm(_derivative(a, T, 2)[:, :, :2]),
+    v, acc = _derivative(a, T, 1), _derivative(a, T, 2)
+    vz, az = v[:, :, 2], acc[:, :, 2]
+    return dict(v_horizontal=_peak_norm(v[:, :, :2]), v_up=max(0.0, _peak(-vz)),
+                v_down=max(0.0, _peak(vz)), a_horizontal=_peak_norm(acc[:, :, :2]),
                 a_up=max(0.0, _peak(-az)), a_down=max(0.0, _peak(az)), jerk=_peak_norm(_derivative(a, T, 3)))
 
 
@@ -91,6 +91,12 @@ def _bernstein_halves(n):
 
 
 _S_GRID = np.linspace(0.0, 1.0, 9)
+
+
+@lru_cache(maxsize=32)
+def _grid_powers(n):
+    """(n+1, 9): the powers 0..n of the sample grid _S_GRID (values of c at the samples: c @ this)."""
+    return np.ascontiguousarray((_S_GRID[:, None] ** np.arange(n + 1)[None, :]).T)
 PEAK_REL = 1e-13   # the compiled branch and bound stops within this share of the peak (roots: rounding)
 
 
@@ -98,7 +104,7 @@ def _peak(c):
     """max over all pieces and s in [0, 1] of the polynomials c (m, n+1) (ascending), exactly."""
     n = c.shape[1] - 1
     ub = (c @ _bernstein_halves(n)).max(1)
-    lb = (c @ (_S_GRID[:, None] ** np.arange(n + 1)[None, :]).T).max(1)   # includes both ends
+    lb = (c @ _grid_powers(n)).max(1)   # includes both ends
     best = float(lb.max())
     cand = np.flatnonzero(ub > best)
     nbv = _compiled_pass()
@@ -133,7 +139,11 @@ def _peak(c):
 def _peak_norm(c):
     """max |c(s)| (Euclidean norm over the last axis) over all pieces, exactly (via its square)."""
     m, k, D = c.shape
-    outer = np.matmul(c, c.transpose(0, 2, 1)).reshape(m, k * k)
+    # the outer products summed over the components (numpy's batched matmul of tiny matrices is slower)
+    outer = c[:, :, None, 0] * c[:, None, :, 0]
+    for d in range(1, D):
+        outer += c[:, :, None, d] * c[:, None, :, d]
+    outer = outer.reshape(m, k * k)
     sq = outer @ _anti_diagonals(k)
     return float(np.sqrt(max(0.0, _peak(sq))))
 
