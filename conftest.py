@@ -2,7 +2,13 @@
 the conftests it loads first). The suite runs on pytest-xdist workers (README)."""
 from __future__ import annotations
 
+import os
+import threading
+
 import numpy as np
+import pytest
+
+CPU_BOUND_NICE = 10      # the cpu_bound group's test bodies run at this nice value under xdist
 
 
 def pytest_sessionstart(session):
@@ -30,3 +36,38 @@ def pytest_collection_modifyitems(session, config, items):
         m = item.get_closest_marker("slow")
         return float(m.args[0]) if m and m.args else 0.0
     items.sort(key=lambda it: -expected(it))
+
+
+def _cpu_bound(item) -> bool:
+    m = item.get_closest_marker("xdist_group")
+    return m is not None and (m.args[:1] == ("cpu_bound",) or m.kwargs.get("name") == "cpu_bound")
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_pyfunc_call(pyfuncitem):
+    """Under xdist, a cpu_bound test's body runs in a thread of its own at nice CPU_BOUND_NICE
+    (Linux: a thread's nice value is its own, and a thread that ends needs no restoring, which an
+    unprivileged process could not do; the subprocesses it starts, Chromium, inherit it). The
+    flights on the other workers then get the cores first when they need them; the CPU-bound tests
+    take what is left. Their fixtures and assertions are unchanged; only the OS's priority differs."""
+    if not (_cpu_bound(pyfuncitem) and os.environ.get("PYTEST_XDIST_WORKER") and hasattr(os, "setpriority")):
+        return None
+    args = {a: pyfuncitem.funcargs[a] for a in pyfuncitem._fixtureinfo.argnames}
+    failure = []
+
+    def body():
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), CPU_BOUND_NICE)
+        except OSError:
+            pass                                 # not allowed here: run at the normal priority
+        try:
+            pyfuncitem.obj(**args)
+        except BaseException as exc:             # re-raised in the test's own thread below
+            failure.append(exc)
+
+    worker = threading.Thread(target=body, name=f"cpu-bound:{pyfuncitem.name}")
+    worker.start()
+    worker.join()
+    if failure:
+        raise failure[0]
+    return True
