@@ -21,6 +21,7 @@ iterations, interleaved in the same run (--ref REV: also that git revision's pla
 from __future__ import annotations
 
 import argparse
+import functools
 import glob
 import os
 import sys
@@ -404,12 +405,14 @@ def reference_plan_leg(rev=REF_REV, start=None):
     return plan
 
 
-def scaling(sizes=(30, 100, 300, 1000), ref="", max_iter=None):
+def scaling(sizes=(30, 100, 300, 1000), ref="", max_iter=None, rho=None):
     """p50 of plan_leg on 60 m survey lines, the starts interleaved (one call each, alternately)
     on the same machine load: learned (the companion's default: the learned start, convergence
     stop), cold (the hand-made start, the same stop) and cold it=100 (the hand-made start, 100
     iterations, no stop: the planner before issue 16); with max_iter, also the learned start
-    capped there; with `ref`, that git revision's plan_leg too."""
+    capped there; with `ref`, that git revision's plan_leg too. rho: the weight of time against
+    snap (default plan_leg's 1000; the companion flies at companion.flight.planning.TIMEOPT_RHO)."""
+    plan_leg = functools.partial(planner.plan_leg, rho=rho) if rho is not None else planner.plan_leg
     ref_fn = reference_plan_leg(ref) if ref else None
     ref_learned = reference_plan_leg(ref, "learned") if ref else None
     methods = [("learned", lambda w, limits: plan_leg(w, limits=limits, start="learned")),
@@ -454,6 +457,8 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="smaller generated set")
     ap.add_argument("--scaling", action="store_true", help="only the plan_leg timing at 30/100/300/1000 points")
     ap.add_argument("--max-iter", type=int, default=None, help="--scaling: also time plan_leg with this max_iter")
+    ap.add_argument("--rho", type=float, default=None, help="--scaling: plan_leg's weight of time against snap "
+                    "(default 1000; the companion flies at 30)")
     ap.add_argument("--ref", default="", help="git revision whose planner --scaling times alongside "
                     f"(e.g. {REF_REV}, before the issue-13 speed work; default none)")
     ap.add_argument("--start", default="learned", choices=["learned", "hand-made"],
@@ -462,7 +467,7 @@ def main(argv=None):
     global START
     START = args.start
     if args.scaling:
-        scaling(ref=args.ref, max_iter=args.max_iter)
+        scaling(ref=args.ref, max_iter=args.max_iter, rho=args.rho)
         return
     missions, skipped = file_missions()
     missions.update(generated_missions(args.quick))
