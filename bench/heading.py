@@ -85,13 +85,15 @@ def rule_heading(items, origin, t, pos, yaw0: float, autopilot: str = "px4") -> 
     return np.array(out)
 
 
-def compare(name: str, comp, auto, free: list, yaw_limit_deg: float, rule=None) -> list:
+def compare(name: str, comp, auto, free: list, yaw_limit_deg: float, rule=None, on_rule_track=None) -> list:
     """Rows (metric, companion, AUTO, target, ok) for one mission; rule: the figures of AUTO's rule
-    along the companion's own track (rule_heading), where known."""
+    along the companion's own track (rule_heading), where known; on_rule_track: the companion's
+    figures on the track the rule was run along, where that is not comp's (a log's estimate)."""
     hd = _heading_diff(comp.headings, auto.headings, free) if comp.headings and auto.headings else math.nan
-    hr = _heading_diff(comp.headings, rule.headings, free) if rule is not None and rule.headings else math.nan
-    hlr = (_heading_diff(comp.leg_headings, rule.leg_headings, [True] * len(comp.leg_headings))
-           if rule is not None and comp.leg_headings and rule.leg_headings else math.nan)
+    rc = on_rule_track or comp
+    hr = _heading_diff(rc.headings, rule.headings, free) if rule is not None and rule.headings else math.nan
+    hlr = (_heading_diff(rc.leg_headings, rule.leg_headings, [True] * len(rc.leg_headings))
+           if rule is not None and rc.leg_headings and rule.leg_headings else math.nan)
     hl = (_heading_diff(comp.leg_headings, auto.leg_headings, [True] * len(comp.leg_headings))
           if comp.leg_headings and auto.leg_headings else math.nan)
     yaw_bound = max(auto.yaw_rate_p99, yaw_limit_deg)
@@ -160,22 +162,27 @@ def _ulog_figures(path: Path, w: np.ndarray):
 
 
 def ulog_pair(auto_path: Path, comp_path: Path, mission: Path) -> None:
+    """The ULog pair's figures side by side; the heading choice also against AUTO's rule run along
+    the companion log's own estimated track (what PX4's rule reads), both at that track's closest
+    approaches."""
     from companion.sim.geo import latlon_to_ned
     items = read_qgc_wpl(mission)
-    a_log = load_px4_ulog(auto_path)
-    ref = a_log.ref
-    w = []
-    for it in items:
-        if it.command == 16:
-            n, e = latlon_to_ned(it.x, it.y, ref[0], ref[1])
-            w.append((n, e, -it.z))
-    w = np.array(w)
-    auto, _ = _ulog_figures(auto_path, w)
-    comp, c_log = _ulog_figures(comp_path, w)
+
+    def waypoints(log):
+        return np.array([(*latlon_to_ned(it.x, it.y, log.ref[0], log.ref[1]), -it.z) for it in items if it.command == 16])
+    a_log, c_log = load_px4_ulog(auto_path), load_px4_ulog(comp_path)
+    auto, _ = _ulog_figures(auto_path, waypoints(a_log))
+    w = waypoints(c_log)
+    comp, _ = _ulog_figures(comp_path, w)
+    yaw = np.interp(c_log.t, c_log.att_t, np.unwrap(c_log.yaw))
+    ry = rule_heading(items, c_log.ref, c_log.t, c_log.pos, float(yaw[0]))
+    by_rule = flight_figures(c_log.t, c_log.pos, c_log.t, ry, np.zeros(len(ry)), w, RADIUS)
+    comp_est = flight_figures(c_log.t, c_log.pos, c_log.t, yaw, np.zeros(len(yaw)), w, RADIUS)
     free = [not math.isfinite(it.param4) for it in items if it.command == 16]
-    rows = compare(comp_path.name, comp, auto, free, c_log.params.get("MPC_YAWRAUTO_MAX", 60.0))
-    table(f"ULog pair: {comp_path.name} vs {auto_path.name} (time NaN: the flight did not reach the last waypoint; its figures run to the end of its log)",
-          ("log", "metric", "companion", "AUTO", "target", ""), rows)
+    rows = compare(comp_path.name, comp, auto, free, c_log.params.get("MPC_YAWRAUTO_MAX", 60.0), by_rule, comp_est)
+    short = [n for n, f in ((comp_path.name, comp), (auto_path.name, auto)) if not math.isfinite(f.first_to_last_s)]
+    note = f" ({', '.join(short)}: the flight did not reach the last waypoint; its figures run to the end of its log)" if short else ""
+    table(f"ULog pair: {comp_path.name} vs {auto_path.name}{note}", ("log", "metric", "companion", "AUTO", "target", ""), rows)
 
 
 def lag_tables(data: Path) -> None:
