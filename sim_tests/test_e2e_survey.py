@@ -111,10 +111,12 @@ HEADING_TOL_DEG = 10.0
 
 def assert_heading_as_auto(sim, items):
     """The vehicle's heading at each waypoint's closest approach against AUTO's rule run along
-    the same flown track (the heading AUTO would have chosen on this flight)."""
+    the same flown track (the heading AUTO would have chosen on this flight). The track is the
+    autopilot's estimate, as PX4's own rule reads it: near a waypoint the bearing to it turns
+    fast, and the estimate's wander about the truth (tenths of a metre, as EKF2's) would turn it."""
     hist = [s for s in list(sim.history) if s.armed]
     t = np.array([s.t for s in hist])
-    pos = np.array([s.position for s in hist])
+    pos = np.array([s.est_position for s in hist])
     yaw = np.unwrap([s.yaw for s in hist])
     rule = AutoMission(items, sim.origin, tuple(sim.home_ned), AutoConfig.from_params("px4", sim.params),
                        vehicle_pos=tuple(pos[0]), vehicle_yaw=float(yaw[0]))

@@ -3,6 +3,7 @@
 Short missions; the flights whose subject is not wall-clock timing run on the simulator's scaled
 clock (tests/sim_clock.py); the pilot's takeover and the re-plan reaction time on the wall clock.
 """
+import gc
 import threading
 import time
 
@@ -124,6 +125,33 @@ def test_stop_while_flying_requests_hold():
         th.join(10)
         assert sim.wait_for(lambda s: s.mode == "AUTO.LOITER", timeout=3)
     assert "stopped by the user" in result["r"].stop_reason
+
+
+@pytest.mark.usefixtures("sim_clock")
+def test_the_heap_from_before_the_stream_is_frozen_out_of_collections_while_flying_and_back_after():
+    # a full collection of what the imports, the model and the plans leave held the interpreter
+    # 0.25-0.4 s in flight (12-20 missed setpoints); the app collects once and freezes it before
+    # streaming. A cyclic object made before the flight: out of every generation while streaming
+    # (no collection walks it), back after the flight (a long-lived process can free it).
+    marker = []
+    marker.append(marker)
+
+    def tracked():
+        return any(o is marker for o in gc.get_objects())
+    assert tracked()
+    seen = {}
+    with SimAutopilot("px4", ekf_settle_s=0) as sim:
+        assert upload(sim, square(sim)).accepted
+        app = Companion(config(sim))
+        result = {}
+        th = threading.Thread(target=lambda: result.setdefault("r", app.run()))
+        th.start()
+        assert sim.wait_for(lambda s: s.mode == "OFFBOARD", timeout=40)
+        seen["frozen"], seen["tracked"] = gc.get_freeze_count(), tracked()
+        th.join(60)
+    assert result["r"].completed, result["r"].stop_reason
+    assert seen["frozen"] > 10_000 and not seen["tracked"], seen
+    assert gc.get_freeze_count() == 0 and tracked()
 
 
 # "re-planned within 2 s" is a reaction time: the wall clock

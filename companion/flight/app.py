@@ -48,6 +48,7 @@ planning time, the allocator flown, the stop reason, whether a failsafe was seen
 from __future__ import annotations
 
 import concurrent.futures
+import gc
 import logging
 import math
 import threading
@@ -148,6 +149,7 @@ class Companion:
         self._stop_event = threading.Event()
         self._stop_why: Stop | None = None
         self._took_control = False   # we armed, took off or engaged: a stop requests hold from then on
+        self._heap_frozen = False    # _settle_heap froze the heap before streaming (undone at shutdown)
         self._stop_lock = threading.Lock()
         self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner")
         self._warm: concurrent.futures.Future | None = None  # the planner's warm-up (first plan waits for it)
@@ -544,6 +546,7 @@ class Companion:
         """Prime the stream, switch to offboard/guided, re-plan from the present state and start
         flying it; False if a stop came on the way."""
         cfg, st = self.cfg, self.link.state
+        self._settle_heap()
         self.monitor = StallMonitor(self._halt, stall_s=cfg.stall_s,
                                     planning_timeout_s=cfg.planning_timeout_s).start()
         self.streamer = Streamer(self.link, rate_hz=cfg.rate_hz, stray_m=cfg.stray_m, on_stop=self._halt,
@@ -575,6 +578,17 @@ class Companion:
         self._schedule_actions(route, plan)
         self._follow_plan(plan)
         return True
+
+    def _settle_heap(self) -> None:
+        """One full garbage collection now, before the stream starts, and the survivors frozen out
+        of later ones (gc.freeze). What the imports, the model and the plan leave is ~10^5 objects:
+        an automatic full collection of them in flight holds the interpreter 0.25-0.4 s on a
+        2-core computer (measured with gc.callbacks in the sim_tests' processes), 12-20 missed
+        setpoints at 50 Hz and a tripped stall watchdog. Later collections see only what the
+        flight itself allocates. Undone at shutdown, so that a long-lived process can free them."""
+        gc.collect()
+        gc.freeze()
+        self._heap_frozen = True
 
     def _wait_for_the_pilot(self) -> bool:
         """The vehicle was flying when we came (a restart of the service in the air, a pilot who
@@ -940,6 +954,9 @@ class Companion:
                 self._earlier_targets[t.seq] = (t, d)
 
     def _shutdown(self) -> None:
+        if self._heap_frozen:
+            gc.unfreeze()
+            self._heap_frozen = False
         if self.actions is not None:
             self.actions.stop()
         if self.streamer is not None:

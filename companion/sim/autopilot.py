@@ -86,6 +86,7 @@ class Sample:
     armed: bool
     yaw: float = 0.0          # heading (rad) and body yaw rate (rad/s)
     yaw_rate: float = 0.0
+    est_position: np.ndarray | None = None   # what the autopilot believes (its AUTO rules run on this)
 
 
 class SimAutopilot:
@@ -793,7 +794,8 @@ class SimAutopilot:
         if self.now - self._last_hist >= 0.05:
             self._last_hist = self.now
             self.history.append(Sample(self.now, self.vehicle.position.copy(), self.vehicle.velocity.copy(),
-                                       self.mode, self.armed, self.vehicle.yaw, self.vehicle.yaw_rate))
+                                       self.mode, self.armed, self.vehicle.yaw, self.vehicle.yaw_rate,
+                                       self.vehicle.est_position.copy()))
 
     def _limits_for(self, beh: str) -> Limits:
         lim = self._limits()
