@@ -217,9 +217,9 @@ def flown_deviation(sim: SimAutopilot, items: list[MissionItem]) -> float:
 #   swing out (1.1 m on the shared survey in the calibrated simulator, offline).
 # - YAW_RATE_P99_DEG: the vehicle's yaw-rate p99 while the companion flies, within PX4's
 #   MPC_YAWRAUTO_MAX (60 deg/s by default): the heading is planned within it, never stepped.
-#   ArduPilot: ATC_SLEW_YAW (60 deg/s) + 20 %: its turns are planned at ATC_ACCEL_Y_MAX (270 deg/s^2),
-#   which the SIH airframe's fitted yaw (240 deg/s^2, 0.35 s lag) overshoots by ~17 % with
-#   ATC_ANG_YAW_P 4.5 (no ArduPilot log to calibrate its yaw loop against).
+#   ArduPilot: ATC_SLEW_YAW (60 deg/s) + 20 %: the SIH airframe's fitted yaw (240 deg/s^2, 0.35 s
+#   lag) with ATC_ANG_YAW_P 4.5 overshoots a turn by ~15 % (no ArduPilot log to calibrate its yaw
+#   loop against); the companion plans at 0.9 x the slew (flight/limits.heading_rule), p99 ~62.
 TRACKING_RMS_M = 2.0
 FLOWN_CORRIDOR_M = 2.0
 YAW_RATE_P99_DEG = {"px4": 60.0, "ardupilot": 72.0}

@@ -51,8 +51,9 @@ def test_rules_and_limits_are_read_with_their_units():
     ap = heading_rule("ardupilot", {})
     # ATC_SLEW_YAW centideg/s, ATC_ACCEL_Y_MAX centideg/s^2, ATC_RATE_Y_MAX deg/s (0: no limit)
     assert (ap.mode, ap.param4) == ("next_waypoint", False)
-    assert math.degrees(ap.rate) == pytest.approx(60.0) and math.degrees(ap.acc) == pytest.approx(270.0)
-    assert math.degrees(heading_rule("ardupilot", {"ATC_RATE_Y_MAX": 30.0}).rate) == pytest.approx(30.0)
+    # the slew (or the rate limit) with the linear maxima's margin: the attitude loop overshoots it
+    assert math.degrees(ap.rate) == pytest.approx(0.9 * 60.0) and math.degrees(ap.acc) == pytest.approx(270.0)
+    assert math.degrees(heading_rule("ardupilot", {"ATC_RATE_Y_MAX": 30.0}).rate) == pytest.approx(0.9 * 30.0)
     assert heading_rule("ardupilot", {"WP_YAW_BEHAVIOR": 0}).mode == "hold"
     assert drag_feedforward("px4", {"SIH_KDV": 1.5, "SIH_MASS": 2.0})[0] == pytest.approx(0.75)
     assert drag_feedforward("px4", {})[0] == 0.0 and drag_feedforward("ardupilot", {"SIH_KDV": 1.0})[0] == 0.0

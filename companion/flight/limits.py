@@ -261,6 +261,11 @@ def heading_rule(autopilot: str, params: dict[str, float]) -> HeadingRule:
     acc_src = f"ATC_ACCEL_Y_MAX {p['ATC_ACCEL_Y_MAX']:g}"
     if acc <= 0:   # 0 disables ArduPilot's limit: plan at its documented default instead
         acc, acc_src = ARDUPILOT_YAW_DEFAULTS["ATC_ACCEL_Y_MAX"] * 0.01, "ATC_ACCEL_Y_MAX 0 (off): 27000 assumed"
+    # ArduPilot's attitude controller follows a yaw target slewing at exactly ATC_SLEW_YAW with a
+    # rate overshoot (p99 70-72 deg/s at 60 in the simulator's fitted yaw loop, up to 74.5 under
+    # load; no ArduPilot log to calibrate it against): DEFAULT_MARGIN of it, as for the linear
+    # maxima, keeps the flown rate at the slew (p99 ~62) with room to correct
+    rate *= DEFAULT_MARGIN
     return HeadingRule("ardupilot", ARDUPILOT_YAW_BEHAVIORS.get(beh, "next_waypoint"), False,
                        math.radians(max(rate, 1.0)), math.radians(acc),
-                       f"WP_YAW_BEHAVIOR {beh}, ATC_SLEW_YAW {p['ATC_SLEW_YAW']:g}, ATC_RATE_Y_MAX {rmax:g}, {acc_src}")
+                       f"WP_YAW_BEHAVIOR {beh}, {DEFAULT_MARGIN:g} x ATC_SLEW_YAW {p['ATC_SLEW_YAW']:g} / ATC_RATE_Y_MAX {rmax:g}, {acc_src}")
