@@ -12,7 +12,10 @@ Real time (`@pytest.mark.wallclock`) is kept where wall-clock timing is the subj
   exception (timeouts and failsafes against a real-time peer);
 - test_e2e_pilot.py's three-minute mission over a link losing 20 % each way, and its "go to
   item k re-planned within 1 s" (the reaction time is the subject);
-- test_clock_equivalence.py, which flies the same mission on both clocks itself.
+- test_clock_equivalence.py, which flies the same mission on both clocks itself;
+- test_e2e_pilot.py's re-upload mid-flight by MAVProxy: its upload is a wall-clock subprocess
+  that must land while the vehicle is between given waypoints (at 4x, MAVProxy's start-up on a
+  slow machine let the vehicle reach the moved last waypoint first).
 (test_demo.py runs `companion demo` in its own process, as a user does: the wall clock by nature.)
 Real GCS clients in their own processes (MAVProxy, mavsdk_server) keep the wall clock; they only
 upload (their retries are slower than the simulator's, never faster), so the flights after their

@@ -73,6 +73,7 @@ def upload_pymavlink(sim, items):
         assert g.upload(items).accepted
 
 
+@pytest.mark.wallclock   # the MAVProxy upload must land mid-mission (conftest: Clock)
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_reupload_with_last_waypoint_moved_continues_at_the_current_item(autopilot, mavsdk_gcs, tmp_path):
     items = survey(autopilot)

@@ -580,13 +580,13 @@ class Companion:
         return True
 
     def _settle_heap(self) -> None:
-        """One full garbage collection now, before the stream starts, and the survivors frozen out
-        of later ones (gc.freeze). What the imports, the model and the plan leave is ~10^5 objects:
-        an automatic full collection of them in flight holds the interpreter 0.25-0.4 s on a
-        2-core computer (measured with gc.callbacks in the sim_tests' processes), 12-20 missed
-        setpoints at 50 Hz and a tripped stall watchdog. Later collections see only what the
-        flight itself allocates. Undone at shutdown, so that a long-lived process can free them."""
-        gc.collect()
+        """Freeze what the imports, the model and the plan left on the heap (gc.freeze) before the
+        stream starts. It is ~10^5 objects or more: an automatic full collection of them in flight
+        held the interpreter 0.25-0.4 s on a 2-core computer (measured with gc.callbacks in the
+        sim_tests' processes), 12-20 missed setpoints at 50 Hz and a tripped stall watchdog. Later
+        collections see only what the flight itself allocates. No gc.collect() first: on a large
+        heap (one process that has run hundreds of flights) it held the interpreter for seconds
+        itself. Undone at shutdown, so that a long-lived process can free it."""
         gc.freeze()
         self._heap_frozen = True
 
