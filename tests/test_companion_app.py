@@ -130,7 +130,7 @@ def test_stop_while_flying_requests_hold():
 @pytest.mark.usefixtures("sim_clock")
 def test_the_heap_from_before_the_stream_is_frozen_out_of_collections_while_flying_and_back_after():
     # a full collection of what the imports, the model and the plans leave held the interpreter
-    # 0.25-0.4 s in flight (12-20 missed setpoints); the app collects once and freezes it before
+    # 0.25-0.4 s in flight (12-20 missed setpoints); the app freezes it (gc.freeze) before
     # streaming. A cyclic object made before the flight: out of every generation while streaming
     # (no collection walks it), back after the flight (a long-lived process can free it).
     marker = []
