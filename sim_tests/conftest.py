@@ -6,7 +6,9 @@ Clock. The simulated autopilot and the companion share one clock (companion/cloc
 on the simulator's own clock at SIM_RATE simulated seconds per wall second unless marked
 `wallclock`: the same assertions, the same missions, in a fraction of the wall time. Scaling is
 conservative for anything measured in flight time: the CPU work of planning, downloading and
-checking takes the same wall time, so the vehicle sees it take SIM_RATE times longer.
+checking takes the same wall time, so the vehicle sees it take SIM_RATE times longer. (The 5 s
+planning budget is the companion computer's own seconds, perf_counter, on either clock: it bounds
+the computer's work, not flight time, and the app's wait on the plan was in wall seconds already.)
 Real time (`@pytest.mark.wallclock`) is kept where wall-clock timing is the subject:
 - test_e2e_faults.py: link loss, outages, the watchdog, the pilot's takeover, a planner
   exception (timeouts and failsafes against a real-time peer);

@@ -211,6 +211,22 @@ def test_stall_monitor_catches_a_stream_that_stops_ticking_and_a_stuck_planner()
     m2.close()
 
 
+def test_the_planning_budget_is_the_companion_computers_seconds_also_on_a_scaled_clock():
+    # a test flying at 4x must not give a plan a budget four times tighter than a vehicle does
+    # (the app's own wait on the plan is in wall seconds too)
+    import time
+    stops = []
+    with clock.scaled(4.0):
+        m = StallMonitor(stops.append, stall_s=100, planning_timeout_s=0.5).start()
+        m.planning(True)
+        t0 = time.perf_counter()
+        clock.sleep(1.2)                     # 0.3 s of the computer's time: 1.2 s on the clock
+        assert time.perf_counter() - t0 < 0.5 and not stops, stops
+        clock.sleep(1.6)                     # 0.7 s in all: past the budget
+        m.close()
+    assert len(stops) == 1 and "planning took longer than 0.5 s" in stops[0].reason
+
+
 def test_a_pause_of_the_whole_process_is_not_a_stall_but_a_stream_that_stays_silent_is(monkeypatch):
     # every thread sees the clock jump 1 s at once (the process was descheduled); the stream's
     # next tick comes within a period of waking: no stop. Then the stream really stops: a stop.

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from dataclasses import dataclass
 
 from companion import clock
@@ -103,7 +104,10 @@ class StallMonitor:
         self.last_tick = clock.monotonic()
 
     def planning(self, active: bool) -> None:
-        self.planning_since = clock.monotonic() if active else None
+        # planning is the companion computer's work, timed in its seconds (perf_counter), as the
+        # app's own wait on the plan is: under a test's scaled clock the same plan would
+        # otherwise face a budget SIM_RATE times tighter than on a vehicle (where both agree)
+        self.planning_since = time.perf_counter() if active else None
 
     def pause(self) -> None:
         """Streaming ended on purpose: stop watching it."""
@@ -133,7 +137,7 @@ class StallMonitor:
                 self._stop.set()
                 self.on_stop(Stop(f"the setpoint stream stalled for {silent:.2f} s: streaming "
                                   "stopped, hold requested.", hold=True))
-            elif self.planning_since is not None and now - self.planning_since > self.planning_timeout_s:
+            elif self.planning_since is not None and time.perf_counter() - self.planning_since > self.planning_timeout_s:
                 self._stop.set()
                 self.on_stop(Stop(f"planning took longer than {self.planning_timeout_s:g} s: streaming stopped, "
                                   "hold requested.", hold=True))
