@@ -78,6 +78,9 @@ def turn_share_time(share: float) -> float:
     return 0.5 * (lo + hi)
 
 
+_EVAL_BLOCK = 1 << 16      # elements of the instants x turns matrix evaluated at once
+
+
 def _s(u: np.ndarray, nu: int) -> np.ndarray:
     """s(u) (or its nu-th derivative in u) with u clipped to [0, 1]: 0 before, 1 (rates 0) after."""
     inside = (u > 0.0) & (u < 1.0)
@@ -170,9 +173,14 @@ class HeadingProfile:
         if idx is not None:
             starts, deltas, dur = starts[idx], deltas[idx], dur[idx]
         if len(starts):
-            # only turns that have started matter for the angle; only running ones for its rates
-            u = (flat[:, None] - starts[None, :]) / dur[None, :]
-            out = out + (_s(u, nu) * (deltas / dur ** nu)[None, :]).sum(axis=1)
+            # only turns that have started matter for the angle; only running ones for its rates.
+            # Every instant against every turn, in row blocks that keep the matrix in cache (a
+            # long survey's 10^5 instants x 10^3 turns would otherwise be gigabytes)
+            w = deltas / dur ** nu
+            rows = max(1, _EVAL_BLOCK // len(starts))
+            for a in range(0, len(flat), rows):
+                u = (flat[a:a + rows, None] - starts[None, :]) / dur[None, :]
+                out[a:a + rows] += _s(u, nu) @ w
         return out.reshape(t.shape) if t.ndim else float(out[0])
 
     def state(self, t: float) -> tuple[float, float, float]:

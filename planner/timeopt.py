@@ -39,6 +39,7 @@ can reach the peak, the corridor samples in one compiled pass when numba is inst
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -516,14 +517,41 @@ def _fit_limits(traj: Trajectory, limits: LegLimits) -> tuple[Trajectory, dict]:
         pk = limit_peaks(out)
         return out, pk, time_factor(pk, limits)
 
-    total, out = 1.0, traj
-    for _ in range(40):
-        total *= eta if eta > 1 else 1.0 + 0.5 * (eta - 1.0)
-        total = min(total, 4.0)  # stretching cannot undo what the start state itself forces
-        out, peaks, eta = at(total)
-        if 0.995 < eta <= 1.0 or (total >= 4.0 and eta > 1.0):
-            break
-    return out, peaks  # the caller checks the peaks (a moving start may stay infeasible)
+    # log eta against log total is nearly a line (slope -1 exactly at rest): a secant on it,
+    # kept inside the bracket of the infeasible (eta > 1) and feasible totals seen so far
+    # (each step costs one solve and one exact peak search; a fixed-point iteration took 20-40)
+    if 0.995 < eta <= 1.0:
+        return traj, peaks
+    x, y, slope = 0.0, math.log(max(eta, 1e-9)), -1.0
+    lo, hi = (x if eta > 1.0 else -math.inf), (x if eta <= 1.0 else math.inf)
+    best = (traj, peaks) if eta <= 1.0 else None
+    out = traj
+    for _ in range(FIT_STEPS):
+        nx = min(x + (FIT_TARGET - y) / slope, FIT_MAX_LOG)
+        if not lo < nx < hi:      # the line left the bracket: halve it (or step out of its open side)
+            nx = 0.5 * (lo + hi) if math.isfinite(lo + hi) else (lo + 0.5 if math.isfinite(lo) else hi - 0.5)
+            nx = min(nx, FIT_MAX_LOG)
+        out, peaks, eta = at(math.exp(nx))
+        ny = math.log(max(eta, 1e-9))
+        if abs(nx - x) > 1e-12 and (ny - y) / (nx - x) < -1e-3:
+            slope = (ny - y) / (nx - x)
+        x, y = nx, ny
+        if eta > 1.0:
+            lo = max(lo, x)
+            if x >= FIT_MAX_LOG - 1e-12:
+                break              # stretching cannot undo what the start state itself forces
+        else:
+            hi = min(hi, x)
+            if best is None or out.total_time < best[0].total_time:
+                best = (out, peaks)
+            if eta > 0.995:
+                return out, peaks
+    return best if best is not None else (out, peaks)   # the caller checks the peaks
+
+
+FIT_TARGET = math.log(0.9975)   # the secant aims at the middle of the accepted band (0.995, 1]
+FIT_MAX_LOG = math.log(4.0)     # the most a moving start's fit stretches its sub-leg
+FIT_STEPS = 40
 
 
 def _brake(p0, start, limits: LegLimits):

@@ -361,21 +361,25 @@ def mavproxy_wp_load(sim: SimAutopilot, wpl: Path, workdir: Path, timeout: float
 
 
 def mavproxy_upload(sim: SimAutopilot, cmd: str, workdir: Path, timeout: float = 40.0, *,
-                    linger_s: float = 0.3, output: list | None = None) -> int:
+                    linger_s: float = 0.3, expect: str | None = None, output: list | None = None) -> int:
     """`mavproxy.py --master=... --target-system=1 --non-interactive --cmd=CMD` for a command that
     uploads (wp load, fence load); returns the MISSION_ACK result the simulator gave (0 accepted),
-    after MAVProxy is stopped (`linger_s` after the upload; what it printed goes into `output`)."""
+    after MAVProxy is stopped (`linger_s` after the upload, or once it printed `expect`; what it
+    printed goes into `output`)."""
     before = len(sim.mission.upload_results)
-    out = mavproxy_run(sim, cmd, workdir, lambda s: len(s.mission.upload_results) > before, timeout, linger_s)
+    out = mavproxy_run(sim, cmd, workdir, lambda s: len(s.mission.upload_results) > before, timeout,
+                       linger_s, expect=expect)
     if output is not None:
         output.append(out)
     return sim.mission.upload_results[before]
 
 
 def mavproxy_run(sim: SimAutopilot, cmd: str, workdir: Path, done, timeout: float = 40.0,
-                 linger_s: float = 0.3) -> str:
-    """Run MAVProxy on the GCS link with `--cmd=CMD` until done(sim) holds (then `linger_s` wall seconds more);
-    returns what it printed (it prints the vehicle's STATUSTEXT as it gets them)."""
+                 linger_s: float = 0.3, *, expect: str | None = None) -> str:
+    """Run MAVProxy on the GCS link with `--cmd=CMD` until done(sim) holds, then `linger_s` wall
+    seconds more, or, with `expect`, until MAVProxy printed that text (at most `timeout` wall
+    seconds: a pilot's ground station stays connected; how soon the companion answers is another
+    test's subject). Returns what it printed (it prints the vehicle's STATUSTEXT as it gets them)."""
     exe = Path(sys.executable).with_name("mavproxy.py")
     if not exe.exists():
         pytest.skip("mavproxy.py is not installed in this environment (pip install MAVProxy)")
@@ -383,15 +387,32 @@ def mavproxy_run(sim: SimAutopilot, cmd: str, workdir: Path, done, timeout: floa
                              "--target-system=1", "--non-interactive", f"--state-basedir={workdir}",
                              f"--cmd={cmd}"], cwd=workdir, stdin=subprocess.DEVNULL,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    chunks: list[bytes] = []
+    printed = threading.Event()
+
+    def read():                       # MAVProxy's output as it comes, so that `expect` can end the wait
+        for line in iter(proc.stdout.readline, b""):
+            chunks.append(line)
+            if expect is not None and expect.encode() in line:
+                printed.set()
+        proc.stdout.close()
+
+    reader = threading.Thread(target=read, name="mavproxy-output", daemon=True)
+    reader.start()
     try:
         ok = sim.wait_for(done, timeout=timeout)
-        time.sleep(linger_s)   # MAVProxy's own time to hear what follows: it runs on the wall clock
+        if expect is None:
+            time.sleep(linger_s)      # MAVProxy's own time to hear what follows: it runs on the wall clock
+        elif ok:
+            printed.wait(timeout)
     finally:
         proc.terminate()
         try:
-            out = proc.communicate(timeout=10)[0].decode(errors="replace")
+            proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
             proc.kill()
-            out = proc.communicate()[0].decode(errors="replace")
+            proc.wait()
+        reader.join(10)
+    out = b"".join(chunks).decode(errors="replace")
     assert ok, f"MAVProxy did not finish `{cmd}` within {timeout:.0f} s:\n{out[-2000:]}"
     return out

@@ -90,7 +90,7 @@ def test_reupload_with_last_waypoint_moved_continues_at_the_current_item(autopil
             gcs.upload(moved)
         else:   # MAVProxy `wp load` in flight (it prints the STATUSTEXT it gets while it runs)
             assert mavproxy_upload(sim, f"wp load {write_wpl(tmp_path / 'm.txt', moved)}", tmp_path,
-                                   linger_s=2.0, output=out) == 0
+                                   expect="continuing at item", output=out) == 0
         line = fl.wait_line("the items up to it are unchanged", 10)
         assert line is not None, fl.transcript()
         t_dec = sim.now   # the items before k were passed by now (an upload on a slow link may take seconds)

@@ -245,7 +245,11 @@ def test_a_pause_of_the_whole_process_is_not_a_stall_but_a_stream_that_stays_sil
         m.tick()
         clock.sleep(0.02)
     assert not stops, stops[0].reason
-    clock.sleep(0.6)
+    # the stream stays silent: a stop once the watchdog has counted 0.3 s of its own periods
+    # (under a loaded CPU its 50 ms wakes come late, each counting at most two periods)
+    end = clock.monotonic() + 3.0
+    while not stops and clock.monotonic() < end:
+        clock.sleep(0.05)
     assert len(stops) == 1 and "stalled" in stops[0].reason
     m.close()
 

@@ -683,6 +683,46 @@ def test_local_fit_keeps_the_points_meets_every_limit_and_beats_one_factor():
     assert peaks["jerk"] <= LIM.jerk * (1 + 1e-9) and bound <= 0.0
 
 
+@pytest.mark.parametrize("seed", [0, 1, 3, 4])
+def test_a_moving_starts_time_fit_lands_on_the_binding_limit_found_by_brentq(seed):
+    """_fit_limits from a moving start (v, a kept, times scaled): the total it settles on is the
+    smallest feasible one to within its 0.5 % band, against scipy's brentq on the densely
+    sampled worst limit ratio (not the planner's own peak code), in a handful of solves."""
+    from scipy.optimize import brentq
+
+    from planner import timeopt
+    rng = np.random.default_rng(seed)
+    w = np.cumsum(np.r_[[[0.0, 0.0, -10.0]], rng.uniform(-15, 15, (6, 3)) * [1, 1, 0.1]], axis=0)
+    st = np.zeros((3, 3))
+    st[0], st[1] = [2.0, -1.0, 0.2], [0.4, 0.3, 0.0]
+    T = np.linalg.norm(np.diff(w, axis=0), axis=1) / 4.0     # too fast: a stretch is needed
+    traj = timeopt._trajectory(w, T, st)
+
+    def worst(total):   # the dense-sampled max over the limits of peak / limit, minus 1
+        s = st.copy()
+        s[2] *= total ** -3.0
+        _, _, v, a, j = dense(timeopt._trajectory(w, T * total, s))
+        return max(np.hypot(v[:, 0], v[:, 1]).max() / LIM.v_horizontal, (-v[:, 2]).max() / LIM.v_up,
+                   v[:, 2].max() / LIM.v_down, np.hypot(a[:, 0], a[:, 1]).max() / LIM.a_horizontal,
+                   (-a[:, 2]).max() / LIM.a_up, a[:, 2].max() / LIM.a_down,
+                   np.linalg.norm(j, axis=1).max() / LIM.jerk) - 1.0
+
+    root = brentq(worst, 1.0, 4.0, xtol=1e-6)
+    solves = []
+    real = timeopt.limit_peaks
+    try:
+        timeopt.limit_peaks = lambda tr: solves.append(1) or real(tr)
+        fit, _ = timeopt._fit_limits(traj, LIM)
+    finally:
+        timeopt.limit_peaks = real
+    np.testing.assert_allclose(fit(0.0, 1), st[0], atol=1e-9)     # the vehicle's state kept
+    np.testing.assert_allclose(fit(0.0, 2), st[1], atol=1e-9)
+    ratio = fit.total_time / (T.sum() * root)
+    assert 1.0 - 1e-3 <= ratio <= 1.0 / 0.995 + 1e-3, ratio
+    assert_within_limits(fit)
+    assert len(solves) <= 10, len(solves)
+
+
 def test_the_default_stop_is_chosen_by_the_start():
     from planner.timeopt import CONV_TOL, CONV_TOL_GIVEN, leg_pieces
     w = survey(3)

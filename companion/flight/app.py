@@ -169,7 +169,7 @@ class Companion:
         self.rally_items: list | None = None     # downloaded for the record
         self._fence_version = 0                  # bumped on every new fence (a refused mission may now fit)
         self._fence_watch: FenceWatch | None = None
-        self._fence_check_s = 0.0
+        self._plan_wall_s = 0.05      # the latest _make_plan from its start to its fence check (a hand-over waits on it)
         self.progress = MissionProgress()        # current item, passes, actions done/skipped, pause
         self.texts: StatusTexts | None = None    # STATUSTEXT to the ground station
         self._detector: ChangeDetector | None = None
@@ -375,6 +375,7 @@ class Companion:
                 raise PlanningError(f"the planner did not load within {self.cfg.warmup_timeout_s:g} s") from exc
         # the allocator is read when the job runs: the warm-up queued ahead of it may have found
         # the learned one unavailable and switched to tvp
+        t_plan = time.perf_counter()
         fut = self._pool.submit(lambda: plan_route(route, self._allocator, self.limits, start=start,
                                                    start_velocity=start_velocity,
                                                    start_acceleration=start_acceleration,
@@ -391,9 +392,11 @@ class Companion:
         finally:
             if self.monitor is not None:
                 self.monitor.planning(False)
-        t0 = time.perf_counter()
         why = fence_violation(plan, self.fence, margin=self.cfg.fence_margin_m, autopilot=st.autopilot)
-        self._fence_check_s = time.perf_counter() - t0   # part of what a hand-over has to wait for
+        # all of it, not only the planner's own figure: the heading, the turn room and the
+        # checks around it took as long again on a go-to, and a lead from the planner's figure
+        # alone was overrun (the plan then made twice)
+        self._plan_wall_s = time.perf_counter() - t_plan
         if why:
             raise PlanningError(why)
         return route, plan
@@ -741,7 +744,7 @@ class Companion:
 
     def _replan(self, m: Mission, *, from_item: int | None = None, label: str = "re-planned") -> bool:
         # take over as soon as a plan can be ready: two ticks, or twice the last planning time
-        last = clock.from_wall((self.plan.planning_time_s if self.plan is not None else 0.05) + self._fence_check_s)
+        last = clock.from_wall(self._plan_wall_s)
         lead = max(self.cfg.handover_s, min(0.5, 2.0 * last + 0.005))
         handover = clock.monotonic() + lead
         pos, vel, acc = self.streamer.state_at(handover)
