@@ -4,11 +4,11 @@ import json
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from shared_data import built_once
 from test_models_dataset import tiny_params
 
 import planner
 from models.allocator import WEIGHTS_DIR, LearnedAllocator, WeightsError, learned, load
-from models.dataset import build
 from models.train import main as train_main
 
 # CPU-bound, with module-scoped data: one xdist worker runs the "cpu_bound" group (the root conftest.py)
@@ -17,9 +17,8 @@ pytestmark = pytest.mark.xdist_group("cpu_bound")
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
-    root = tmp_path_factory.mktemp("alloc")
-    data = root / "tiny.npz"
-    build(tiny_params(), data, workers=1, progress=False)
+    data = built_once(tmp_path_factory, tiny_params())
+    root = data.parent
     out = {}
     for kind in ("conv_encoder", "seed"):
         assert train_main(["--data", str(data), "--model", kind, "--run", str(root / kind), "--max-steps", "5",

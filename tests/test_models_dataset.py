@@ -7,6 +7,7 @@ import pytest
 import planner
 from models.curves import collocate, load_curves, split_writers
 from models.dataset import BuildParams, Dataset, Part, build
+from shared_data import built_once
 
 # CPU-bound, with module-scoped data: one xdist worker runs the "cpu_bound" group (the root conftest.py)
 pytestmark = pytest.mark.xdist_group("cpu_bound")
@@ -22,9 +23,7 @@ def tiny_params(**kw):
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
-    out = tmp_path_factory.mktemp("ds") / "tiny.npz"
-    build(tiny_params(), out, workers=1, progress=False)
-    return out
+    return built_once(tmp_path_factory, tiny_params())
 
 
 def test_collocation_keeps_ends_in_order_without_repeats():
