@@ -23,6 +23,7 @@ TICK_S so that the gaps seen are the OS's, not the sleepers'. On a vehicle the c
 from __future__ import annotations
 
 import contextlib
+import os
 import threading
 import time as _time
 
@@ -112,6 +113,16 @@ def wait(event: threading.Event, seconds: float | None) -> bool:
         if event.wait(w):
             return True
     return event.is_set()
+
+
+def rate_for_tests(full: float = 4.0) -> float:
+    """The scaled rate a test process flies at: `full` while every pytest-xdist worker has a core
+    of its own, half of it when there are more workers than cores. A flight at 4x keeps most of a
+    core busy; on a share of one (the OS slicing the time finer than GAP_S, so pacing cannot see
+    it) it would fall behind its own clock: positions late, setpoints late, at random. A lower
+    rate is closer to real time, never a weaker test."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or 1)
+    return full if workers <= (os.cpu_count() or 1) else full / 2.0
 
 
 def set_rate(new_rate: float, paced: bool | None = None) -> None:

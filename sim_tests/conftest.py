@@ -3,7 +3,8 @@ companion running in a thread, and checks against the simulator's ground truth (
 companion's own report).
 
 Clock. The simulated autopilot and the companion share one clock (companion/clock.py). Tests fly
-on the simulator's own clock at SIM_RATE simulated seconds per wall second unless marked
+on the simulator's own clock at SIM_RATE simulated seconds per wall second (4; 2 when pytest-xdist
+runs more workers than there are cores: companion/clock.rate_for_tests) unless marked
 `wallclock`: the same assertions, the same missions, in a fraction of the wall time. Scaling is
 conservative for anything measured in flight time: the CPU work of planning, downloading and
 checking takes the same wall time, so the vehicle sees it take SIM_RATE times longer. (The 5 s
@@ -92,7 +93,7 @@ def sim_for(autopilot: str, **kw) -> SimAutopilot:
     return SimAutopilot(autopilot, params=params, **kw)
 
 
-SIM_RATE = 4.0
+SIM_RATE = clock.rate_for_tests()   # 4x; 2x when xdist runs more workers than cores (clock.py)
 
 
 @pytest.fixture(autouse=True)

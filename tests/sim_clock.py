@@ -8,7 +8,7 @@ import pytest
 
 from companion import clock
 
-RATE = 4.0   # the same rate as sim_tests/conftest.py's SIM_RATE
+RATE = clock.rate_for_tests()   # the same rate as sim_tests/conftest.py's SIM_RATE
 
 
 @pytest.fixture

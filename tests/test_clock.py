@@ -128,3 +128,13 @@ def test_paced_sleep_wait_and_queue_get_last_their_clock_seconds():
         assert sub.get(0.0) == "m"
     for d in (c1 - c0, c2 - c1, c3 - c2):
         assert 0.4 <= d < 0.6
+
+
+def test_the_test_rate_halves_when_xdist_runs_more_workers_than_cores(monkeypatch):
+    monkeypatch.setattr(clock.os, "cpu_count", lambda: 2)
+    monkeypatch.delenv("PYTEST_XDIST_WORKER_COUNT", raising=False)
+    assert clock.rate_for_tests() == 4.0                  # serial
+    monkeypatch.setenv("PYTEST_XDIST_WORKER_COUNT", "2")
+    assert clock.rate_for_tests() == 4.0                  # a core each
+    monkeypatch.setenv("PYTEST_XDIST_WORKER_COUNT", "4")
+    assert clock.rate_for_tests() == 2.0                  # two workers to a core

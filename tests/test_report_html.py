@@ -3,6 +3,7 @@ page for every kind of shared log (ours, other GCS/autopilots, PX4 ULog) with wh
 the page, and the page opened from disk in headless Chromium."""
 from __future__ import annotations
 
+import functools
 import math
 import re
 import sys
@@ -95,7 +96,10 @@ def test_photos_from_camera_trigger_feedback_and_image_captured(tmp_path):
     assert "No photos" not in page
 
 
+@functools.lru_cache(maxsize=None)
 def _page_for(path, corridor=2.0):
+    """(log, view, page) of a shared log, made once per module: the browser test opens the page
+    of a log the table test has read already (a 27,000-message tlog parses in about 9 s)."""
     from companion.logs.offline import OfflinePlanError, limits_from_params, plan_offline
     log = read_log(path)
     offline = None
