@@ -33,4 +33,5 @@ def test_the_same_flight_on_the_wall_clock_and_scaled():
     assert scaled["first_to_last"] == pytest.approx(wall["first_to_last"], rel=0.03, abs=0.2)
     assert scaled["rms"] == pytest.approx(wall["rms"], rel=0.15, abs=0.1)
     assert np.allclose(scaled["closest"], wall["closest"], atol=0.3)
-    assert scaled["wall_s"] < wall["wall_s"] / 2          # and it is the point: far less wall time
+    # and it is the point: far less wall time (a half at 4x; at 2x, under xdist, less)
+    assert scaled["wall_s"] < wall["wall_s"] * 2.0 / SIM_RATE
