@@ -29,7 +29,7 @@ import planner.timeopt as T  # noqa: E402
 from planner import LegLimits  # noqa: E402
 from planner.verify import limit_peaks, time_factor  # noqa: E402
 
-BAND = (0.995, 1.0)
+BAND = T.FIT_BAND                # the planner's band, for the reference too
 
 
 def cases(n: int, seed: int):

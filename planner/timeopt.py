@@ -520,11 +520,11 @@ def _fit_limits(traj: Trajectory, limits: LegLimits) -> tuple[Trajectory, dict]:
     # log eta against log total is nearly a line (slope -1 exactly at rest): a secant on it,
     # kept inside the bracket of the infeasible (eta > 1) and feasible totals seen so far
     # (each step costs one solve and one exact peak search; a fixed-point iteration took 20-40)
-    if 0.995 < eta <= 1.0:
+    if FIT_BAND[0] < eta <= FIT_BAND[1]:
         return traj, peaks
     x, y, slope = 0.0, math.log(max(eta, 1e-9)), -1.0
-    lo, hi = (x if eta > 1.0 else -math.inf), (x if eta <= 1.0 else math.inf)
-    best = (traj, peaks) if eta <= 1.0 else None
+    lo, hi = (x if eta > FIT_BAND[1] else -math.inf), (x if eta <= FIT_BAND[1] else math.inf)
+    best = (traj, peaks) if eta <= FIT_BAND[1] else None
     out = traj
     for _ in range(FIT_STEPS):
         nx = min(x + (FIT_TARGET - y) / slope, FIT_MAX_LOG)
@@ -536,7 +536,7 @@ def _fit_limits(traj: Trajectory, limits: LegLimits) -> tuple[Trajectory, dict]:
         if abs(nx - x) > 1e-12 and (ny - y) / (nx - x) < -1e-3:
             slope = (ny - y) / (nx - x)
         x, y = nx, ny
-        if eta > 1.0:
+        if eta > FIT_BAND[1]:
             lo = max(lo, x)
             if x >= FIT_MAX_LOG - 1e-12:
                 break              # stretching cannot undo what the start state itself forces
@@ -544,12 +544,13 @@ def _fit_limits(traj: Trajectory, limits: LegLimits) -> tuple[Trajectory, dict]:
             hi = min(hi, x)
             if best is None or out.total_time < best[0].total_time:
                 best = (out, peaks)
-            if eta > 0.995:
+            if eta > FIT_BAND[0]:
                 return out, peaks
     return best if best is not None else (out, peaks)   # the caller checks the peaks
 
 
-FIT_TARGET = math.log(0.9975)   # the secant aims at the middle of the accepted band (0.995, 1]
+FIT_BAND = (0.995, 1.0)         # the time factor a fit from a moving start ends in
+FIT_TARGET = math.log(0.9975)   # the secant aims at the middle of that band
 FIT_MAX_LOG = math.log(4.0)     # the most a moving start's fit stretches its sub-leg
 FIT_STEPS = 40
 
