@@ -18,7 +18,9 @@ Real time (`@pytest.mark.wallclock`) is kept where wall-clock timing is the subj
 - test_clock_equivalence.py, which flies the same mission on both clocks itself;
 - test_e2e_pilot.py's re-upload mid-flight by MAVProxy: its upload is a wall-clock subprocess
   that must land while the vehicle is between given waypoints (at 4x, MAVProxy's start-up on a
-  slow machine let the vehicle reach the moved last waypoint first).
+  slow machine let the vehicle reach the moved last waypoint first);
+- test_e2e_actions.py's MAVProxy fence load mid-flight, for the same reason (with four workers
+  MAVProxy's start-up let the flight end first), and its "held within 2 s" is a reaction time.
 (test_demo.py runs `companion demo` in its own process, as a user does: the wall clock by nature.)
 Real GCS clients in their own processes (MAVProxy, mavsdk_server) keep the wall clock; they only
 upload (their retries are slower than the simulator's, never faster), so the flights after their
