@@ -201,6 +201,36 @@ def test_current_item_follows_each_pass_and_auto_resumes_there(mavsdk_gcs):
                 assert not came_back(sim, p, t_switch), seq
 
 
+@pytest.mark.parametrize("autopilot,pilot_mode", [("px4", "POSCTL"), ("ardupilot", "POSHOLD")])
+def test_a_takeover_is_never_taken_for_the_missions_end(autopilot, pilot_mode, monkeypatch):
+    """The stream sees the pilot's mode first and tells the app; the flight loop, woken by the
+    stream's end, must not take that end for the mission's and fly the end action (RTL) against
+    the pilot. The app's stop handling is made slow here, as a loaded CPU once made it (a PX4
+    vehicle in AUTO.RTL 2 s after the pilot's POSCTL): the race then shows every time."""
+    from companion.flight.app import Companion
+    halt = Companion._halt
+
+    def slow_halt(self, why):
+        clock.sleep(0.3)
+        halt(self, why)
+
+    monkeypatch.setattr(Companion, "_halt", slow_halt)
+    items = short_mission(autopilot, legs=((25.0, 0.0), (25.0, 20.0)))
+    with sim_for(autopilot) as sim:
+        upload_pymavlink(sim, items)
+        fl = start_companion(sim)
+        assert fl.wait_line("engaged", 40), fl.transcript()
+        clock.sleep(2.0)
+        sim.pilot_set_mode(pilot_mode)
+        t_switch = sim.now
+        report = fl.finish(20)
+        assert not report.completed and "left offboard/guided" in report.stop_reason, report.summary()
+        clock.sleep(2.0)
+        assert sim.mode == pilot_mode, (sim.mode, fl.transcript())
+        assert [e for e in sim.events_of("mode") if e[0] > t_switch] == []
+        assert not any("mission done" in l for _, l in fl.lines), fl.transcript()
+
+
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_pause_then_resume_flies_on_from_the_current_target(autopilot):
     items = survey(autopilot)

@@ -630,7 +630,7 @@ class Companion:
                 self._while_paused()
                 continue
             if self.streamer.wait_done(0.1):
-                if self._stopped():
+                if self._stopped() or self.streamer.stopped is not None:
                     return
                 if self.progress.paused:
                     continue

@@ -270,12 +270,14 @@ class Streamer:
                     self.on_pause(why)
                     why = None
                 if why is not None:
+                    # the reason first, then the owner's stop, then "done": whoever waits on
+                    # wait_done() must never see a stop as the plan's end (and fly the end action)
                     self._quit.set()
-                    self._done_event.set()
                     if self.stopped is None:
                         self.stopped = why
                     if self.on_stop is not None:
                         self.on_stop(why)
+                    self._done_event.set()
                     break
             self._send(sp, now)
             if last_send is not None:
