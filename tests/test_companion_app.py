@@ -113,7 +113,16 @@ def test_unflyable_mission_is_refused_and_the_vehicle_not_moved():
 
 
 @pytest.mark.usefixtures("sim_clock")
-def test_stop_while_flying_requests_hold():
+def test_stop_while_flying_requests_hold(monkeypatch):
+    # the stop comes from another thread (Ctrl-C, SIGTERM) and its hold request is made slow, as a
+    # loaded CPU once made it: the app's own thread ends meanwhile and must not close the link under it
+    request = Companion._request_end_action
+
+    def slow_request(self, action, persist_s=0.0):
+        time.sleep(0.5)
+        return request(self, action, persist_s)
+
+    monkeypatch.setattr(Companion, "_request_end_action", slow_request)
     with SimAutopilot("px4", ekf_settle_s=0) as sim:
         assert upload(sim, square(sim, side=40.0)).accepted
         app = Companion(config(sim))

@@ -151,6 +151,7 @@ class Companion:
         self._took_control = False   # we armed, took off or engaged: a stop requests hold from then on
         self._heap_frozen = False    # _settle_heap froze the heap before streaming (undone at shutdown)
         self._stop_lock = threading.Lock()
+        self._halted = threading.Event()   # the first stop's work (hold request) is over: the link may close
         self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner")
         self._warm: concurrent.futures.Future | None = None  # the planner's warm-up (first plan waits for it)
         self.mission: Mission | None = None
@@ -896,6 +897,12 @@ class Companion:
             if self._stop_why is not None:
                 return
             self._stop_why = why
+        try:
+            self._halt_work(why)
+        finally:
+            self._halted.set()
+
+    def _halt_work(self, why: Stop) -> None:
         self._stop_event.set()
         if self.actions is not None:
             self.actions.halt()
@@ -969,6 +976,10 @@ class Companion:
         if self.monitor is not None:
             self.monitor.close()
         self._pool.shutdown(wait=False, cancel_futures=True)
+        if self._stop_why is not None:
+            # a stop from another thread (Ctrl-C, SIGTERM, the stream) may still be asking for
+            # hold: closing the link under it would leave the vehicle at the last setpoint
+            clock.wait(self._halted, 5.0)
         if self.link is not None:
             self.link.close()
         if not self.report.stop_reason:
