@@ -222,11 +222,28 @@ class FlightPlan:
 
     def sample(self, rate_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(t, position, velocity, acceleration) over the whole timeline at rate_hz."""
+        if not self.legs:
+            raise PlanningError("the plan has no legs")
         n = int(math.floor(self.total_time * rate_hz)) + 1
         t = np.arange(n) / rate_hz
-        st = [self.state(x) for x in t]
-        return (t, np.array([s.position for s in st]), np.array([s.velocity for s in st]),
-                np.array([s.acceleration for s in st]))
+        out = [np.zeros((n, 3)) for _ in range(3)]
+        # what _path_state gives instant by instant, a leg at a time: each instant belongs to the
+        # first leg whose end (hold included) it does not pass; after a leg's polynomial, its hold
+        rest = np.ones(n, bool)
+        for i, pl in enumerate(self.legs):
+            mine = rest & (t <= pl.t_end + pl.hold_s) if i < len(self.legs) - 1 else rest.copy()
+            rest &= ~mine
+            idx = np.flatnonzero(mine)
+            tau = t[idx] - pl.t_start
+            traj = pl.trajectory
+            moving = tau < traj.total_time
+            for k in range(3):
+                out[k][idx[moving]] = np.asarray(traj(tau[moving], k))
+            out[0][idx[~moving]] = traj.waypoints[-1]
+        done = t >= self.total_time
+        out[0][done] = self.legs[-1].trajectory.waypoints[-1]
+        out[1][done] = out[2][done] = 0.0
+        return (t, *out)
 
     def summary(self) -> str:
         return (f"{len(self.targets)} points in {len(self.legs)} leg(s), {self.total_time:.1f} s, planned in "
