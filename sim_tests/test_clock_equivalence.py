@@ -28,6 +28,7 @@ def _fly(rate: float) -> dict:
 
 
 @pytest.mark.wallclock
+@pytest.mark.slow(32)
 def test_the_same_flight_on_the_wall_clock_and_scaled():
     wall, scaled = _fly(1.0), _fly(SIM_RATE)
     assert scaled["first_to_last"] == pytest.approx(wall["first_to_last"], rel=0.03, abs=0.2)

@@ -34,8 +34,8 @@ def upload(sim, items):
     return res
 
 
-@pytest.mark.slow(30)
-@pytest.mark.parametrize("loss", [0.2, 0.4])
+@pytest.mark.parametrize("loss", [pytest.param(0.2, marks=pytest.mark.slow(20)),
+                                  pytest.param(0.4, marks=pytest.mark.slow(40))])
 def test_loss_each_way_during_download_and_flight(loss):
     items = short_mission("px4")
     with sim_for("px4", seed=11) as sim:
@@ -46,6 +46,7 @@ def test_loss_each_way_during_download_and_flight(loss):
         assert sim.link("onboard").from_peer.dropped > 100 and sim.link("onboard").to_peer.dropped > 100
 
 
+@pytest.mark.slow(21)
 def test_corrupted_duplicated_reordered_delayed_link_ardupilot():
     items = short_mission("ardupilot")
     messy = dict(corrupt=0.05, duplicate=0.05, reorder=0.05, delay=0.01, jitter=0.01)
@@ -58,6 +59,7 @@ def test_corrupted_duplicated_reordered_delayed_link_ardupilot():
         assert not sim.handler_errors
 
 
+@pytest.mark.slow(20)
 def test_takeoff_ack_lost_and_the_retry_refused_in_the_air_ardupilot():
     """ArduPilot answers a second NAV_TAKEOFF FAILED once it has left the ground. When the first
     ACK is lost, the companion's retransmission gets that FAILED: the climb is the answer."""
@@ -77,6 +79,7 @@ def test_takeoff_ack_lost_and_the_retry_refused_in_the_air_ardupilot():
         assert_flew(sim, items, report)
 
 
+@pytest.mark.slow(20)
 def test_three_second_outage_mid_download_then_flies():
     items = short_mission("px4", legs=[(6.0 * k, 2.0 * (k % 2)) for k in range(1, 5)])
     with sim_for("px4") as sim:
@@ -95,6 +98,7 @@ def test_three_second_outage_mid_download_then_flies():
         assert engaged_at(sim) > cut[0] + 3.0
 
 
+@pytest.mark.slow(14)
 def test_outage_mid_stream_autopilot_fails_safe_app_stops_and_says_so():
     items = short_mission("px4", legs=((25.0, 0.0), (25.0, 20.0)))
     with sim_for("px4", params={"COM_OBL_RC_ACT": 5}) as sim:          # failsafe action: hold
@@ -119,6 +123,7 @@ def test_outage_mid_stream_autopilot_fails_safe_app_stops_and_says_so():
 
 
 # (HOLD / LOITER is the pilot's pause, which the app can resume from: test_e2e_pilot.py)
+@pytest.mark.slow(12)
 @pytest.mark.parametrize("autopilot,pilot_mode", [("px4", "POSCTL"), ("ardupilot", "POSHOLD")])
 def test_pilot_switches_out_app_stops_and_does_not_reengage(autopilot, pilot_mode):
     items = short_mission(autopilot, legs=((25.0, 0.0), (25.0, 20.0)))

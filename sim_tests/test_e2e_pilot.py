@@ -74,6 +74,7 @@ def upload_pymavlink(sim, items):
 
 
 @pytest.mark.wallclock   # the MAVProxy upload must land mid-mission (conftest: Clock)
+@pytest.mark.slow(40)
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_reupload_with_last_waypoint_moved_continues_at_the_current_item(autopilot, mavsdk_gcs, tmp_path):
     items = survey(autopilot)
@@ -133,6 +134,7 @@ def test_reupload_changing_a_passed_item_restarts_at_the_autopilots_current_item
 
 
 @pytest.mark.wallclock   # "re-planned within 1 s": wall-clock timing is the subject (conftest.py)
+@pytest.mark.slow(30)
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_set_current_mid_flight_goes_to_that_item_and_skips_the_actions_between(autopilot, mavsdk_gcs, tmp_path):
     items = survey(autopilot)

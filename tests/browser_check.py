@@ -68,12 +68,17 @@ def open_page(path: Path, screenshot: Path) -> dict:
     return found
 
 
+def _colour_ids(px: np.ndarray) -> np.ndarray:
+    """One integer per pixel's RGB (0-255 each): a flat sort instead of np.unique's row sort."""
+    rgb = px.reshape(-1, 3).astype(np.int64)
+    return rgb[:, 0] << 16 | rgb[:, 1] << 8 | rgb[:, 2]
+
+
 def blank_fraction(px: np.ndarray) -> float:
     """Fraction of pixels equal to the most common colour (1.0: a blank screenshot)."""
-    flat = px.reshape(-1, 3)
-    _, counts = np.unique(flat, axis=0, return_counts=True)
-    return float(counts.max() / len(flat))
+    _, counts = np.unique(_colour_ids(px), return_counts=True)
+    return float(counts.max() / len(px.reshape(-1, 3)))
 
 
 def distinct_colours(px: np.ndarray) -> int:
-    return len(np.unique(px.reshape(-1, 3), axis=0))
+    return len(np.unique(_colour_ids(px)))

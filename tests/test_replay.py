@@ -40,7 +40,8 @@ def assert_real_plot(path: Path) -> None:
     img = mpimg.imread(path)
     assert img.shape[:2] == (PIXELS[1], PIXELS[0])
     # something was drawn: more than a blank canvas and axes (many distinct colours)
-    colours = np.unique((img[..., :3] * 255).astype(np.uint8).reshape(-1, 3), axis=0)
+    rgb = (img[..., :3] * 255).astype(np.uint32).reshape(-1, 3)
+    colours = np.unique(rgb[:, 0] << 16 | rgb[:, 1] << 8 | rgb[:, 2])   # one integer per colour: a flat sort
     assert len(colours) > 50
 
 
