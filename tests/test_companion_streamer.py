@@ -239,7 +239,8 @@ def test_a_pause_of_the_whole_process_is_not_a_stall_but_a_stream_that_stays_sil
     for _ in range(10):
         m.tick()
         clock.sleep(0.02)
-    offset[0] += 1.0
+    m.tick()
+    offset[0] += 1.0       # right after a tick the watchdog has not seen yet: it sees it after the jump
     clock.sleep(0.1)       # the watchdog wakes (twice) before the stream's next tick
     for _ in range(10):
         m.tick()

@@ -129,7 +129,9 @@ class StallMonitor:
             if tick is None:
                 silent = 0.0
             elif tick != seen:
-                seen, silent = tick, now - tick
+                # the stream ticked since our last look: alive. Its tick may predate a pause of the
+                # whole process that we wake from now, so the gap counts one period at most here too
+                seen, silent = tick, min(now - tick, 2 * period)
             else:
                 silent += min(now - prev, 2 * period)
             prev = now
