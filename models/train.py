@@ -150,8 +150,12 @@ def budget_loop(args, model, opt, config, step_loss, validate, run: Path, warmup
     model.train()
     while state["elapsed"] < budget and (args.max_steps is None or state["step"] < args.max_steps):
         t0 = time.perf_counter()
-        for g in opt.param_groups:  # warm-up, then cosine decay over the time budget
-            frac = state["elapsed"] / budget
+        # warm-up, then cosine decay over the budget: the time, or the step count where that ends
+        # first (then the schedule, and so a seeded run, does not depend on how fast the machine is)
+        frac = state["elapsed"] / budget
+        if args.max_steps:
+            frac = max(frac, state["step"] / args.max_steps)
+        for g in opt.param_groups:
             g["lr"] = args.lr * min(1.0, (state["step"] + 1) / warmup) * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0)))
         loss = step_loss(rng)
         opt.zero_grad()

@@ -103,6 +103,29 @@ def test_tiny_training_lowers_the_loss_and_resumes(tiny, tmp_path, kind, steps):
     assert meta["architecture"]["kind"] == kind and meta["training"]["steps"] == steps + 15 and len(meta["sha256"]) == 64
 
 
+def test_a_seeded_run_with_a_step_cap_gives_the_same_weights_however_fast_the_machine(tiny, tmp_path, monkeypatch):
+    # the learning-rate schedule follows the step cap, not the seconds spent: a run slowed down
+    # (here: every step "takes" 2 s more) ends with bit-identical weights
+    import models.train as train_mod
+
+    def weights(run, slow):
+        if slow:
+            real = train_mod.time.perf_counter
+            calls = [0]
+
+            def late():
+                calls[0] += 1
+                return real() + 2.0 * calls[0]
+            monkeypatch.setattr(train_mod.time, "perf_counter", late)
+        assert train_main(["--data", str(tiny), "--model", "seed", "--run", str(tmp_path / run), "--max-steps", "8",
+                           "--minutes", "5", "--quiet", "--val-sets", "5", "--lr", "3e-3",
+                           "--eval-every", "1e9", "--checkpoint-every", "1e9"]) == 0
+        monkeypatch.undo()
+        return torch.load(tmp_path / run / "last.pt", weights_only=False)["state_dict"]
+    a, b = weights("fast", False), weights("slow", True)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
 def test_resuming_with_another_architecture_is_refused(tiny, tmp_path):
     run = tmp_path / "r"
     base = ["--data", str(tiny), "--run", str(run), "--max-steps", "2", "--quiet", "--val-sets", "5"]
