@@ -21,6 +21,10 @@ Real time (`@pytest.mark.wallclock`) is kept where wall-clock timing is the subj
   slow machine let the vehicle reach the moved last waypoint first);
 - test_e2e_actions.py's MAVProxy fence load mid-flight, for the same reason (with four workers
   MAVProxy's start-up let the flight end first), and its "held within 2 s" is a reaction time.
+Of these, `reaction` marks the tests that time how soon the companion answers, within 2 s or
+less (a go-to's re-plan, a new upload or fence noticed, the stream ending at a takeover): a
+companion computer has its cores to itself, so .ci/test runs them apart, one per core. Beside
+three other flights on two cores a go-to's 0.27 s re-plan took 1.6 s (2026-12-22).
 (test_demo.py runs `companion demo` in its own process, as a user does: the wall clock by nature.)
 Real GCS clients in their own processes (MAVProxy, mavsdk_server) keep the wall clock; they only
 upload (their retries are slower than the simulator's, never faster), so the flights after their
@@ -377,6 +381,19 @@ def mavproxy_upload(sim: SimAutopilot, cmd: str, workdir: Path, timeout: float =
     return sim.mission.upload_results[before]
 
 
+GCS_NICE = 10   # MAVProxy's nice value: see _ground_station_priority
+
+
+def _ground_station_priority() -> None:
+    """In the MAVProxy child before it starts: the pilot's ground station runs on another computer;
+    here it shares the two cores with the companion whose reaction times the wall-clock tests take
+    (MAVProxy's start alone is seconds of CPU). At a lower priority it gets what the flights leave."""
+    try:
+        os.nice(GCS_NICE)
+    except OSError:
+        pass
+
+
 def mavproxy_run(sim: SimAutopilot, cmd: str, workdir: Path, done, timeout: float = 40.0,
                  linger_s: float = 0.3, *, expect: str | None = None) -> str:
     """Run MAVProxy on the GCS link with `--cmd=CMD` until done(sim) holds, then `linger_s` wall
@@ -389,7 +406,7 @@ def mavproxy_run(sim: SimAutopilot, cmd: str, workdir: Path, done, timeout: floa
     proc = subprocess.Popen([sys.executable, str(exe), f"--master=udpout:127.0.0.1:{sim.port('gcs')}",
                              "--target-system=1", "--non-interactive", f"--state-basedir={workdir}",
                              f"--cmd={cmd}"], cwd=workdir, stdin=subprocess.DEVNULL,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, preexec_fn=_ground_station_priority)
     chunks: list[bytes] = []
     printed = threading.Event()
 

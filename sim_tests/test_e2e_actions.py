@@ -115,6 +115,7 @@ def test_mavsdk_geofence_that_cuts_the_mission_is_refused_and_the_vehicle_not_mo
 
 
 @pytest.mark.wallclock   # the MAVProxy upload must land mid-flight, and the 2 s is a reaction time (conftest: Clock)
+@pytest.mark.reaction
 @pytest.mark.slow(12)
 def test_mavproxy_fence_load_mid_flight_is_rechecked_within_2_s_and_holds(tmp_path):
     items = short_mission("ardupilot", alt=6.0, legs=((25.0, 0.0), (25.0, 25.0), (0.0, 25.0)))

@@ -124,6 +124,7 @@ def test_outage_mid_stream_autopilot_fails_safe_app_stops_and_says_so():
 
 # (HOLD / LOITER is the pilot's pause, which the app can resume from: test_e2e_pilot.py)
 @pytest.mark.slow(12)
+@pytest.mark.reaction     # the stream ends within a heartbeat period of the pilot's switch
 @pytest.mark.parametrize("autopilot,pilot_mode", [("px4", "POSCTL"), ("ardupilot", "POSHOLD")])
 def test_pilot_switches_out_app_stops_and_does_not_reengage(autopilot, pilot_mode):
     items = short_mission(autopilot, legs=((25.0, 0.0), (25.0, 20.0)))
@@ -145,6 +146,7 @@ def test_pilot_switches_out_app_stops_and_does_not_reengage(autopilot, pilot_mod
 
 
 @pytest.mark.slow(22)
+@pytest.mark.reaction     # the new upload noticed within 2 s
 def test_second_upload_mid_flight_is_replanned(autopilot):
     first = short_mission(autopilot, legs=((30.0, 0.0),), end=0)
     second_legs = ((20.0, 10.0), (5.0, 15.0))

@@ -134,6 +134,7 @@ def test_reupload_changing_a_passed_item_restarts_at_the_autopilots_current_item
 
 
 @pytest.mark.wallclock   # "re-planned within 1 s": wall-clock timing is the subject (conftest.py)
+@pytest.mark.reaction
 @pytest.mark.slow(30)
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_set_current_mid_flight_goes_to_that_item_and_skips_the_actions_between(autopilot, mavsdk_gcs, tmp_path):
@@ -161,6 +162,7 @@ def test_set_current_mid_flight_goes_to_that_item_and_skips_the_actions_between(
         # re-planned within 1 s of the autopilot reporting it (PX4 reports MISSION_CURRENT at 1 Hz)
         t_line = next(t for t, l in fl.lines if f"go to item {target}: re-planned in" in l)
         t_line_sim = t_line + fl.t0 - sim._t0
+        open("/tmp/reaction.txt", "a").write(f"{autopilot} {t_line_sim - t_set:.3f}\n")
         assert t_line_sim - t_set <= (1.0 if autopilot == "ardupilot" else 1.0 + 1.0), (t_line_sim - t_set)
         report = fl.finish(90)
         assert report.completed, report.summary()
