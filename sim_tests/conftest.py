@@ -36,6 +36,7 @@ from this cause. A thread that holds the GIL and computes is not a pause: that s
 as it would on a companion computer. On a vehicle the clock is never paced."""
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import subprocess
@@ -379,6 +380,29 @@ def mavproxy_upload(sim: SimAutopilot, cmd: str, workdir: Path, timeout: float =
     if output is not None:
         output.append(out)
     return sim.mission.upload_results[before]
+
+
+@contextlib.contextmanager
+def pilot_takes_over(autopilot: str, pilot_mode: str, upload):
+    """A two-leg mission uploaded with upload(sim, items) and flown; 2 s after the companion
+    engaged, the pilot flips the RC mode switch to pilot_mode. Yields (sim, flight, the report,
+    the switch's time on the simulator's clock)."""
+    items = short_mission(autopilot, legs=((25.0, 0.0), (25.0, 20.0)))
+    with sim_for(autopilot) as sim:
+        upload(sim, items)
+        fl = start_companion(sim)
+        assert fl.wait_line("engaged", 40), fl.transcript()
+        clock.sleep(2.0)
+        sim.pilot_set_mode(pilot_mode)
+        t_switch = sim.now
+        yield sim, fl, fl.finish(20), t_switch
+
+
+def assert_the_pilot_keeps_control(sim, pilot_mode: str, t_switch: float) -> None:
+    """2 s on, the vehicle is still in the pilot's mode, and nobody changed the mode since."""
+    clock.sleep(2.0)
+    assert sim.mode == pilot_mode, sim.mode                      # not fought, not re-engaged
+    assert [e for e in sim.events_of("mode") if e[0] > t_switch] == []
 
 
 GCS_NICE = 10   # MAVProxy's nice value: see _ground_station_priority

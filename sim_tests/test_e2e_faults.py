@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 from conftest import (
     assert_flew,
+    assert_the_pilot_keeps_control,
     closest_approach,
+    pilot_takes_over,
     short_mission,
     sim_for,
     start_companion,
@@ -127,22 +129,12 @@ def test_outage_mid_stream_autopilot_fails_safe_app_stops_and_says_so():
 @pytest.mark.reaction     # the stream ends within a heartbeat period of the pilot's switch
 @pytest.mark.parametrize("autopilot,pilot_mode", [("px4", "POSCTL"), ("ardupilot", "POSHOLD")])
 def test_pilot_switches_out_app_stops_and_does_not_reengage(autopilot, pilot_mode):
-    items = short_mission(autopilot, legs=((25.0, 0.0), (25.0, 20.0)))
-    with sim_for(autopilot) as sim:
-        upload(sim, items)
-        fl = start_companion(sim)
-        assert fl.wait_line("engaged", 40), fl.transcript()
-        clock.sleep(2.0)
-        sim.pilot_set_mode(pilot_mode)
-        t_switch = sim.now
-        report = fl.finish(20)
+    with pilot_takes_over(autopilot, pilot_mode, upload) as (sim, fl, report, t_switch):
         late = [s.t - t_switch for s in list(sim.setpoints) if s.t > t_switch]
         # the app learns the mode from the 1 Hz heartbeat: at most one heartbeat period + one setpoint period
         assert not late or max(late) <= 1.0 + 0.05, max(late)
         assert "left offboard/guided" in report.stop_reason and "will not take control back" in report.stop_reason
-        clock.sleep(2.0)
-        assert sim.mode == pilot_mode                                     # not fought, not re-engaged
-        assert [e for e in sim.events_of("mode") if e[0] > t_switch] == []
+        assert_the_pilot_keeps_control(sim, pilot_mode, t_switch)
 
 
 @pytest.mark.slow(22)

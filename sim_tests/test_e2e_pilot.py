@@ -10,10 +10,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import (
+    assert_the_pilot_keeps_control,
     closest_approach,
     mavproxy_run,
     mavproxy_upload,
     offset,
+    pilot_takes_over,
     short_mission,
     sim_for,
     start_companion,
@@ -219,20 +221,10 @@ def test_a_takeover_is_never_taken_for_the_missions_end(autopilot, pilot_mode, m
         halt(self, why)
 
     monkeypatch.setattr(Companion, "_halt", slow_halt)
-    items = short_mission(autopilot, legs=((25.0, 0.0), (25.0, 20.0)))
-    with sim_for(autopilot) as sim:
-        upload_pymavlink(sim, items)
-        fl = start_companion(sim)
-        assert fl.wait_line("engaged", 40), fl.transcript()
-        clock.sleep(2.0)
-        sim.pilot_set_mode(pilot_mode)
-        t_switch = sim.now
-        report = fl.finish(20)
+    with pilot_takes_over(autopilot, pilot_mode, upload_pymavlink) as (sim, fl, report, t_switch):
         assert not report.completed and "left offboard/guided" in report.stop_reason, report.summary()
-        clock.sleep(2.0)
-        assert sim.mode == pilot_mode, (sim.mode, fl.transcript())
-        assert [e for e in sim.events_of("mode") if e[0] > t_switch] == []
         assert not any("mission done" in l for _, l in fl.lines), fl.transcript()
+        assert_the_pilot_keeps_control(sim, pilot_mode, t_switch)
 
 
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
