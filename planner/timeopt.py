@@ -550,7 +550,7 @@ def _fit_limits(traj: Trajectory, limits: LegLimits) -> tuple[Trajectory, dict]:
 
 
 FIT_BAND = (0.995, 1.0)         # the time factor a fit from a moving start ends in
-FIT_TARGET = math.log(0.9975)   # the secant aims at the middle of that band
+FIT_TARGET = math.log(sum(FIT_BAND) / 2)   # the secant aims at the middle of that band
 FIT_MAX_LOG = math.log(4.0)     # the most a moving start's fit stretches its sub-leg
 FIT_STEPS = 40
 

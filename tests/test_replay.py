@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from browser_check import distinct_colours
 from sim_clock import sim_clock  # noqa: F401  (fixture)
 
 from companion.cli import main as cli
@@ -40,9 +41,7 @@ def assert_real_plot(path: Path) -> None:
     img = mpimg.imread(path)
     assert img.shape[:2] == (PIXELS[1], PIXELS[0])
     # something was drawn: more than a blank canvas and axes (many distinct colours)
-    rgb = (img[..., :3] * 255).astype(np.uint32).reshape(-1, 3)
-    colours = np.unique(rgb[:, 0] << 16 | rgb[:, 1] << 8 | rgb[:, 2])   # one integer per colour: a flat sort
-    assert len(colours) > 50
+    assert distinct_colours((img[..., :3] * 255).astype(np.uint8)) > 50
 
 
 def test_plan_command_table_and_json(tmp_path, capsys):
