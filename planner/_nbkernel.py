@@ -427,7 +427,11 @@ def _unpack(x, T0, Q0, wp_idx, wp_c, r2, in_idx, in_c, c, jl, start0, T, Q, star
     nw = wp_idx.shape[0]
     for i in range(m):
         T[i] = T0[i] * np.exp(x[i])
-    Q[:, :] = Q0
+    # element loops, not Q[:, :] = Q0: numba's broadcasting slice assignment compiles its shape-error
+    # message (string formatting), ~6 s of every fresh compile
+    for i in range(Q0.shape[0]):
+        for d in range(Q0.shape[1]):
+            Q[i, d] = Q0[i, d]
     for w in range(nw):
         o = m + 3 * w
         s = 1.0 + x[o] * x[o] + x[o + 1] * x[o + 1] + x[o + 2] * x[o + 2]
@@ -439,8 +443,10 @@ def _unpack(x, T0, Q0, wp_idx, wp_c, r2, in_idx, in_c, c, jl, start0, T, Q, star
         for d in range(3):
             Q[in_idx[k], d] = in_c[k, d] + c * x[o0 + 3 * k + d]
     nx = x.shape[0]
-    start[:, :] = start0
-    end[:, :] = 0.0
+    for i in range(start0.shape[0]):
+        for d in range(start0.shape[1]):
+            start[i, d] = start0[i, d]
+            end[i, d] = 0.0
     for d in range(3):
         start[2, d] = jl * x[nx - 6 + d]
         end[2, d] = jl * x[nx - 3 + d]
