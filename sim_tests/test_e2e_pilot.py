@@ -291,6 +291,7 @@ def test_the_companions_statustext_reaches_the_gcs_only_where_the_autopilot_forw
 
 @pytest.mark.slow(210)
 @pytest.mark.wallclock   # link loss: the wall clock (conftest.py)
+@pytest.mark.endurance   # it must complete, no reaction time is measured: runs beside the CPU-bound pass (.ci/test)
 def test_a_three_minute_mission_over_a_link_losing_20_percent_each_way_completes():
     # a lawnmower of four 190 m lines 50 m apart: about 200 s of flight
     legs = ((190.0, 0.0), (190.0, 50.0), (0.0, 50.0), (0.0, 100.0), (190.0, 100.0), (190.0, 150.0), (0.0, 150.0))
