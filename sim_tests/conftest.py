@@ -370,16 +370,10 @@ def mavproxy_wp_load(sim: SimAutopilot, wpl: Path, workdir: Path, timeout: float
 
 def mavproxy_upload(sim: SimAutopilot, cmd: str, workdir: Path, timeout: float = 40.0, *,
                     linger_s: float = 0.3, expect: str | None = None, output: list | None = None) -> int:
-    """`mavproxy.py --master=... --target-system=1 --non-interactive --cmd=CMD` for a command that
-    uploads (wp load, fence load); returns the MISSION_ACK result the simulator gave (0 accepted),
-    after MAVProxy is stopped (`linger_s` after the upload, or once it printed `expect`; what it
-    printed goes into `output`)."""
-    before = len(sim.mission.upload_results)
-    out = mavproxy_run(sim, cmd, workdir, lambda s: len(s.mission.upload_results) > before, timeout,
-                       linger_s, expect=expect)
-    if output is not None:
-        output.append(out)
-    return sim.mission.upload_results[before]
+    """MavproxyConsole.upload in a MAVProxy started for it: for a command that uploads (wp load,
+    fence load) the MISSION_ACK result the simulator gave (0 accepted)."""
+    with MavproxyConsole(sim, workdir) as console:
+        return console.upload(cmd, timeout, linger_s=linger_s, expect=expect, output=output)
 
 
 @contextlib.contextmanager
@@ -418,45 +412,78 @@ def _ground_station_priority() -> None:
         pass
 
 
-def mavproxy_run(sim: SimAutopilot, cmd: str, workdir: Path, done, timeout: float = 40.0,
-                 linger_s: float = 0.3, *, expect: str | None = None) -> str:
-    """Run MAVProxy on the GCS link with `--cmd=CMD` until done(sim) holds, then `linger_s` wall
-    seconds more, or, with `expect`, until MAVProxy printed that text (at most `timeout` wall
-    seconds: a pilot's ground station stays connected; how soon the companion answers is another
-    test's subject). Returns what it printed (it prints the vehicle's STATUSTEXT as it gets them)."""
-    exe = Path(sys.executable).with_name("mavproxy.py")
-    if not exe.exists():
-        pytest.skip("mavproxy.py is not installed in this environment (pip install MAVProxy)")
-    proc = subprocess.Popen([sys.executable, str(exe), f"--master=udpout:127.0.0.1:{sim.port('gcs')}",
-                             "--target-system=1", "--non-interactive", f"--state-basedir={workdir}",
-                             f"--cmd={cmd}"], cwd=workdir, stdin=subprocess.DEVNULL,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, preexec_fn=_ground_station_priority)
-    chunks: list[bytes] = []
-    printed = threading.Event()
+class MavproxyConsole:
+    """MAVProxy on the GCS link, connected before anything is asked of it and given its commands on
+    its console (stdin), as a pilot types them: a command sent mid-flight goes out when it is typed.
+    (Started for the command instead, MAVProxy's start-up, seconds of CPU at nice 10, came first:
+    on a loaded machine a mission ended before the upload it was to receive.)"""
 
-    def read():                       # MAVProxy's output as it comes, so that `expect` can end the wait
-        for line in iter(proc.stdout.readline, b""):
-            chunks.append(line)
-            if expect is not None and expect.encode() in line:
-                printed.set()
-        proc.stdout.close()
+    def __init__(self, sim: SimAutopilot, workdir: Path, connect_timeout: float = 40.0):
+        exe = Path(sys.executable).with_name("mavproxy.py")
+        if not exe.exists():
+            pytest.skip("mavproxy.py is not installed in this environment (pip install MAVProxy)")
+        self.sim = sim
+        self.proc = subprocess.Popen([sys.executable, str(exe), f"--master=udpout:127.0.0.1:{sim.port('gcs')}",
+                                      "--target-system=1", f"--state-basedir={workdir}"], cwd=workdir,
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     preexec_fn=_ground_station_priority)
+        self.chunks: list[bytes] = []
+        self._grew = threading.Condition()
+        self._reader = threading.Thread(target=self._read, name="mavproxy-output", daemon=True)
+        self._reader.start()
+        if not self._printed(b"Detected vehicle", 0, connect_timeout):
+            self.close()
+            raise AssertionError(f"MAVProxy did not hear the vehicle within {connect_timeout:.0f} s:\n{self.output()[-2000:]}")
 
-    reader = threading.Thread(target=read, name="mavproxy-output", daemon=True)
-    reader.start()
-    try:
-        ok = sim.wait_for(done, timeout=timeout)
+    def _read(self):                  # MAVProxy's output as it comes, so that a wait can end on a text
+        for line in iter(self.proc.stdout.readline, b""):
+            with self._grew:
+                self.chunks.append(line)
+                self._grew.notify_all()
+        self.proc.stdout.close()
+
+    def _printed(self, text: bytes, since: int, timeout: float) -> bool:
+        with self._grew:
+            return self._grew.wait_for(lambda: any(text in c for c in self.chunks[since:]), timeout)
+
+    def output(self, since: int = 0) -> str:
+        return b"".join(self.chunks[since:]).decode(errors="replace")
+
+    def run(self, cmd: str, done, timeout: float = 40.0, linger_s: float = 0.3, *, expect: str | None = None) -> str:
+        """Type CMD; wait until done(sim) holds, then `linger_s` wall seconds more, or, with `expect`,
+        until MAVProxy printed that text (at most `timeout` wall seconds: a pilot's ground station
+        stays connected; how soon the companion answers is another test's subject). Returns what it
+        printed meanwhile (it prints the vehicle's STATUSTEXT as it gets them)."""
+        since = len(self.chunks)
+        self.proc.stdin.write(cmd.encode() + b"\n")
+        self.proc.stdin.flush()
+        ok = self.sim.wait_for(done, timeout=timeout)
         if expect is None:
             time.sleep(linger_s)      # MAVProxy's own time to hear what follows: it runs on the wall clock
         elif ok:
-            printed.wait(timeout)
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        reader.join(10)
-    out = b"".join(chunks).decode(errors="replace")
-    assert ok, f"MAVProxy did not finish `{cmd}` within {timeout:.0f} s:\n{out[-2000:]}"
-    return out
+            self._printed(expect.encode(), since, timeout)
+        out = self.output(since)
+        assert ok, f"MAVProxy did not finish `{cmd}` within {timeout:.0f} s:\n{out[-2000:]}"
+        return out
+
+    def upload(self, cmd: str, timeout: float = 40.0, *, linger_s: float = 0.3, expect: str | None = None,
+               output: list | None = None) -> int:
+        """run() for a command that uploads (wp load, fence load): the MISSION_ACK result the
+        simulator gave (0 accepted); what MAVProxy printed goes into `output`."""
+        before = len(self.sim.mission.upload_results)
+        out = self.run(cmd, lambda s: len(s.mission.upload_results) > before, timeout, linger_s, expect=expect)
+        if output is not None:
+            output.append(out)
+        return self.sim.mission.upload_results[before]
+
+    def close(self):
+        self.proc.kill()              # its console ignores SIGTERM; it keeps nothing a test reads
+        self.proc.wait()
+        self._reader.join(10)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+

@@ -7,6 +7,7 @@ checks are on what the autopilot received: which command, when, and where the ve
 """
 from __future__ import annotations
 
+import contextlib
 from dataclasses import replace
 
 import numpy as np
@@ -14,7 +15,7 @@ import pytest
 from conftest import (
     assert_flew,
     assert_not_moved,
-    mavproxy_upload,
+    MavproxyConsole,
     offset,
     shared_file,
     short_mission,
@@ -119,8 +120,10 @@ def test_mavsdk_geofence_that_cuts_the_mission_is_refused_and_the_vehicle_not_mo
 @pytest.mark.slow(12)
 def test_mavproxy_fence_load_mid_flight_is_rechecked_within_2_s_and_holds(tmp_path):
     items = short_mission("ardupilot", alt=6.0, legs=((25.0, 0.0), (25.0, 25.0), (0.0, 25.0)))
-    with sim_for("ardupilot") as sim:
+    with sim_for("ardupilot") as sim, contextlib.ExitStack() as stack:
         _upload(sim, items)
+        # the pilot's ground station, connected before the flight
+        console = stack.enter_context(MavproxyConsole(sim, tmp_path))
         fl = start_companion(sim)
         assert sim.wait_for(lambda s: s.mode == "GUIDED" and s.vehicle.position[2] < -4.0
                             and np.hypot(*s.vehicle.position[:2]) > 3.0, timeout=60), fl.transcript()
@@ -128,7 +131,7 @@ def test_mavproxy_fence_load_mid_flight_is_rechecked_within_2_s_and_holds(tmp_pa
         pts = [offset(0, 0), offset(-8, -8), offset(32, -8), offset(32, 12), offset(-8, 12), offset(-8, -8)]
         fence = tmp_path / "fence.txt"
         fence.write_text("".join(f"{la:.7f} {lo:.7f}\n" for la, lo in pts))
-        assert mavproxy_upload(sim, f"fence load {fence}", tmp_path) == 0
+        assert console.upload(f"fence load {fence}") == 0
         t_up = sim.now
         assert sim.wait_for(lambda s: s.mode == "LOITER", timeout=6), fl.transcript()
         t_hold = sim.now

@@ -7,13 +7,14 @@ Ground truth is the simulator's: the flown path, the set-current requests it too
 """
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import pytest
 from conftest import (
     assert_the_pilot_keeps_control,
     closest_approach,
-    mavproxy_run,
-    mavproxy_upload,
+    MavproxyConsole,
     offset,
     pilot_takes_over,
     short_mission,
@@ -81,9 +82,11 @@ def upload_pymavlink(sim, items):
 def test_reupload_with_last_waypoint_moved_continues_at_the_current_item(autopilot, mavsdk_gcs, tmp_path):
     items = survey(autopilot)
     k0 = first_wp(autopilot)
-    with sim_for(autopilot) as sim:
+    with sim_for(autopilot) as sim, contextlib.ExitStack() as stack:
         gcs = mavsdk_gcs(sim) if autopilot == "px4" else None
         upload_pymavlink(sim, items) if gcs is None else gcs.upload(items)
+        # MAVProxy, the pilot's ground station on ArduPilot, connected before the flight
+        console = stack.enter_context(MavproxyConsole(sim, tmp_path)) if gcs is None else None
         fl = start_companion(sim)
         # two waypoints passed: the autopilot's current item (kept by the companion) is the third
         assert sim.wait_for(lambda s: s.mission.current_seq >= k0 + 2, timeout=60), fl.transcript()
@@ -92,8 +95,8 @@ def test_reupload_with_last_waypoint_moved_continues_at_the_current_item(autopil
         if gcs is not None:
             gcs.upload(moved)
         else:   # MAVProxy `wp load` in flight (it prints the STATUSTEXT it gets while it runs)
-            assert mavproxy_upload(sim, f"wp load {write_wpl(tmp_path / 'm.txt', moved)}", tmp_path,
-                                   expect="continuing at item", output=out) == 0
+            assert console.upload(f"wp load {write_wpl(tmp_path / 'm.txt', moved)}",
+                                  expect="continuing at item", output=out) == 0
         line = fl.wait_line("the items up to it are unchanged", 10)
         assert line is not None, fl.transcript()
         t_dec = sim.now   # the items before k were passed by now (an upload on a slow link may take seconds)
@@ -147,24 +150,24 @@ def test_set_current_mid_flight_goes_to_that_item_and_skips_the_actions_between(
     items = [it.with_seq(i) for i, it in enumerate(items)]
     target = k0 + 4                                  # the fourth survey waypoint (30 N 0 E), set while flying
     #                                                  to the second: the second, the photo and the third skipped
-    with sim_for(autopilot) as sim:
+    with sim_for(autopilot) as sim, contextlib.ExitStack() as stack:
         gcs = mavsdk_gcs(sim) if autopilot == "px4" else None
         upload_pymavlink(sim, items) if gcs is None else gcs.upload(items)
+        console = stack.enter_context(MavproxyConsole(sim, tmp_path)) if gcs is None else None
         fl = start_companion(sim)
         assert sim.wait_for(lambda s: s.mission.current_seq >= k0 + 1, timeout=60), fl.transcript()
         n_before = len(sim.mission.set_current_log)
         if gcs is not None:
             gcs.set_current(target)                  # MAVSDK: MISSION_SET_CURRENT
         else:                                        # MAVProxy `wp set`: MAV_CMD_DO_SET_MISSION_CURRENT
-            mavproxy_run(sim, f"wp set {target}", tmp_path,
-                         lambda s: any(q == target for _, q in s.mission.set_current_log[n_before:]), 30, 0.5)
+            console.run(f"wp set {target}",
+                        lambda s: any(q == target for _, q in s.mission.set_current_log[n_before:]), 30, 0.5)
         t_set = next(t for t, q in sim.mission.set_current_log[n_before:] if q == target)
         line = fl.wait_line(f"go to item {target}: re-planned in", 5)
         assert line is not None, fl.transcript()
         # re-planned within 1 s of the autopilot reporting it (PX4 reports MISSION_CURRENT at 1 Hz)
         t_line = next(t for t, l in fl.lines if f"go to item {target}: re-planned in" in l)
         t_line_sim = t_line + fl.t0 - sim._t0
-        open("/tmp/reaction.txt", "a").write(f"{autopilot} {t_line_sim - t_set:.3f}\n")
         assert t_line_sim - t_set <= (1.0 if autopilot == "ardupilot" else 1.0 + 1.0), (t_line_sim - t_set)
         report = fl.finish(90)
         assert report.completed, report.summary()
