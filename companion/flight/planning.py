@@ -33,6 +33,7 @@ from companion.flight.limits import HeadingRule, Limits, heading_rule
 from companion.mission.geodesy import LocalProjection
 from companion.mission.route import Leg, Route, Target, polyline_distance
 from planner.heading import HeadingProfile, YawLimits, plan_heading, turn_share, turn_share_time, turn_time, wrap_pi
+from planner.verify import LIMIT_NAMES, limit_peaks
 
 log = logging.getLogger(__name__)
 
@@ -296,7 +297,17 @@ def _worst_ratio(traj: planner.Trajectory, lim: Limits) -> float:
     return worst if math.isfinite(worst) else math.inf
 
 
+def _peak_ratio(traj: planner.Trajectory, lim: Limits) -> float:
+    """The largest peak / limit of the limits set (1 is at a limit), from the planner's exact
+    peaks (bounds first, roots only where needed: ~8x faster than limit_ratios on a brake). The
+    jerk is the 3-D norm, as the planner's, where limit_ratios took the horizontal one here."""
+    pk = limit_peaks(traj)
+    r = max((pk[k] / getattr(lim, k) for k in LIMIT_NAMES if getattr(lim, k) is not None), default=0.0)
+    return r if math.isfinite(r) else math.inf
+
+
 BRAKE_SLACK = 1.3  # a hand-over state on a time-optimal plan sits at its limits
+BRAKE_BISECTIONS = 6   # the brake's T to 0.8 % after the 1.5x ladder (10 cost 4 more plans, for 0.05 %)
 
 
 def _brake_limits(lim: Limits, ceiling: Limits | None) -> Limits:
@@ -321,7 +332,7 @@ def _brake(p0: np.ndarray, v0: np.ndarray, a0: np.ndarray, lim: Limits) -> plann
     hand-over smooth (position, velocity and acceleration continuous) without asking one
     trajectory to bend a moving start through waypoints that may lie behind the vehicle.
     The stop point is p0 + v0 T / 2 (a linear slow-down covers that distance); T grows until
-    the limits hold (bisection), at least 0.5 s.
+    the limits hold (bisection to 0.5 / 2^BRAKE_BISECTIONS of T), at least 0.5 s.
     """
     speed = float(np.linalg.norm(v0))
     a_h = lim.a_horizontal or planner.allocation.DEFAULT_AMAX
@@ -334,7 +345,7 @@ def _brake(p0: np.ndarray, v0: np.ndarray, a0: np.ndarray, lim: Limits) -> plann
             w[1] = w[0] + (a0 / (np.linalg.norm(a0) + 1e-12)) * 0.01
         with np.errstate(all="ignore"):
             traj = planner.min_snap(w, [T], start=boundary)
-        return traj, _worst_ratio(traj, lim)
+        return traj, _peak_ratio(traj, lim)
 
     lo, hi = None, None
     for _ in range(30):
@@ -348,7 +359,7 @@ def _brake(p0: np.ndarray, v0: np.ndarray, a0: np.ndarray, lim: Limits) -> plann
         raise ValueError("the vehicle's present speed/acceleration already exceed the limits")
     if lo is not None:
         a, b = lo, hi[0]
-        for _ in range(10):
+        for _ in range(BRAKE_BISECTIONS):
             mid = 0.5 * (a + b)
             traj, r = solve(mid)
             if r <= 1.0:
