@@ -21,6 +21,8 @@ Real time (`@pytest.mark.wallclock`) is kept where wall-clock timing is the subj
   slow machine let the vehicle reach the moved last waypoint first);
 - test_e2e_actions.py's MAVProxy fence load mid-flight, for the same reason (with four workers
   MAVProxy's start-up let the flight end first), and its "held within 2 s" is a reaction time.
+  (Since 2026-12-22 MAVProxy connects before these flights and the command is typed on its
+  console, MavproxyConsole: its start-up is no longer inside the flight's window.)
 Of these, `reaction` marks the tests that time how soon the companion answers, within 2 s or
 less (a go-to's re-plan, a new upload or fence noticed, the stream ending at a takeover): a
 companion computer has its cores to itself, so .ci/test runs them apart, one per core. Beside
