@@ -366,16 +366,10 @@ def write_wpl(path: Path, items: list[MissionItem]) -> Path:
 
 
 def mavproxy_wp_load(sim: SimAutopilot, wpl: Path, workdir: Path, timeout: float = 40.0) -> int:
-    """`mavproxy.py ... --cmd="wp load FILE"`; the MISSION_ACK result the simulator gave (0 accepted)."""
-    return mavproxy_upload(sim, f"wp load {wpl}", workdir, timeout)
-
-
-def mavproxy_upload(sim: SimAutopilot, cmd: str, workdir: Path, timeout: float = 40.0, *,
-                    linger_s: float = 0.3, expect: str | None = None, output: list | None = None) -> int:
-    """MavproxyConsole.upload in a MAVProxy started for it: for a command that uploads (wp load,
-    fence load) the MISSION_ACK result the simulator gave (0 accepted)."""
+    """MAVProxy's `wp load FILE`, typed in a MAVProxy started for it (MavproxyConsole); the
+    MISSION_ACK result the simulator gave (0 accepted)."""
     with MavproxyConsole(sim, workdir) as console:
-        return console.upload(cmd, timeout, linger_s=linger_s, expect=expect, output=output)
+        return console.upload(f"wp load {wpl}", timeout)
 
 
 @contextlib.contextmanager

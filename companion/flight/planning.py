@@ -291,16 +291,11 @@ def _scale(traj: planner.Trajectory, lim: Limits) -> planner.Trajectory:
     return planner.scale_to_limits(traj, **_limit_args(lim))
 
 
-def _worst_ratio(traj: planner.Trajectory, lim: Limits) -> float:
-    r = planner.limit_ratios(traj, **_limit_args(lim))
-    worst = max(r.values()) if r else 0.0
-    return worst if math.isfinite(worst) else math.inf
-
-
 def _peak_ratio(traj: planner.Trajectory, lim: Limits) -> float:
     """The largest peak / limit of the limits set (1 is at a limit), from the planner's exact
-    peaks (bounds first, roots only where needed: ~8x faster than limit_ratios on a brake). The
-    jerk is the 3-D norm, as the planner's, where limit_ratios took the horizontal one here."""
+    peaks (bounds first, roots only where needed; with BRAKE_BISECTIONS a brake took 13 ms where
+    limit_ratios and 10 bisections took 42). The jerk is the 3-D norm, as the planner's, where
+    limit_ratios took the horizontal one here."""
     pk = limit_peaks(traj)
     r = max((pk[k] / getattr(lim, k) for k in LIMIT_NAMES if getattr(lim, k) is not None), default=0.0)
     return r if math.isfinite(r) else math.inf
