@@ -268,6 +268,11 @@ class Dataset:
 # per drawn segment its time, per interior waypoint its corner cut (NED offset in acceptance
 # radii), and every converged piece (duration, end point, drawn segment; n_pieces per set),
 # from which models.training_data derives the per-piece targets.
+# --label-start best also plans each leg from the shipped learned start and keeps the plan of
+# the lower objective (rho T + J): from its start plan_leg reaches optima 1-9 % faster than from
+# the hand-made one (models/RESULTS.md, curves at k = 100), which a cold label never shows the
+# network. The label then depends on the model that was shipped when it was built (recorded in
+# the parameters); a leg whose learned plan does not use today's piece split keeps the cold one.
 
 TIMEOPT_VERSION = 2  # 2: corner cuts and the converged pieces stored too
 TIMEOPT_N_MAX = 101            # padding width (bench sets go to 100 waypoints)
@@ -290,6 +295,7 @@ class TimeoptParams:
     corpus: str = str(DEFAULT_CORPUS)
     curve_limit: int | None = None
     draw: int = 0            # another draw of sets with the same writer split (more data, no leak)
+    label_start: str = "hand-made"   # or "best": the better of the hand-made and the learned start's plans
     version: int = TIMEOPT_VERSION
     target = "timeopt"
 
@@ -300,7 +306,8 @@ class TimeoptParams:
         return generate_timeopt_sets(self)
 
     def label_job(self, sets, a, b):
-        return label_timeopt_chunk, (sets["waypoints"][a:b], sets["n_waypoints"][a:b], sets["limits"][a:b], self.label_iter)
+        return label_timeopt_chunk, (sets["waypoints"][a:b], sets["n_waypoints"][a:b], sets["limits"][a:b], self.label_iter,
+                                     self.label_start)
 
     def meta(self, merged) -> dict:
         return dict(label_seconds=float(merged["seconds"].sum()), sources=list(SOURCES), limit_keys=list(LIMIT_KEYS),
@@ -376,13 +383,27 @@ def generate_timeopt_sets(params: TimeoptParams, curves=None) -> dict[str, np.nd
                 writer=np.array([r[2] for r in rows], np.int32))
 
 
-def label_one(w: np.ndarray, limits, max_iter: int) -> dict:
-    """plan_leg cold: per-segment converged seconds, each interior waypoint's corner cut (its
-    offset from the drawn waypoint in units of the acceptance radius, NED axes), the pieces and
-    the plan's figures."""
+LABEL_CONV_TOL = 1e-4   # the labels' convergence stop, whichever start (CONV_TOL_GIVEN is the flown one's)
+RHO = 1000.0            # plan_leg's default weight of time against snap
+
+
+def label_one(w: np.ndarray, limits, max_iter: int, label_start: str = "hand-made") -> dict:
+    """plan_leg to convergence: per-segment converged seconds, each interior waypoint's corner cut
+    (its offset from the drawn waypoint in units of the acceptance radius, NED axes), the pieces
+    and the plan's figures. label_start "best": planned from the hand-made and from the learned
+    start, the plan of the lower objective kept (`start` says which)."""
     import planner
     t0 = time.perf_counter()
-    tr = planner.plan_leg(w, limits=limits, corridor=CORRIDOR, acceptance=ACCEPTANCE, max_iter=max_iter)
+    kw = dict(limits=limits, corridor=CORRIDOR, acceptance=ACCEPTANCE, max_iter=max_iter, conv_tol=LABEL_CONV_TOL, rho=RHO)
+    tr = planner.plan_leg(w, **kw)
+    src = 0
+    if label_start == "best":
+        learned = planner.plan_leg(w, start="learned", **kw)
+        same_split = len(learned.durations) == len(tr.durations)
+        objective = lambda t: RHO * t.report.total_time + t.cost   # plan_leg's rho T + J (cost: the snap J)
+        if (same_split and learned.report.within_limits and learned.report.start == "learned"
+                and objective(learned) < objective(tr)):
+            tr, src = learned, 1
     sec = time.perf_counter() - t0
     r = tr.report
     seg = np.bincount(r.piece_segment, weights=tr.durations, minlength=len(w) - 1)
@@ -391,22 +412,23 @@ def label_one(w: np.ndarray, limits, max_iter: int) -> dict:
     return dict(seg_time=seg, cut=cut, piece_T=np.asarray(tr.durations), piece_Q=np.asarray(tr.waypoints),
                 piece_seg=np.asarray(r.piece_segment), total_time=r.total_time, cost=float(tr.cost),
                 stop_and_go=r.stop_and_go_time, iterations=r.iterations,
-                seconds=sec, fallback=any("every waypoint" in x for x in r.repairs), within=r.within_limits)
+                seconds=sec, fallback=any("every waypoint" in x for x in r.repairs), within=r.within_limits,
+                label_source=src)
 
 
-def label_timeopt_chunk(W, n_wp, lim, max_iter: int) -> dict[str, np.ndarray]:
+def label_timeopt_chunk(W, n_wp, lim, max_iter: int, label_start: str = "hand-made") -> dict[str, np.ndarray]:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     import planner
     S = len(n_wp)
     out = dict(seg_time=np.zeros((S, TIMEOPT_N_MAX - 1)), cut=np.zeros((S, TIMEOPT_N_MAX, 3), np.float32), total_time=np.zeros(S),
                cost=np.zeros(S), stop_and_go=np.zeros(S), iterations=np.zeros(S, np.int32), seconds=np.zeros(S),
                fallback=np.zeros(S, bool), within=np.zeros(S, bool), ok=np.zeros(S, bool),
-               n_pieces=np.zeros(S, np.int32))
+               n_pieces=np.zeros(S, np.int32), label_source=np.zeros(S, np.int8))
     pT, pQ, pS = [], [], []
     for i in range(S):
         w = W[i, :n_wp[i]].astype(float)
         try:
-            r = label_one(w, planner.LegLimits(*lim[i]), max_iter)
+            r = label_one(w, planner.LegLimits(*lim[i]), max_iter, label_start)
         except Exception as exc:  # an unplannable set is recorded as unusable, not fatal
             print(f"set skipped: {type(exc).__name__}: {exc}", file=sys.stderr)
             continue
@@ -490,6 +512,8 @@ def main(argv=None) -> int:
     ap.add_argument("--label-iter", type=int, default=200, help="timeopt: plan_leg's iteration cap for the labels")
     ap.add_argument("--n-max", type=int, default=30, help="timeopt: most waypoints per leg")
     ap.add_argument("--draw", type=int, default=0, help="timeopt: another draw of sets (same writer split)")
+    ap.add_argument("--label-start", default="hand-made", choices=["hand-made", "best"],
+                    help="timeopt: label from the hand-made start, or the better plan of it and the shipped learned start")
     ap.add_argument("--merge", nargs="+", type=Path, default=None, help="timeopt: join these built datasets into --out")
     ap.add_argument("--chunk", type=int, default=None, help="sets per shard (the unit of resumption; 200 / 100)")
     ap.add_argument("--workers", type=int, default=1, help="local worker processes")
@@ -512,7 +536,7 @@ def main(argv=None) -> int:
     else:
         p = TimeoptParams(train=2400 if a.train is None else a.train, val=300 if a.val is None else a.val,
                           seed=a.seed, label_iter=a.label_iter, chunk=a.chunk or 100, n_max=a.n_max, corpus=a.corpus,
-                          curve_limit=a.curve_limit, draw=a.draw)
+                          curve_limit=a.curve_limit, draw=a.draw, label_start=a.label_start)
     t0 = time.time()
     try:
         path = build(p, a.out, workers=a.workers, scheduler=a.scheduler)

@@ -253,6 +253,7 @@ def export(best: Path, stem: Path, summary: dict, ds: Dataset) -> None:
 # target "timeopt": the time-optimal planner's full warm start (plan_leg labels)
 
 TIMEOPT_MODELS = ("timeopt_conv", "timeopt_seed")
+LABEL_STARTS = {"hand-made": "cold start", "best": "the better (rho T + J) of the cold and the then shipped learned start"}
 PIECE_HIDDEN = 64
 
 
@@ -275,6 +276,12 @@ def train_timeopt(args) -> dict:
         raise ValueError(f"dataset {args.data} has {len(tr)} usable training and {len(va)} validation legs; build more.")
     config = dict(pieces=PIECE_HIDDEN, **(json.loads(args.config) if args.config else {}))
     model = build_timeopt_model(args.model, config)
+    if args.init:   # fine-tune exported weights (a resumed last.pt, below, takes precedence)
+        ck = torch.load(args.init, map_location="cpu", weights_only=True)
+        if ck.get("kind") != args.model or ck.get("config") != model.config:
+            raise ValueError(f"--init {args.init} holds a {ck.get('kind')} {ck.get('config')}, not this run's "
+                             f"{args.model} {model.config}; pass weights of the same architecture.")
+        model.load_state_dict(ck["state_dict"])
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
 
     def step_loss(rng):
@@ -295,7 +302,7 @@ def train_timeopt(args) -> dict:
                    train_seconds=round(state["elapsed"], 1), best_val=state.get("best_metrics"), n_train=len(tr),
                    n_val=len(va), train_sources={s: int((tr.source == k).sum()) for k, s in enumerate(ds.sources)},
                    total_weight=args.total_weight, offset_weight=args.offset_weight, batch=args.batch, lr=args.lr,
-                   history=state["history"])
+                   init=args.init, threads=args.threads, history=state["history"])
     (run / "summary.json").write_text(json.dumps(summary, indent=1))
     if args.export:
         export_timeopt(run / "best.pt", Path(args.export), summary, ds)
@@ -316,16 +323,19 @@ def export_timeopt(best: Path, stem: Path, summary: dict, ds) -> None:
                 data=dict(dataset=ds.path.name, n_sets=p["n_sets"], n_train=summary["n_train"], n_val=summary["n_val"],
                           train_sources=summary["train_sources"], waypoints=[p["n_min"], p["n_max"]], seed=p["seed"],
                           vary_limits=p["vary_limits"], corridor=p["corridor"], acceptance=p["acceptance"],
-                          labels=f"planner.plan_leg cold start, max_iter {p['label_iter']}: per piece of its split "
-                                 "log(converged time / hand-made time) and the end point's offset (nearer corner's "
-                                 "frame; acceptance radii at waypoints, corridors elsewhere)",
+                          labels=f"planner.plan_leg {LABEL_STARTS[p.get('label_start', 'hand-made')]}, max_iter "
+                                 f"{p['label_iter']}: per piece of its split log(converged time / hand-made time) "
+                                 "and the end point's offset (nearer corner's frame; acceptance radii at waypoints, "
+                                 "corridors elsewhere)",
                           features="models.features.leg_features (16 per segment) + piece_features (6 per piece)",
-                          build=f"python -m models.dataset --target timeopt --out data/timeopt.npz "
-                                f"--train {p['train']} --val {p['val']}"),
+                          build=f"python -m models.dataset --target timeopt --out data/{ds.path.name} "
+                                f"--train {p['train']} --val {p['val']} --n-max {p['n_max']} --draw {p.get('draw', 0)} "
+                                f"--label-start {p.get('label_start', 'hand-made')}"),
                 training=dict(seconds=summary["train_seconds"], steps=summary["steps"], batch=summary["batch"],
                               lr=summary["lr"], loss=f"MSE(piece log ratio) + {summary['offset_weight']} MSE(offset) "
                                                      f"+ {summary['total_weight']} MSE(log total time)",
-                              hardware="CPU, 1 torch thread", command="python -m models.train " + " ".join(sys.argv[1:])),
+                              init=summary.get("init"), hardware=f"CPU, {summary.get('threads', 1)} torch thread(s)",
+                              command="python -m models.train " + " ".join(sys.argv[1:])),
                 metrics=dict(val=summary["best_val"]),
                 sha256=hashlib.sha256(pt.read_bytes()).hexdigest())
     stem.with_suffix(".json").write_text(json.dumps(meta, indent=1) + "\n")
@@ -364,6 +374,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--eval-every", type=float, default=60.0, help="seconds between validation passes")
     ap.add_argument("--checkpoint-every", type=float, default=60.0)
     ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--init", default=None, help="timeopt: exported weights (.pt) to start from, e.g. "
+                    "models/weights/timeopt/timeopt_conv.pt (fine-tuning)")
     ap.add_argument("--export-only", action="store_true", help="write --export from the run's best.pt and summary, no training")
     return ap
 

@@ -192,6 +192,24 @@ def test_tiny_build_is_resumable_and_labels_every_segment_and_piece(tiny_timeopt
     assert [p.stat().st_mtime for p in shards] == before
 
 
+
+def test_a_best_label_is_the_lower_objective_of_both_starts_on_todays_split():
+    from models.dataset import RHO, label_one
+    w = np.array([[0, 0, -10], [40, 0, -10], [40, 30, -12], [0, 50, -10.0], [10, 80, -10], [30, 60, -15]])
+    lim = planner.LegLimits()
+    cold = label_one(w, lim, 60, "hand-made")
+    best = label_one(w, lim, 60, "best")
+    # the two plans, by an independent route: plan_leg called here from each start
+    kw = dict(limits=lim, max_iter=60, conv_tol=1e-4)
+    plans = {0: planner.plan_leg(w, **kw), 1: planner.plan_leg(w, start="learned", **kw)}
+    objective = {k: RHO * p.report.total_time + p.cost for k, p in plans.items()}
+    assert cold["label_source"] == 0 and np.isclose(cold["total_time"], plans[0].report.total_time)
+    assert best["label_source"] == min(objective, key=objective.get)
+    chosen = plans[best["label_source"]]
+    assert np.isclose(best["total_time"], chosen.report.total_time) and np.isclose(best["cost"], chosen.cost)
+    assert RHO * best["total_time"] + best["cost"] <= RHO * cold["total_time"] + cold["cost"] + 1e-6
+    assert len(best["piece_T"]) == len(cold["piece_T"])   # today's split: what models.training_data matches
+
 def test_a_fractions_dataset_is_not_taken_for_a_timeopt_one(tmp_path):
     np.savez(tmp_path / "f.npz", params=np.array(json.dumps({"target": "fractions"})), n_waypoints=np.zeros(1))
     with pytest.raises(ValueError, match="--target timeopt"):
