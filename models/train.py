@@ -302,11 +302,25 @@ def train_timeopt(args) -> dict:
                    train_seconds=round(state["elapsed"], 1), best_val=state.get("best_metrics"), n_train=len(tr),
                    n_val=len(va), train_sources={s: int((tr.source == k).sum()) for k, s in enumerate(ds.sources)},
                    total_weight=args.total_weight, offset_weight=args.offset_weight, batch=args.batch, lr=args.lr,
-                   init=args.init, threads=args.threads, history=state["history"])
+                   init=args.init, threads=args.threads, command="python -m models.train " + " ".join(sys.argv[1:]),
+                   history=state["history"])
     (run / "summary.json").write_text(json.dumps(summary, indent=1))
     if args.export:
         export_timeopt(run / "best.pt", Path(args.export), summary, ds)
     return summary
+
+
+def build_commands(p: dict, name: str) -> str:
+    """The models.dataset command(s) that built a timeopt dataset with params `p` (a merge: each part's, then the merge)."""
+    def one(q, out):
+        return (f"python -m models.dataset --target timeopt --out data/{out} --train {q['train']} --val {q['val']} "
+                f"--n-max {q['n_max']} --draw {q.get('draw', 0)} --label-start {q.get('label_start', 'hand-made')}")
+    parts = p.get("merged_from")
+    if not parts:
+        return one(p, name)
+    outs = [f"part{k}.npz" for k in range(len(parts))]
+    return "; ".join([one(q, o) for q, o in zip(parts, outs)] +
+                     [f"python -m models.dataset --target timeopt --merge {' '.join('data/' + o for o in outs)} --out data/{name}"])
 
 
 def export_timeopt(best: Path, stem: Path, summary: dict, ds) -> None:
@@ -321,21 +335,19 @@ def export_timeopt(best: Path, stem: Path, summary: dict, ds) -> None:
     meta = dict(version=WEIGHTS_VERSION, task=TIMEOPT_TASK, name=stem.name,
                 architecture=dict(kind=ck["model"], config=config, parameters=summary["parameters"]),
                 data=dict(dataset=ds.path.name, n_sets=p["n_sets"], n_train=summary["n_train"], n_val=summary["n_val"],
-                          train_sources=summary["train_sources"], waypoints=[p["n_min"], p["n_max"]], seed=p["seed"],
+                          train_sources=summary["train_sources"], waypoints=[p["n_min"], max(q["n_max"] for q in p.get("merged_from", [p]))], seed=p["seed"],
                           vary_limits=p["vary_limits"], corridor=p["corridor"], acceptance=p["acceptance"],
                           labels=f"planner.plan_leg {LABEL_STARTS[p.get('label_start', 'hand-made')]}, max_iter "
                                  f"{p['label_iter']}: per piece of its split log(converged time / hand-made time) "
                                  "and the end point's offset (nearer corner's frame; acceptance radii at waypoints, "
                                  "corridors elsewhere)",
                           features="models.features.leg_features (16 per segment) + piece_features (6 per piece)",
-                          build=f"python -m models.dataset --target timeopt --out data/{ds.path.name} "
-                                f"--train {p['train']} --val {p['val']} --n-max {p['n_max']} --draw {p.get('draw', 0)} "
-                                f"--label-start {p.get('label_start', 'hand-made')}"),
+                          build=build_commands(p, ds.path.name)),
                 training=dict(seconds=summary["train_seconds"], steps=summary["steps"], batch=summary["batch"],
                               lr=summary["lr"], loss=f"MSE(piece log ratio) + {summary['offset_weight']} MSE(offset) "
                                                      f"+ {summary['total_weight']} MSE(log total time)",
                               init=summary.get("init"), hardware=f"CPU, {summary.get('threads', 1)} torch thread(s)",
-                              command="python -m models.train " + " ".join(sys.argv[1:])),
+                              command=summary.get("command", "python -m models.train " + " ".join(sys.argv[1:]))),
                 metrics=dict(val=summary["best_val"]),
                 sha256=hashlib.sha256(pt.read_bytes()).hexdigest())
     stem.with_suffix(".json").write_text(json.dumps(meta, indent=1) + "\n")

@@ -210,6 +210,7 @@ def test_a_best_label_is_the_lower_objective_of_both_starts_on_todays_split():
     assert RHO * best["total_time"] + best["cost"] <= RHO * cold["total_time"] + cold["cost"] + 1e-6
     assert len(best["piece_T"]) == len(cold["piece_T"])   # today's split: what models.training_data matches
 
+
 def test_a_fractions_dataset_is_not_taken_for_a_timeopt_one(tmp_path):
     np.savez(tmp_path / "f.npz", params=np.array(json.dumps({"target": "fractions"})), n_waypoints=np.zeros(1))
     with pytest.raises(ValueError, match="--target timeopt"):
@@ -229,6 +230,20 @@ def test_tiny_training_run_lowers_the_loss(tiny_timeopt, tmp_path):
     assert st.segment_times.shape == (4,) and np.all(st.piece_times > 0)
     # a model of the other target is refused by the command line
     assert train_main(["--target", "timeopt", "--data", str(tiny_timeopt), "--run", str(run), "--model", "seed"]) == 2
+
+
+def test_fine_tuning_starts_from_the_given_weights_and_refuses_another_architecture(tiny_timeopt, tmp_path):
+    import torch
+    shipped = warmstart.TIMEOPT_WEIGHTS_DIR / "timeopt_conv.pt"
+    common = ["--target", "timeopt", "--data", str(tiny_timeopt), "--minutes", "5", "--batch", "8", "--quiet",
+              "--eval-every", "0", "--init", str(shipped)]
+    # no step at all: the run's best (its first validation) is the shipped network itself
+    assert train_main(common + ["--run", str(tmp_path / "a"), "--max-steps", "0"]) == 0
+    got = torch.load(tmp_path / "a" / "best.pt", weights_only=False)["state_dict"]
+    want = torch.load(shipped, weights_only=True)["state_dict"]
+    assert got.keys() == want.keys() and all(torch.equal(got[k], want[k]) for k in want)
+    assert json.loads((tmp_path / "a" / "summary.json").read_text())["init"] == str(shipped)
+    assert train_main(common + ["--run", str(tmp_path / "b"), "--max-steps", "1", "--config", '{"layers": 2}']) == 2
 
 
 # ---------------------------------------------------------------------------------------------
