@@ -385,6 +385,8 @@ def generate_timeopt_sets(params: TimeoptParams, curves=None) -> dict[str, np.nd
 
 LABEL_CONV_TOL = 1e-4   # the labels' convergence stop, whichever start (CONV_TOL_GIVEN is the flown one's)
 RHO = 1000.0            # plan_leg's default weight of time against snap
+LABEL_STARTS = {"hand-made": "cold start",   # --label-start: what each label is planned from
+                "best": "the better (rho T + J) of the cold and the then shipped learned start"}
 
 
 def label_one(w: np.ndarray, limits, max_iter: int, label_start: str = "hand-made") -> dict:
@@ -512,7 +514,7 @@ def main(argv=None) -> int:
     ap.add_argument("--label-iter", type=int, default=200, help="timeopt: plan_leg's iteration cap for the labels")
     ap.add_argument("--n-max", type=int, default=30, help="timeopt: most waypoints per leg")
     ap.add_argument("--draw", type=int, default=0, help="timeopt: another draw of sets (same writer split)")
-    ap.add_argument("--label-start", default="hand-made", choices=["hand-made", "best"],
+    ap.add_argument("--label-start", default="hand-made", choices=list(LABEL_STARTS),
                     help="timeopt: label from the hand-made start, or the better plan of it and the shipped learned start")
     ap.add_argument("--merge", nargs="+", type=Path, default=None, help="timeopt: join these built datasets into --out")
     ap.add_argument("--chunk", type=int, default=None, help="sets per shard (the unit of resumption; 200 / 100)")

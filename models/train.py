@@ -24,7 +24,7 @@ import torch
 
 import planner
 
-from .dataset import Dataset
+from .dataset import LABEL_STARTS, Dataset
 from .nets import PerSizeMLP, build_model, n_parameters
 from .training_data import Split, cost_error, load_split
 from .weightfiles import TIMEOPT_TASK
@@ -253,7 +253,6 @@ def export(best: Path, stem: Path, summary: dict, ds: Dataset) -> None:
 # target "timeopt": the time-optimal planner's full warm start (plan_leg labels)
 
 TIMEOPT_MODELS = ("timeopt_conv", "timeopt_seed")
-LABEL_STARTS = {"hand-made": "cold start", "best": "the better (rho T + J) of the cold and the then shipped learned start"}
 PIECE_HIDDEN = 64
 
 
