@@ -511,25 +511,40 @@ def _piece_factors(a, T, B, lim, out):
     m = T.shape[0]
     L = B.shape[1]
     vh, vup, vdn, ah, aup, adn, jl = lim[0], lim[1], lim[2], lim[3], lim[4], lim[5], lim[6]
-    q = np.empty((4, 3))
     for i in range(m):
-        iT = 1.0 / T[i]
-        f1 = -np.inf
-        f2 = -np.inf
-        f3 = -np.inf
+        # the sampled maxima of the normalised derivatives (squared norms, signed z); 1 / T^k and
+        # the square roots are applied once per piece: they are monotone, so the maxima are the same
+        h1 = h2 = j3 = 0.0
+        up1 = dn1 = up2 = dn2 = -np.inf
         for l in range(L):
-            for k in range(1, 4):
-                for d in range(3):
-                    acc = 0.0
-                    for j in range(k, 8):
-                        acc += B[k, l, j] * a[i, j, d]
-                    q[k, d] = acc
-            v2 = (q[1, 0] * q[1, 0] + q[1, 1] * q[1, 1]) * iT * iT
-            f1 = max(f1, np.sqrt(v2) / vh, -q[1, 2] * iT / vup, q[1, 2] * iT / vdn)
-            a2 = (q[2, 0] * q[2, 0] + q[2, 1] * q[2, 1]) * iT ** 4
-            f2 = max(f2, np.sqrt(a2) / ah, -q[2, 2] * iT * iT / aup, q[2, 2] * iT * iT / adn)
-            j2 = (q[3, 0] * q[3, 0] + q[3, 1] * q[3, 1] + q[3, 2] * q[3, 2]) * iT ** 6
-            f3 = max(f3, np.sqrt(j2) / jl)
+            x1 = y1 = z1 = x2 = y2 = z2 = x3 = y3 = z3 = 0.0
+            for j in range(1, 8):
+                b1 = B[1, l, j]
+                x1 += b1 * a[i, j, 0]
+                y1 += b1 * a[i, j, 1]
+                z1 += b1 * a[i, j, 2]
+            for j in range(2, 8):
+                b2 = B[2, l, j]
+                x2 += b2 * a[i, j, 0]
+                y2 += b2 * a[i, j, 1]
+                z2 += b2 * a[i, j, 2]
+            for j in range(3, 8):
+                b3 = B[3, l, j]
+                x3 += b3 * a[i, j, 0]
+                y3 += b3 * a[i, j, 1]
+                z3 += b3 * a[i, j, 2]
+            h1 = max(h1, x1 * x1 + y1 * y1)
+            up1 = max(up1, -z1)
+            dn1 = max(dn1, z1)
+            h2 = max(h2, x2 * x2 + y2 * y2)
+            up2 = max(up2, -z2)
+            dn2 = max(dn2, z2)
+            j3 = max(j3, x3 * x3 + y3 * y3 + z3 * z3)
+        iT = 1.0 / T[i]
+        iT2 = iT * iT
+        f1 = max(np.sqrt(h1) * iT / vh, up1 * iT / vup, dn1 * iT / vdn)
+        f2 = max(np.sqrt(h2) * iT2 / ah, up2 * iT2 / aup, dn2 * iT2 / adn)
+        f3 = np.sqrt(j3) * iT2 * iT / jl
         out[i] = max(f1, np.sqrt(max(f2, 0.0)), np.cbrt(max(f3, 0.0)))
 
 

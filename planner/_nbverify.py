@@ -147,3 +147,81 @@ def _max_bernstein(Bc, best, rel, max_depth):
             depth[top] = d + 1
             top += 1
     return best
+
+
+@nb.njit(cache=True, nogil=True)
+def _poly_max(c, BH, G, BF, rel, max_depth):
+    """verify._peak compiled: the max over the rows of c (m, n+1) (ascending in s on [0, 1]);
+    BH, G, BF: verify._bernstein_halves(n), _grid_powers(n), _bernstein(n).T."""
+    m, n1 = c.shape
+    ub = np.empty(m)
+    best = -np.inf
+    for i in range(m):
+        u = -np.inf
+        for j in range(BH.shape[1]):
+            acc = 0.0
+            for k in range(n1):
+                acc += c[i, k] * BH[k, j]
+            u = max(u, acc)
+        ub[i] = u
+        for j in range(G.shape[1]):
+            acc = 0.0
+            for k in range(n1):
+                acc += c[i, k] * G[k, j]
+            best = max(best, acc)
+    cand = np.flatnonzero(ub > best)
+    if cand.size == 0:
+        return best
+    cand = cand[np.argsort(-ub[cand])]
+    Bc = np.zeros((cand.size, n1))
+    for r in range(cand.size):
+        i = cand[r]
+        for j in range(n1):
+            acc = 0.0
+            for k in range(n1):
+                acc += c[i, k] * BF[k, j]
+            Bc[r, j] = acc
+    return _max_bernstein(Bc, best, rel, max_depth)
+
+
+@nb.njit(cache=True, nogil=True)
+def _limit_peaks(a, T, BH, G, BF, rel, max_depth, out):
+    """verify.limit_peaks in one compiled pass over the normalised coefficients a (m, 8, 3):
+    out = the seven peaks in verify.LIMIT_NAMES order. BH, G, BF: tuples of the matrices of
+    _poly_max for the degrees 12, 6, 10, 5, 8 (horizontal speed squared, vertical speed,
+    horizontal acceleration squared, vertical acceleration, jerk squared)."""
+    m = T.shape[0]
+    # the k-th derivative's coefficients in s: a[j + k] (j + k)! / j! / T^k
+    d = np.zeros((4, m, 8, 3))
+    for k in range(1, 4):
+        for i in range(m):
+            s = T[i] ** -float(k)
+            for j in range(8 - k):
+                f = 1.0
+                for q in range(j + 1, j + k + 1):
+                    f *= q
+                for c in range(3):
+                    d[k, i, j, c] = a[i, j + k, c] * f * s
+    # speed, then acceleration: |xy|^2 (degree 12, 10) and z both ways (degree 6, 5)
+    for k in range(1, 3):
+        slot, mat = 3 * (k - 1), 2 * (k - 1)
+        n = 8 - k                                          # coefficients of the derivative
+        sqk = np.zeros((m, 2 * n - 1))
+        zk = np.empty((m, n))
+        for i in range(m):
+            for i1 in range(n):
+                zk[i, i1] = d[k, i, i1, 2]
+                for i2 in range(n):
+                    sqk[i, i1 + i2] += d[k, i, i1, 0] * d[k, i, i2, 0] + d[k, i, i1, 1] * d[k, i, i2, 1]
+        out[slot] = np.sqrt(max(0.0, _poly_max(sqk, BH[mat], G[mat], BF[mat], rel, max_depth)))
+        out[slot + 2] = max(0.0, _poly_max(zk, BH[mat + 1], G[mat + 1], BF[mat + 1], rel, max_depth))
+        zk *= -1.0
+        out[slot + 1] = max(0.0, _poly_max(zk, BH[mat + 1], G[mat + 1], BF[mat + 1], rel, max_depth))
+    # jerk: |j|^2 (degree 8)
+    sj = np.zeros((m, 9))
+    for i in range(m):
+        for i1 in range(5):
+            for i2 in range(5):
+                sj[i, i1 + i2] += (d[3, i, i1, 0] * d[3, i, i2, 0] + d[3, i, i1, 1] * d[3, i, i2, 1]
+                                   + d[3, i, i1, 2] * d[3, i, i2, 2])
+    out[6] = np.sqrt(max(0.0, _poly_max(sj, BH[4], G[4], BF[4], rel, max_depth)))

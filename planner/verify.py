@@ -55,6 +55,12 @@ def limit_peaks(traj: Trajectory, *, prune: bool = True) -> dict[str, float]:
                     a_horizontal=traj.peak_norm(2, (0, 1)), a_up=max(0.0, -az_lo), a_down=max(0.0, az_hi),
                     jerk=traj.peak_norm(3))
     a, T = traj.coefficients, traj.durations
+    nbv = _compiled_pass()
+    if nbv is not None:   # the same bounds and branch and bound in one compiled call (~10x fewer overheads)
+        out = np.empty(len(LIMIT_NAMES))
+        nbv._limit_peaks(np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(T, dtype=float),
+                         *_peak_matrices(), PEAK_REL, 60, out)
+        return dict(zip(LIMIT_NAMES, map(float, out)))
     v, acc = _derivative(a, T, 1), _derivative(a, T, 2)
     vz, az = v[:, :, 2], acc[:, :, 2]
     return dict(v_horizontal=_peak_norm(v[:, :, :2]), v_up=max(0.0, _peak(-vz)),
@@ -97,6 +103,16 @@ _S_GRID = np.linspace(0.0, 1.0, 9)
 def _grid_powers(n):
     """(n+1, 9): the powers 0..n of the sample grid _S_GRID (values of c at the samples: c @ this)."""
     return np.ascontiguousarray((_S_GRID[:, None] ** np.arange(n + 1)[None, :]).T)
+@lru_cache(maxsize=1)
+def _peak_matrices():
+    """(Bernstein halves, grid powers, Bernstein^T) per degree 12, 6, 10, 5, 8: the squared
+    horizontal speed, vertical speed, squared horizontal acceleration, vertical acceleration and
+    squared jerk, as planner._nbverify._limit_peaks takes them."""
+    degs = (12, 6, 10, 5, 8)
+    return tuple(tuple(np.ascontiguousarray(f(n)) for n in degs)
+                 for f in (_bernstein_halves, _grid_powers, lambda n: _bernstein(n).T))
+
+
 PEAK_REL = 1e-13   # the compiled branch and bound stops within this share of the peak (roots: rounding)
 
 

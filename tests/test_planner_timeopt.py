@@ -486,8 +486,11 @@ def test_pruned_exact_peaks_equal_the_roots_on_every_piece():
     from planner.verify import limit_peaks
     rng = np.random.default_rng(6)
     w = np.cumsum(rng.normal(size=(40, 3)) * [20, 20, 4], 0)
-    for traj in (planner.min_snap(w, rng.uniform(2, 9, 39)), plan_leg(w[:12], limits=LIM, max_iter=15)):
-        a, b = limit_peaks(traj), limit_peaks(traj, prune=False)
+    moving = planner.min_snap(w[:9], rng.uniform(1, 5, 8), start={"velocity": [4.0, -2.0, 1.0],
+                                                                  "acceleration": [1.0, 0.5, -2.0]})
+    for traj in (planner.min_snap(w, rng.uniform(2, 9, 39)), plan_leg(w[:12], limits=LIM, max_iter=15), moving,
+                 planner.min_snap(w[:2], [3.0])):
+        a, b = limit_peaks(traj), limit_peaks(traj, prune=False)   # (compiled when numba is installed)
         for k in b:
             assert a[k] == pytest.approx(b[k], rel=1e-9, abs=1e-9)
 
