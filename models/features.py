@@ -26,6 +26,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from planner.stopandgo import segment_scurve_times
+from planner.warmstart import cross_rows
+
 N_FEATURES = 3
 # a bend smaller than this (radians) defines no plane: its normal is noise
 _PLANE_EPS = 1e-6
@@ -58,7 +61,7 @@ def internal_coordinates(waypoints) -> tuple[np.ndarray, np.ndarray, np.ndarray]
                          "remove repeated waypoints (planner.merge_repeated) before computing features.")
     u = d / length[:, None]
     a, b = u[:-1], u[1:]
-    cross = np.cross(a, b)
+    cross = cross_rows(a, b)
     sin_t = np.linalg.norm(cross, axis=1)
     turn = np.arctan2(sin_t, np.einsum("ij,ij->i", a, b))
     torsion = np.zeros_like(turn)
@@ -72,7 +75,7 @@ def internal_coordinates(waypoints) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     if k.size:
         pn = n[prev[k]]
         # signed angle from the previous plane normal to this one, about the incoming direction
-        torsion[k] = np.arctan2(np.einsum("ij,ij->i", np.cross(pn, n[k]), a[k]), np.einsum("ij,ij->i", pn, n[k]))
+        torsion[k] = np.arctan2(np.einsum("ij,ij->i", cross_rows(pn, n[k]), a[k]), np.einsum("ij,ij->i", pn, n[k]))
     # map -pi to pi so the range is (-pi, pi]
     torsion = np.where(torsion <= -np.pi + 1e-12, np.pi, torsion)
     return length / scale, turn, torsion
@@ -126,14 +129,9 @@ N_TIMEOPT_FEATURES = 16
 
 
 def _line_scurve_times(d: np.ndarray, limits) -> np.ndarray:
-    """Rest-to-rest S-curve time of each segment (k, 3) at the limits along its line."""
-    try:  # planner's vectorised helpers (the same numbers plan_leg's cold start uses)
-        from planner.stopandgo import line_limits, scurve_time
-    except ImportError:  # pragma: no cover - the public per-leg function, one segment at a time
-        import planner
-        return np.array([planner.stop_and_go_time(np.array([np.zeros(3), s]), limits) for s in d])
-    v, a, j = line_limits(d, limits)
-    return scurve_time(np.linalg.norm(d, axis=1), v, a, j)
+    """Rest-to-rest S-curve time of each segment (k, 3) at the limits along its line (planner's:
+    the same numbers plan_leg's cold start uses, computed once per plan)."""
+    return segment_scurve_times(np.ascontiguousarray(d, dtype=float), limits)
 
 
 def scurve_segment_times(waypoints, limits=None) -> np.ndarray:
@@ -198,7 +196,7 @@ def piece_inputs(waypoints, limits=None, corridor: float = 2.0, acceptance=2.0) 
     L = np.linalg.norm(np.diff(w, axis=0), axis=1)
     l0 = limits.v_horizontal ** 2 / limits.a_horizontal
     t0 = limits.v_horizontal / limits.a_horizontal
-    is_wp = np.isclose(fr, 1.0)
+    is_wp = np.abs(fr - 1.0) <= 1e-8 + 1e-5   # np.isclose(fr, 1.0), without its overhead
     fs = np.r_[0.0, fr[:-1]] * (np.r_[-1, s[:-1]] == s)   # where each piece starts along its segment
     f = np.stack([fr, fs, np.log1p(fr * L[s] / l0), np.log1p((1 - fr) * L[s] / l0), np.log(th / t0),
                   is_wp.astype(float)], axis=1).astype(np.float32)

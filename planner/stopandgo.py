@@ -50,6 +50,14 @@ def scurve_time(d, v, a, j) -> np.ndarray:
     return np.where(cruise, out, 2.0 * t)
 
 
+@memo
+def segment_scurve_times(d: np.ndarray, limits) -> np.ndarray:
+    """(k,) rest-to-rest S-curve seconds of each drawn segment d (k, 3) at the limits along its
+    line (shared within a plan: the split, the learned start's features and the report use it)."""
+    v, a, j = line_limits(d, limits)
+    return scurve_time(np.linalg.norm(d, axis=1), v, a, j)
+
+
 def scurve_times_at(d, v, a, j, x) -> np.ndarray:
     """Approximate times at which rest-to-rest S-curves over d (k,) reach distances x (k, n):
     a trapezoid in speed with the S-curve's ramp time, stretched to the S-curve's total time.
@@ -81,6 +89,4 @@ def stop_and_go_time(waypoints, limits) -> float:
 
 @memo
 def _stop_and_go(w, limits) -> float:
-    d = np.diff(w, axis=0)
-    v, a, j = line_limits(d, limits)
-    return float(scurve_time(np.linalg.norm(d, axis=1), v, a, j).sum())
+    return float(segment_scurve_times(np.diff(w, axis=0), limits).sum())

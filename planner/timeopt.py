@@ -52,7 +52,7 @@ from . import warmstart
 from .fasteval import Evaluator, coefficients, piece_factors
 from .penalties import PenaltySpec, penalty_terms, sampled_peaks
 from .leginput import LegLimits, as_waypoints3, per_point, vector3
-from .stopandgo import _accel_phase, line_limits, scurve_time, scurve_times_at, stop_and_go_time
+from .stopandgo import _accel_phase, line_limits, scurve_time, scurve_times_at, segment_scurve_times, stop_and_go_time
 from .trajectory import Trajectory
 from .verify import LIMIT_NAMES, LIMIT_ORDER, corridor_check, limit_peaks, speed_bound, time_factor
 
@@ -142,7 +142,7 @@ def _pieces(W, moving: bool, limits):
     L = np.linalg.norm(d, axis=1)
     v, a, j = line_limits(d, limits)
     _, dacc = _accel_phase(v, a, j)
-    ts = scurve_time(L, v, a, j)
+    ts = segment_scurve_times(d, limits)
     n_seg = len(L)
     # pieces no longer than ~2x the distance to reach cruise speed: each piece is short enough
     # in time for its K samples to see the limits, and a long line can cruise

@@ -129,6 +129,12 @@ class LegStart:
                 pieces)
 
 
+def cross_rows(a, b) -> np.ndarray:
+    """np.cross of (n, 3) rows, without its axis handling (that is most of its time on a leg)."""
+    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
+
+
 def corner_frames(W) -> np.ndarray:
     """(n, 3, 3) per waypoint of the polyline W (n, 3): rows b (the bisector, towards the inside
     of the turn), t (along the travel, in the turn's plane) and c = t x b (across the turn's
@@ -146,14 +152,13 @@ def corner_frames(W) -> np.ndarray:
     nb = np.linalg.norm(b, axis=1)
     straight = nb < 1e-6
     # straight through: b horizontal, perpendicular to t (or north when t is vertical)
-    h = np.cross(np.array([0.0, 0.0, 1.0]), t)
-    nh = np.linalg.norm(h, axis=1)
+    h = np.stack([-t[:, 1], t[:, 0], np.zeros(len(t))], axis=1)   # z x t
+    nh = np.sqrt((h * h).sum(1))
     h = np.where(nh[:, None] > 1e-9, h / np.maximum(nh, 1e-12)[:, None], np.array([1.0, 0.0, 0.0]))
     b = np.where(straight[:, None], h, b / np.maximum(nb, 1e-12)[:, None])
     b -= (b * t).sum(1, keepdims=True) * t  # exactly perpendicular to t
     b /= np.linalg.norm(b, axis=1, keepdims=True)
-    c = np.cross(t, b)
-    return np.stack([b, t, c], axis=1)
+    return np.stack([b, t, cross_rows(t, b)], axis=1)
 
 
 STARTS_GROUP = "planner.starts"
