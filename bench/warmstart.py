@@ -43,6 +43,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 import planner  # noqa: E402
+from planner.memo import scope as memo_scope  # noqa: E402
 from planner.timeopt import CONV_TOL, CONV_TOL_GIVEN  # noqa: E402
 from models import warmstart  # noqa: E402
 from models.curves import load_curves, split_writers  # noqa: E402
@@ -76,9 +77,10 @@ def held_out_legs(n_sets: int, sizes=SIZES, seed: int = 777):
 
 def _run(w, lim, start, k, conv_tol, infer_ms, plan_leg=None):
     t0 = time.perf_counter()
-    st = start() if callable(start) else start
-    tr = (plan_leg or planner.plan_leg)(w, limits=lim, corridor=CORRIDOR, acceptance=ACCEPTANCE, max_iter=k,
-                                        conv_tol=conv_tol, start=st)
+    with memo_scope():   # the model's features and plan_leg's split share the leg's figures, as with start="learned"
+        st = start() if callable(start) else start
+        tr = (plan_leg or planner.plan_leg)(w, limits=lim, corridor=CORRIDOR, acceptance=ACCEPTANCE, max_iter=k,
+                                            conv_tol=conv_tol, start=st)
     ms = (time.perf_counter() - t0) * 1e3
     rep = tr.report
     ok = rep.within_limits and rep.corridor_bound <= 0.0
