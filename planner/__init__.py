@@ -14,9 +14,10 @@ from .corridor import InfeasibleProblem, corridor_distance, min_snap_constrained
 
 __all__ += ["InfeasibleProblem", "corridor_distance", "min_snap_constrained"]
 from .stopandgo import stop_and_go_time
+from .brake import brake_to_rest
 from .leginput import LegLimits
 from .timeopt import PlannedTrajectory, PlanReport, plan_leg
 from .warmstart import LegStart, corner_frames, register_start
 
-__all__ += ["LegLimits", "LegStart", "PlannedTrajectory", "PlanReport", "corner_frames", "plan_leg", "register_start",
+__all__ += ["LegLimits", "LegStart", "brake_to_rest", "PlannedTrajectory", "PlanReport", "corner_frames", "plan_leg", "register_start",
             "stop_and_go_time"]

@@ -3,10 +3,11 @@
 The same samples (each piece at s = j / n, n = max(1, ceil(T vmax / h))), the same Horner
 evaluation and the same distances as verify._violations, reduced per piece as the caller does:
 no per-sample arrays (a long leg has millions of samples at the fine resolution). Also the exact
-peaks' last step (verify._peak): the maximum of the candidate pieces' polynomials by branch and
-bound on their Bernstein coefficients, where numpy would solve for the derivatives' roots (some
-0.2 ms of call overhead per limit on short legs). Importing this module raises ImportError without
-numba; verify then keeps its numpy path (tests compare them).
+peaks (verify.limit_peaks): the same Bernstein bounds and grid values per piece, then the maximum
+of the candidate pieces' polynomials by branch and bound on their Bernstein coefficients, where
+numpy would solve for the derivatives' roots; all seven limits in one call (the numpy route
+cost some 0.1 ms of call overhead per limit on short legs). Importing this module raises
+ImportError without numba; verify then keeps its numpy path (tests compare it with the roots).
 """
 from __future__ import annotations
 

@@ -49,6 +49,7 @@ from . import lbfgs, minsnap
 from .memo import memo, scope as memo_scope
 from .adjoint import chain, snap_cost_terms
 from . import warmstart
+from .brake import brake_to_rest
 from .fasteval import Evaluator, coefficients, piece_factors
 from .penalties import PenaltySpec, penalty_terms, sampled_peaks
 from .leginput import LegLimits, as_waypoints3, per_point, vector3
@@ -556,23 +557,10 @@ FIT_STEPS = 40
 
 
 def _brake(p0, start, limits: LegLimits):
-    """One piece from the moving start to rest straight ahead (p0 + v0 T / 2), the shortest T in
-    a 1.25x ladder that keeps the limits: the hand-over fallback's first piece."""
-    v0, a0 = start[0], start[1]
-    T = max(0.5, 2.0 * np.linalg.norm(v0) / limits.a_horizontal)
-    for _ in range(40):
-        p1 = p0 + v0 * T / 2.0
-        if np.linalg.norm(p1 - p0) < 1e-3:  # only an acceleration to cancel: stop a few cm ahead
-            p1 = p0 + a0 / (np.linalg.norm(a0) + 1e-12) * 0.01
-        st = start.copy()
-        st[2] = 0.0
-        traj = _trajectory(np.array([p0, p1]), np.array([T]), st)
-        pk = limit_peaks(traj)
-        if time_factor(pk, limits) <= 1.0:
-            return traj, pk
-        T *= 1.25
-    raise ValueError("the vehicle cannot come to rest within the limits from this start state; "
-                     "start the plan from a state a little inside the limits.")
+    """(brake, its exact peaks): planner.brake from the moving start, the shortest T in a 1.25x
+    ladder that keeps the limits (the hand-over fallback's first piece)."""
+    traj = brake_to_rest(p0, start[0], start[1], lambda t: time_factor(limit_peaks(t), limits), limits.a_horizontal)
+    return traj, limit_peaks(traj)
 
 
 def _stop_everywhere(sl: _SubLeg, limits: LegLimits):

@@ -321,47 +321,15 @@ def _brake_limits(lim: Limits, ceiling: Limits | None) -> Limits:
 
 
 def _brake(p0: np.ndarray, v0: np.ndarray, a0: np.ndarray, lim: Limits) -> planner.Trajectory:
-    """One min-snap segment from a moving state to rest, straight ahead, within the limits.
+    """One min-snap segment from a moving state to rest, straight ahead, within the limits
+    (planner.brake: a 1.5x ladder of T from 0.5 s, then BRAKE_BISECTIONS bisections).
 
     A re-plan mid-flight starts with this: stopping along the current direction keeps the
     hand-over smooth (position, velocity and acceleration continuous) without asking one
-    trajectory to bend a moving start through waypoints that may lie behind the vehicle.
-    The stop point is p0 + v0 T / 2 (a linear slow-down covers that distance); T grows until
-    the limits hold (bisection to 0.5 / 2^BRAKE_BISECTIONS of T), at least 0.5 s.
-    """
-    speed = float(np.linalg.norm(v0))
-    a_h = lim.a_horizontal or planner.allocation.DEFAULT_AMAX
-    T = max(0.5, 2.0 * speed / a_h)
-    boundary = {"velocity": v0, "acceleration": a0}
-
-    def solve(T):
-        w = np.vstack([p0, p0 + v0 * T / 2.0])
-        if np.linalg.norm(w[1] - w[0]) < 1e-3:  # only an acceleration to cancel: stop a few cm ahead
-            w[1] = w[0] + (a0 / (np.linalg.norm(a0) + 1e-12)) * 0.01
-        with np.errstate(all="ignore"):
-            traj = planner.min_snap(w, [T], start=boundary)
-        return traj, _peak_ratio(traj, lim)
-
-    lo, hi = None, None
-    for _ in range(30):
-        traj, r = solve(T)
-        if r <= 1.0:
-            hi = (T, traj)
-            break
-        lo = T
-        T *= 1.5
-    if hi is None:
-        raise ValueError("the vehicle's present speed/acceleration already exceed the limits")
-    if lo is not None:
-        a, b = lo, hi[0]
-        for _ in range(BRAKE_BISECTIONS):
-            mid = 0.5 * (a + b)
-            traj, r = solve(mid)
-            if r <= 1.0:
-                b, hi = mid, (mid, traj)
-            else:
-                a = mid
-    return hi[1]
+    trajectory to bend a moving start through waypoints that may lie behind the vehicle."""
+    return planner.brake_to_rest(p0, v0, a0, lambda traj: _peak_ratio(traj, lim),
+                                 lim.a_horizontal or planner.allocation.DEFAULT_AMAX, growth=1.5,
+                                 bisections=BRAKE_BISECTIONS, rungs=30)
 
 
 def _durations(w: np.ndarray, method: str, lim: Limits, notes: list[str]) -> tuple[np.ndarray, str, float, float | None]:
@@ -644,7 +612,7 @@ def _plan_path(route: Route, allocator: str = "tvp", limits: Limits | None = Non
         try:
             brake = _brake(p0, v0, a0, _brake_limits(lim0, ceiling))
         except ValueError as exc:
-            raise PlanningError(f"cannot hand over to the new plan: {exc}.") from exc
+            raise PlanningError(f"cannot hand over to the new plan: {str(exc).rstrip('.')}.") from exc
         start = brake.waypoints[-1]
         notes.append(f"hand-over: braking to rest in {brake.total_time:.1f} s, then the new plan from there")
     if start is not None and legs:
