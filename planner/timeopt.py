@@ -122,6 +122,14 @@ MAXCOR = 20
 W_KIN, W_COR = 1e3, 1e4  # penalty weights, in units of rho
 MARGIN = 0.1  # the optimiser keeps this fraction of the corridor and sphere radii in reserve
 PIECE_LENGTH = 2.0  # in units of the distance to reach cruise speed from rest
+# ... and a piece lasts at most this long at its line's speed: a degree-7 piece follows a few jerk
+# phases, and where the S-curve takes longer than this to reach cruise speed (low jerk or
+# acceleration limits at a high speed: ArduPilot's WPNAV defaults, 10 m/s, 2.5 m/s^2, 1 m/s^3,
+# take 6.5 s) a 2 d_acc piece must speed up and slow down in one polynomial; where the corners
+# force slow passes the plan came out slower than stopping at every waypoint (1.27-1.39x
+# stop-and-go on an ArduPilot SITL mission, 0.85-0.89x with this bound). PX4's defaults (2.4 s)
+# are not affected.
+PIECE_SECONDS = 2.5
 WARM = True  # initial allocation from planner.warmstart's corner speeds (else the S-curves, stop-and-go)
 STRETCH_ROUNDS = 4
 GIVEN_STRETCH_ROUNDS = 3  # a given start is only stretched locally (2 rounds do as well as 8), no global factor
@@ -147,7 +155,7 @@ def _pieces(W, moving: bool, limits):
     n_seg = len(L)
     # pieces no longer than ~2x the distance to reach cruise speed: each piece is short enough
     # in time for its K samples to see the limits, and a long line can cruise
-    k = np.maximum(1, np.ceil(L / (PIECE_LENGTH * dacc))).astype(int)
+    k = np.maximum(1, np.ceil(L / np.minimum(PIECE_LENGTH * dacc, PIECE_SECONDS * v))).astype(int)
     fracs = {}
     for s in {0, n_seg - 1}:
         # where the leg starts or ends at rest the S-curve has three jerk phases within
@@ -769,7 +777,11 @@ def _plan_leg(waypoints, limits, corridor, acceptance, stops, start_velocity, st
 
 def _provided_start(name, w, limits, corridor, r, n):
     """(LegStart or None, the report's start line) from the provider `name`; any failure falls
-    back to the hand-made start, with the reason."""
+    back to the hand-made start, with the reason. One straight line is not asked: its hand-made
+    start is the S-curve's own shares, the optimum's shape (on the 2-point mission of
+    bench/missions.py a learned start stopped 1.03x stop-and-go, the S-curve's 1.02x)."""
+    if n == 2:
+        return None, "hand-made (one straight line)"
     try:
         ls = warmstart.start_provider(name)(w, limits, corridor, r)
         return ls.check(n), getattr(ls, "source", name) or name

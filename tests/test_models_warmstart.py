@@ -287,7 +287,18 @@ def test_companion_plan_shows_the_start_the_iterations_and_the_planning_time(cap
     assert main(["plan", str(demo), "--allocator", "timeopt"]) == 0
     out = capsys.readouterr().out
     line = next(x for x in out.splitlines() if x.startswith("timeopt: "))
-    assert line.startswith("timeopt: learned start, ") and " iterations over " in line and line.endswith(" ms")
+    # the take-off is one straight line (its S-curve's shares: hand-made), the survey is learned
+    assert line.startswith("timeopt: hand-made (one straight line) / learned start, "), line
+    assert " iterations over 2 leg(s) " in line and line.endswith(" ms"), line
+
+
+def test_one_straight_line_is_planned_from_the_s_curve_not_asked_of_the_provider():
+    asked = []
+    planner.register_start("probe", lambda w, *a: asked.append(len(w)) or planner.LegStart(np.ones(len(w) - 1)))
+    tr = planner.plan_leg(np.array([[0.0, 0.0, -10.0], [40.0, 5.0, -12.0]]), start="probe")
+    assert asked == [] and tr.report.start == "hand-made (one straight line)"
+    planner.plan_leg(np.array([[0.0, 0.0, -10.0], [40.0, 5.0, -12.0], [40.0, 30.0, -12.0]]), start="probe")
+    assert asked == [3]
 
 
 def test_long_legs_are_encoded_in_windows_that_each_segment_sees_with_context(monkeypatch):
