@@ -341,3 +341,23 @@ def test_a_vehicle_already_flying_is_not_taken_over_until_the_pilot_selects_offb
         assert report.completed, report.summary() + "\n" + second.transcript()
         for seq, p, r in waypoints_ned(sim, items):
             assert closest_approach(sim, p) <= r, (seq, closest_approach(sim, p))
+
+
+def test_ardupilot_rewriting_its_home_item_at_arming_is_no_edit():
+    """ArduPilot's item 0 is home, which it sets again where it arms (from its estimate, so it
+    moves by centimetres): the periodic re-download sees item 0 changed. That is no edit of the
+    mission: no re-plan, no restart (a restart would fly the done camera items again), as on
+    ArduPilot SITL, where this restart happened once a flight before the fix."""
+    items = short_mission("ardupilot", legs=SURVEY)
+    items.insert(3, MissionItem(0, 2, 203, x=1.0))      # a photo after the first survey waypoint
+    items = [it.with_seq(i) for i, it in enumerate(items)]
+    with sim_for("ardupilot") as sim:
+        upload_pymavlink(sim, items)
+        home_before = sim.mission.readback(0, as_int=True)
+        fl = start_companion(sim)
+        report = fl.finish(120)
+        assert report.completed, report.summary()
+        home_after = sim.mission.readback(0, as_int=True)
+        assert not home_after.same_as(home_before)       # the autopilot did rewrite its home item
+        assert not any("new mission detected" in l or "restarting at item" in l for _, l in fl.lines), fl.transcript()
+        assert len(sim.photos()) == 1, sim.photos()

@@ -168,3 +168,22 @@ def test_an_unanswered_camera_command_is_reported_as_sent_n_times_not_as_not_car
     assert "sent 4 times, not acknowledged" in note and "TRIG_MODE" in note and "not carried out" not in note
     assert "refused (DENIED)" in unanswered_note(photo, ActionResult(2, photo.name, 0, 1, 1, (0, 0, 0), 1, "DENIED", 1))
     assert unanswered_note(photo, ActionResult(2, photo.name, 0, 1, 1, (0, 0, 0), 1, "ACCEPTED", 1)) is None
+
+
+def _with_home(m: Mission, alt: float) -> Mission:
+    """m as ArduPilot hands it over: item 0 its home (lat, lon, alt AMSL)."""
+    home = MissionItem(0, 0, 16, x=ORIGIN[0], y=ORIGIN[1], z=alt)
+    return Mission([home] + [it.with_seq(i + 1) for i, it in enumerate(m.items)], home_item=True)
+
+
+def test_an_autopilots_new_home_item_is_no_edit():
+    from companion.mavlink.change_detect import changed
+    a, b = _with_home(mission(10, 20, 30), 488.0), _with_home(mission(10, 20, 30), 488.01)   # re-armed: 1 cm up
+    assert a.same_items(b) and not changed(a, b)
+    pr = MissionProgress(mission=a, target=3)                     # flying to the second waypoint
+    assert pr.upload_verdict(b) == ("continue", 3)
+    moved = _with_home(mission(10, 25, 30), 488.01)                # that waypoint moved: an edit
+    assert changed(a, moved) and pr.upload_verdict(moved) == ("restart", None)
+    # without the home flag (PX4: no home item), item 0 counts like the others
+    plain_a, plain_b = Mission(list(a.items)), Mission(list(b.items))
+    assert changed(plain_a, plain_b)

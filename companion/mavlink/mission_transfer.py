@@ -87,7 +87,8 @@ def download_mission(link, config: DownloadConfig | None = None, *, progress=Non
                     timing["last_item"] = clock.monotonic()
                 log.info("downloaded %d mission items in %.2f s", count, clock.monotonic() - t0)
                 return Mission(items=items, home=st.home, source=f"download from {link.url}",
-                               mission_id=opaque or None)
+                               mission_id=opaque or None,
+                               home_item=st.autopilot == "ardupilot" and cfg.mission_type == 0)
             last_reason = reason
             log.info("mission download attempt %d failed: %s", attempt + 1, reason)
     link.send(link.mav.mission_ack_encode(ts, tc, mavlink.MAV_MISSION_ERROR, cfg.mission_type))

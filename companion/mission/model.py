@@ -103,10 +103,19 @@ class Mission:
     mission_id: int | None = None  # PX4's CRC32 (opaque id) when the autopilot gave one
     fence: list[MissionItem] = field(default_factory=list)   # MISSION_TYPE_FENCE items (a .plan's geoFence)
     rally: list[MissionItem] = field(default_factory=list)   # MISSION_TYPE_RALLY items, kept for the record
+    # item 0 is the autopilot's home position (ArduPilot), not an item the pilot drew: the
+    # autopilot rewrites it whenever it sets home (at arming, from its estimate), so it is no edit
+    home_item: bool = False
 
     def __len__(self) -> int:
         return len(self.items)
 
+    def drawn_from(self, other: "Mission | None" = None) -> int:
+        """The first item that is part of the mission as drawn (1 where item 0 is home)."""
+        return 1 if self.home_item and (other is None or other.home_item) else 0
+
     def same_items(self, other: "Mission | Iterable[MissionItem]") -> bool:
+        """The same items, item 0 aside where both say it is the autopilot's home."""
         theirs = other.items if isinstance(other, Mission) else list(other)
-        return len(theirs) == len(self.items) and all(a.same_as(b) for a, b in zip(self.items, theirs))
+        k = self.drawn_from(other) if isinstance(other, Mission) else 0
+        return len(theirs) == len(self.items) and all(a.same_as(b) for a, b in zip(self.items[k:], theirs[k:]))

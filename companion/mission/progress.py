@@ -133,8 +133,8 @@ class MissionProgress:
             old, k = self.mission, self.target
         if old is None or k is None:
             return "restart", None
-        a, b = old.items, new.items
-        if len(b) <= k or len(a) <= k or not all(x.same_as(y) for x, y in zip(a[:k + 1], b[:k + 1])):
+        a, b, k0 = old.items, new.items, new.drawn_from(old)   # (ArduPilot's home, item 0, is no edit)
+        if len(b) <= k or len(a) <= k or not all(x.same_as(y) for x, y in zip(a[k0:k + 1], b[k0:k + 1])):
             return "restart", None
         return "continue", k
 

@@ -53,6 +53,7 @@ RESULT_ACCEPTED, RESULT_TEMP_REJECTED, RESULT_DENIED, RESULT_UNSUPPORTED, RESULT
 CMD_NAV_RTL, CMD_NAV_LAND, CMD_NAV_TAKEOFF = 20, 21, 22
 CMD_DO_SET_MODE, CMD_ARM_DISARM = 176, 400
 CMD_DO_SET_MISSION_CURRENT = 224
+HOME_DRIFT_AT_ARMING = np.array([0.011, 0.0, -0.01])   # NED metres (see the arming handler)
 CMD_GET_MESSAGE_INTERVAL, CMD_SET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE = 510, 511, 512
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 FORCE_MAGIC = 21196
@@ -563,7 +564,10 @@ class SimAutopilot:
             self.armed = True
             self.arm_time = self.now
             self.landed_since = self.now
-            self.home_ned = self.vehicle.position.copy()   # both autopilots set home where they arm
+            # both autopilots set home where they arm, from their estimate, which has drifted on
+            # the ground since boot (barometer, GPS): on ArduPilot SITL home moved 1.1 cm north
+            # and 1 cm up at arming, and its mission item 0 (home) with it; the same drift here
+            self.home_ned = self.vehicle.est_position + (HOME_DRIFT_AT_ARMING if ap.name == "ardupilot" else 0.0)
             self._flew_since_arm = False
             self._takeoff_done = ap.name == "px4"
             self._event("armed", "")
