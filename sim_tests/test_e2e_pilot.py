@@ -361,3 +361,41 @@ def test_ardupilot_rewriting_its_home_item_at_arming_is_no_edit():
         assert not home_after.same_as(home_before)       # the autopilot did rewrite its home item
         assert not any("new mission detected" in l or "restarting at item" in l for _, l in fl.lines), fl.transcript()
         assert len(sim.photos()) == 1, sim.photos()
+
+
+def test_a_replan_that_overruns_its_hand_over_plans_again_and_the_vehicle_flies_on(monkeypatch):
+    """A busy computer: the first re-plan of an in-flight upload takes longer than its hand-over
+    lead. The old plan is still being flown, so the companion plans again from its state at a
+    later hand-over; it must not stop the moving vehicle at the last setpoint (on ArduPilot SITL
+    that braked a 5 m/s vehicle towards a point behind it, and the stray limit stopped the flight)."""
+    from companion.flight.app import Companion
+    make = Companion._make_plan
+    slowed = []
+
+    def slow_make(self, m, **kw):
+        out = make(self, m, **kw)
+        if kw.get("start_velocity") is not None and not slowed:
+            slowed.append(clock.monotonic())
+            clock.sleep(0.8)                     # planning "took" 0.8 s more than it did
+        return out
+
+    monkeypatch.setattr(Companion, "_make_plan", slow_make)
+    items = survey("px4")
+    with sim_for("px4") as sim:
+        upload_pymavlink(sim, items)
+        fl = start_companion(sim)
+        assert sim.wait_for(lambda s: s.mission.current_seq >= 3, timeout=60), fl.transcript()
+        upload_pymavlink(sim, moved_last(items))
+        line = fl.wait_line("planning again for a hand-over", 10)
+        assert line is not None, fl.transcript()
+        report = fl.finish(90)
+        assert report.completed, report.summary()
+        assert fl.wait_line("continuing at item", 1) is not None, fl.transcript()
+        for seq, p, r in waypoints_ned(sim, moved_last(items)):
+            assert closest_approach(sim, p) <= r, (seq, closest_approach(sim, p))
+        # the vehicle flew on through the overrun: no braking to a stop around it
+        path = sim.flown_path()
+        t_slow = slowed[0] - sim._t0                 # (the flown path's clock is the simulator's)
+        near = path[(path[:, 0] >= t_slow - 0.5) & (path[:, 0] <= t_slow + 2.0)]
+        speed = np.linalg.norm(np.diff(near[:, 1:3], axis=0), axis=1) / np.diff(near[:, 0])
+        assert speed.min() > 1.0, speed.min()

@@ -82,6 +82,10 @@ from companion.mission.progress import MissionProgress
 from companion.mission.route import Route, RouteError, build_route, flown_deviation
 
 log = logging.getLogger(__name__)
+# a re-plan whose planning overruns its hand-over plans again for a later one, at most this many
+# times in all, with a lead of at most REPLAN_MAX_LEAD_S (companion seconds) while the old plan flies on
+REPLAN_TRIES = 3
+REPLAN_MAX_LEAD_S = 2.0
 
 
 def already_flying(st) -> bool:
@@ -747,21 +751,33 @@ class Companion:
         # take over as soon as a plan can be ready: two ticks, or twice the last planning time
         last = clock.from_wall(self._plan_wall_s)
         lead = max(self.cfg.handover_s, min(0.5, 2.0 * last + 0.005))
-        handover = clock.monotonic() + lead
-        pos, vel, acc = self.streamer.state_at(handover)
-        yaw = self.streamer.yaw_state_at(handover)
-        try:
-            route, plan = self._make_plan(m, start=pos, start_velocity=vel, start_acceleration=acc, start_yaw=yaw,
-                                          from_item=from_item)
-        except (RouteError, PlanningError, ValueError) as exc:
-            self.report.errors.append(f"new mission refused: {exc}")
-            self._halt(Stop(f"the new mission cannot be flown ({exc}): hold requested.", hold=True))
-            return False
-        except Exception as exc:
-            self._halt(Stop(f"re-planning failed ({type(exc).__name__}: {exc}): hold requested.", hold=True))
-            return False
-        if clock.monotonic() > handover:
-            # planning overran the hand-over: the state it started from is gone; plan from the present
+        for attempt in range(REPLAN_TRIES):
+            handover = clock.monotonic() + lead
+            pos, vel, acc = self.streamer.state_at(handover)
+            yaw = self.streamer.yaw_state_at(handover)
+            t0 = clock.monotonic()
+            try:
+                route, plan = self._make_plan(m, start=pos, start_velocity=vel, start_acceleration=acc,
+                                              start_yaw=yaw, from_item=from_item)
+            except (RouteError, PlanningError, ValueError) as exc:
+                self.report.errors.append(f"new mission refused: {exc}")
+                self._halt(Stop(f"the new mission cannot be flown ({exc}): hold requested.", hold=True))
+                return False
+            except Exception as exc:
+                self._halt(Stop(f"re-planning failed ({type(exc).__name__}: {exc}): hold requested.", hold=True))
+                return False
+            if clock.monotonic() <= handover:
+                break
+            # planning overran the hand-over (a busy computer): the old plan is still being flown,
+            # so plan again from its state at a later hand-over (ArduPilot SITL: once in 9 re-plans;
+            # stopping at the last setpoint there braked a 5 m/s vehicle to a point behind it)
+            took = clock.monotonic() - t0
+            lead = min(REPLAN_MAX_LEAD_S, max(2.0 * lead, 1.5 * took + 0.05))
+            if attempt + 1 < REPLAN_TRIES:
+                self.status(f"{label}: planning took {took * 1e3:.0f} ms, past the hand-over; planning again for "
+                            f"a hand-over {lead * 1e3:.0f} ms ahead")
+        else:
+            # overrun every time: the state it started from is gone; plan from the present
             self.streamer.hold()
             try:
                 route, plan = self._make_plan(m, start=np.asarray(self.link.state.position, float),
