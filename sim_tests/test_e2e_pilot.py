@@ -230,13 +230,14 @@ def test_a_takeover_is_never_taken_for_the_missions_end(autopilot, pilot_mode, m
         assert_the_pilot_keeps_control(sim, pilot_mode, t_switch)
 
 
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
-def test_pause_then_resume_flies_on_from_the_current_target(autopilot):
+# the pilot's pause: PX4 HOLD (QGC's Pause), ArduCopter LOITER and BRAKE (QGC's Pause on ArduCopter)
+@pytest.mark.parametrize("autopilot,hold", [("px4", "AUTO.LOITER"), ("ardupilot", "LOITER"), ("ardupilot", "BRAKE")])
+def test_pause_then_resume_flies_on_from_the_current_target(autopilot, hold):
     items = survey(autopilot)
     k0 = first_wp(autopilot)
     items.insert(k0 + 1, MissionItem(0, 2, 203, x=1.0))   # a photo after the first waypoint
     items = [it.with_seq(i) for i, it in enumerate(items)]
-    hold, follow = ("AUTO.LOITER", 6) if autopilot == "px4" else ("LOITER", 4)
+    follow = 6 if autopilot == "px4" else 4
     with sim_for(autopilot) as sim:
         upload_pymavlink(sim, items)
         fl = start_companion(sim)

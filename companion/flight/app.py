@@ -68,7 +68,7 @@ from companion.flight.planning import (ALLOCATORS, DEFAULT_CORRIDOR, TIMEOPT, TI
                                        corridor_reserve, plan_route)
 from companion.flight.report import FlightReport, WaypointResult
 from companion.flight.streamer import Streamer
-from companion.flight.watchdog import StallMonitor, Stop
+from companion.flight.watchdog import StallMonitor, Stop, is_pause_mode
 from companion.mavlink import mission_transfer
 from companion.mavlink.change_detect import ChangeDetector, FenceWatch, changed, fence_changed
 from companion.mavlink.dialect import mavlink
@@ -829,8 +829,7 @@ class Companion:
         if st.in_offboard:
             self._resume()
             return
-        from companion.flight.watchdog import PAUSE_MODES
-        if st.mode_name != PAUSE_MODES.get(st.autopilot):
+        if not is_pause_mode(st.autopilot, st.mode_name):
             self._halt(Stop(f"the pilot switched to {st.mode_name} while paused: streaming stopped, the app will not "
                             "take control back by itself.", hold=False, failsafe=True))
 

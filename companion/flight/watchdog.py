@@ -5,7 +5,7 @@ vehicle is engaged; `StallMonitor` runs in its own thread and catches what the s
 cannot see about itself (a stream loop or a planner that stopped making progress).
 
 Rules (each stop is final - the app never re-engages by itself - except the pilot's pause):
-- the pilot switched to HOLD (PX4 AUTO.LOITER) / LOITER (ArduPilot), QGC's Pause, with no
+- the pilot switched to HOLD (PX4 AUTO.LOITER, QGC's Pause) / LOITER or BRAKE (ArduCopter; QGC's Pause), with no
   failsafe in sight -> a pause (Stop.pause): the app keeps the mission and its progress,
   streams the vehicle's own position (PX4 takes OFFBOARD again only while setpoints arrive)
   and flies on when the pilot selects OFFBOARD/GUIDED again;
@@ -36,7 +36,13 @@ from companion import clock
 
 LINK_TIMEOUT_S = 1.5       # nothing at all from the autopilot for this long: link lost
 POSITION_TIMEOUT_S = 1.0
-PAUSE_MODES = {"px4": "AUTO.LOITER", "ardupilot": "LOITER"}   # the pilot's HOLD / LOITER (QGC's Pause)
+# the pilot's pause: PX4's HOLD (QGC's Pause), ArduCopter's LOITER or BRAKE (QGC's Pause sets Brake:
+# ArduCopterFirmwarePlugin::pauseVehicle); the pilot may also switch between them while paused
+PAUSE_MODES = {"px4": ("AUTO.LOITER",), "ardupilot": ("LOITER", "BRAKE")}
+
+
+def is_pause_mode(autopilot, mode_name) -> bool:
+    return mode_name in PAUSE_MODES.get(autopilot, ())
 FAILSAFE_STATES = (5, 6)     # MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY: both autopilots report a failsafe so
 FAILSAFE_TEXT_S = 3.0        # a STATUSTEXT mentioning a failsafe this recently makes a hold a failsafe
 
@@ -60,7 +66,7 @@ def check_vehicle(state, setpoint_position, *, engaged_since: float, stray_m: fl
         if not state.armed:
             return Stop("the vehicle disarmed: streaming stopped.", hold=False)
         if not state.in_offboard:
-            if state.mode_name == PAUSE_MODES.get(state.autopilot) and not in_failsafe(state, now):
+            if is_pause_mode(state.autopilot, state.mode_name) and not in_failsafe(state, now):
                 return Stop(f"paused by the pilot ({state.mode_name}): the mission and its progress are kept; "
                             "select offboard/guided again to fly on.", hold=False, pause=True)
             return Stop(f"the vehicle left offboard/guided control (now {state.mode_name}): streaming stopped, "
