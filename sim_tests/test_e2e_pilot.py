@@ -400,3 +400,24 @@ def test_a_replan_that_overruns_its_hand_over_plans_again_and_the_vehicle_flies_
         near = path[(path[:, 0] >= t_slow - 0.5) & (path[:, 0] <= t_slow + 2.0)]
         speed = np.linalg.norm(np.diff(near[:, 1:3], axis=0), axis=1) / np.diff(near[:, 0])
         assert speed.min() > 1.0, speed.min()
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_the_pilot_arms_and_the_companion_flies_the_mission(autopilot):
+    """Without --arm the companion waits for the pilot's arming. Then it flies, on ArduPilot too,
+    where a landed vehicle in GUIDED ignores setpoints until a NAV_TAKEOFF (on SITL the setpoint
+    climbed away from the vehicle on the ground and the stray limit stopped the flight)."""
+    items = survey(autopilot)
+    with sim_for(autopilot) as sim:
+        upload_pymavlink(sim, items)
+        fl = start_companion(sim, arm=False)
+        assert fl.wait_line("waiting for the pilot to arm", 20), fl.transcript()
+        clock.sleep(1.0)
+        assert not sim.armed
+        with Gcs(sim.url("gcs")) as g:                 # the pilot arms from the ground station
+            g.wait_heartbeat()
+            assert g.command(400, 1.0) == 0            # MAV_CMD_COMPONENT_ARM_DISARM
+        report = fl.finish(90)
+        assert report.completed, report.summary()
+        for seq, p, r in waypoints_ned(sim, items):
+            assert closest_approach(sim, p) <= r, (seq, closest_approach(sim, p))

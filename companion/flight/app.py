@@ -536,7 +536,8 @@ class Companion:
     # --- 4: arm and take off (where the firmware wants it before the stream) ------------------
     def _prepare_vehicle(self) -> bool:
         """With `arm`, whatever the adapter needs before streaming (ArduPilot: GUIDED, arm, take
-        off); without it, wait for the pilot to arm. True if the vehicle took off here."""
+        off); without it, wait for the pilot to arm, then what the adapter needs on the ground
+        (ArduPilot: GUIDED, take off). True if the vehicle took off here."""
         st = self.link.state
         if st.armed:
             return False
@@ -545,7 +546,10 @@ class Companion:
             while not st.armed and not self._stopped():
                 clock.sleep(0.1)
                 self.commander.check_link()
-            return False
+            if self._stopped() or already_flying(st):
+                return False            # (taken off by hand: _engage leaves it to the pilot)
+            self._took_control = True
+            return self.adapter.after_pilot_armed(self)
         self._took_control = True
         return self.adapter.before_streaming(self)  # PX4 arms after the offboard switch (step 5)
 

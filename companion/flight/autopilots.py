@@ -41,6 +41,11 @@ class Px4:
         """Arm/take off before the stream starts, if this firmware needs it; True if it took off."""
         return False
 
+    def after_pilot_armed(self, app) -> bool:
+        """The pilot armed on the ground (no --arm): what this firmware needs before the stream
+        lifts it; True if it took off. PX4 climbs on the offboard setpoints themselves."""
+        return False
+
     def engage(self, app) -> None:
         app.commander.set_mode("offboard")
         if not app.link.state.armed and app.cfg.arm:
@@ -77,6 +82,12 @@ class ArduPilot:
         app.commander.arm()
         alt = self._takeoff_altitude(app)
         return False if alt is None else app.commander.take_off(alt)
+
+    def after_pilot_armed(self, app) -> bool:
+        # ArduCopter leaves the ground in GUIDED only on NAV_TAKEOFF (setpoints to a landed vehicle
+        # are ignored: on SITL the setpoint climbed away and the stray limit stopped the flight),
+        # so the pilot's arming is taken as the go for the take-off that --arm would have done
+        return self.before_streaming(app)
 
     def engage(self, app) -> None:
         if not app.link.state.in_offboard:
