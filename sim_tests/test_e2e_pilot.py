@@ -421,3 +421,17 @@ def test_the_pilot_arms_and_the_companion_flies_the_mission(autopilot):
         assert report.completed, report.summary()
         for seq, p, r in waypoints_ned(sim, items):
             assert closest_approach(sim, p) <= r, (seq, closest_approach(sim, p))
+
+
+def test_an_empty_ardupilot_mission_is_waited_for_not_refused():
+    """ArduPilot's empty mission still has item 0 (home): that is no mission yet, not an error
+    (on SITL it was refused at error severity and stayed in the report of the flight that came)."""
+    with sim_for("ardupilot") as sim:
+        fl = start_companion(sim, arm=False)
+        assert fl.wait_line("the vehicle has no mission: waiting for an upload", 20), fl.transcript()
+        upload_pymavlink(sim, survey("ardupilot"))
+        assert fl.wait_line("planned", 20), fl.transcript()
+        fl.app.stop()
+        report = fl.finish(10)
+        assert not report.errors, report.errors
+        assert not any("refused" in l for _, l in fl.lines), fl.transcript()

@@ -485,7 +485,7 @@ class Companion:
             self._update_fence()
             if version != self._fence_version:
                 refused = None
-            if not m.items:
+            if len(m.items) <= m.drawn_from():   # none, or only ArduPilot's home item: nothing uploaded yet
                 if not said_waiting:
                     self.status("the vehicle has no mission: waiting for an upload")
                     said_waiting = True
