@@ -126,7 +126,7 @@ def test_long_texts_are_split_into_full_chunks_and_a_terminated_last_one():
     text = "mission refused: the leg from item 2 to item 5 comes too close to the geofence exclusion circle"
     chunks = split_text(text)
     assert all(len(c) == CHUNK for c in chunks[:-1]) and len(chunks[-1]) < CHUNK
-    assert " ".join("".join(chunks).split()) == text
+    assert "".join(chunks) == text                       # joined, as QGC and MAVProxy do: the text itself
     assert split_text("x" * 50) == ["x" * 50, ""]       # exactly full: an empty chunk ends it
     assert split_text("short") == ["short"]
 

@@ -19,19 +19,13 @@ CHUNK = 50
 
 def split_text(text: str, width: int = CHUNK) -> list[str]:
     """The chunks of one STATUSTEXT: all but the last exactly `width` characters (a full chunk has
-    no NUL, so the receiver waits for more), cut after a space where one is in the second half
-    and padded with spaces; the last shorter than `width` (its NUL ends the text; an empty last
-    chunk when the text fills the chunks exactly)."""
+    no NUL, so the receiver waits for more), the last shorter than `width` (its NUL ends the text;
+    an empty last chunk when the text fills the chunks exactly). Cut at `width`, as the autopilots
+    split their own texts: QGC and MAVProxy join the chunks of one id, so the text arrives as it
+    was written (chunks cut at a space and padded showed as "current    one" in MAVProxy)."""
     data = " ".join(text.split())
-    if len(data) < width:
-        return [data]
-    out = []
-    while len(data) >= width:
-        cut = data.rfind(" ", width // 2, width)
-        cut = width if cut < 0 else cut + 1
-        out.append(data[:cut].ljust(width))
-        data = data[cut:]
-    out.append(data)
+    out = [data[i:i + width] for i in range(0, len(data) - len(data) % width, width)]
+    out.append(data[len(data) - len(data) % width:])
     return out
 
 
