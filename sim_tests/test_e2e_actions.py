@@ -133,7 +133,7 @@ def test_mavproxy_fence_load_mid_flight_is_rechecked_within_2_s_and_holds(tmp_pa
         fence.write_text("".join(f"{la:.7f} {lo:.7f}\n" for la, lo in pts))
         assert console.upload(f"fence load {fence}") == 0
         t_up = sim.now
-        assert sim.wait_for(lambda s: s.mode == "LOITER", timeout=6), fl.transcript()
+        assert sim.wait_for(lambda s: s.mode == "BRAKE", timeout=6), fl.transcript()   # ArduPilot's hold
         t_hold = sim.now
         report = fl.finish(20)
     assert [it.command for it in sim.mission.other_types[1]][:2] == [5000, 5001]

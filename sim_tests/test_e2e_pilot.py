@@ -321,7 +321,7 @@ def test_a_three_minute_mission_over_a_link_losing_20_percent_each_way_completes
 
 def test_a_vehicle_already_flying_is_not_taken_over_until_the_pilot_selects_offboard(autopilot):
     # the service restarted in the air: the vehicle holds in the pilot's mode until they choose
-    hold, control = ("AUTO.LOITER", "OFFBOARD") if autopilot == "px4" else ("LOITER", "GUIDED")
+    hold, control = ("AUTO.LOITER", "OFFBOARD") if autopilot == "px4" else ("BRAKE", "GUIDED")   # the companion's hold
     items = short_mission(autopilot, legs=((25.0, 0.0), (25.0, 20.0)))
     with sim_for(autopilot, seed=4) as sim:
         upload_pymavlink(sim, items)

@@ -56,7 +56,10 @@ class ArduPilot:
     name = "ArduPilot"
     key = "ardupilot"
     engaged_line = "guided engaged"
-    MODES = {"offboard": (ARDUPILOT_GUIDED, 0), "hold": (5, 0), "rtl": (6, 0), "land": (9, 0)}  # Copter modes
+    # Copter modes. The companion's hold is BRAKE (17), not LOITER (5): LOITER climbs and sinks with
+    # the throttle stick, and with the stick low or no RC at all (SITL) a LOITER after a stop
+    # descended into the ground; BRAKE holds position and height until the pilot picks a mode
+    MODES = {"offboard": (ARDUPILOT_GUIDED, 0), "hold": (17, 0), "rtl": (6, 0), "land": (9, 0)}
     LABELS = {"offboard": "GUIDED"}
     streams = {  # message id -> Hz; ArduPilot sends little on a port until asked
         mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
