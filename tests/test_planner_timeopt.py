@@ -797,3 +797,20 @@ def test_compiled_branch_and_bound_finds_the_polynomials_maximum():
             ref = max(ref, np.polynomial.polynomial.polyval(s, row).max())
         got = _nbverify._max_bernstein(np.ascontiguousarray(c @ _bernstein(deg).T), -np.inf, 1e-13, 60)
         assert got == pytest.approx(ref, rel=1e-11)
+
+
+def test_arducopter_defaults_on_a_tight_corridor_beat_stopping_at_every_waypoint():
+    """ArduCopter's WPNAV defaults (10 m/s, 2.5 m/s^2, 1 m/s^3) take 6.5 s to reach cruise speed;
+    with pieces of 2 d_acc (65 m) the plan of this SITL mission, on the companion's corridor
+    (0.5 m) and half spheres (1 m), was 1.27-1.39x stop-and-go. Pieces of at most PIECE_SECONDS
+    at line speed let each segment speed up, cruise and slow down."""
+    w = np.array([[0.0, 0.0, -20.0], [79.9, 0.0, -25.0], [79.9, 99.8, -25.0], [0.0, 119.8, -30.0],
+                  [-59.9, 40.0, -20.0], [-26.6, -29.9, -25.0]])
+    ap = LegLimits(v_horizontal=10.0, v_up=2.5, v_down=1.5, a_horizontal=2.5, a_up=1.0, a_down=1.0, jerk=1.0)
+    tr = plan_leg(w, limits=ap, corridor=0.5, acceptance=1.0, rho=30.0)
+    rep = tr.report
+    assert rep.within_limits and rep.corridor_bound <= 0.0, rep
+    assert rep.ratio < 0.95, rep
+    from planner.timeopt import PIECE_SECONDS
+    drawn = np.linalg.norm(np.diff(w, axis=0), axis=1)     # each segment cut into pieces of <= 25 m
+    assert rep.pieces >= np.ceil(drawn / (PIECE_SECONDS * ap.v_horizontal)).sum(), rep.pieces
