@@ -387,7 +387,8 @@ class Companion:
                                                    ceiling=self.ceiling, corridor=self.cfg.corridor,
                                                    heading=self.heading, start_yaw=yaw, start_yaw_rate=yaw_rate,
                                                    start_yaw_acc=yaw_acc,
-                                                   corridor_reserve_m=corridor_reserve(self.drag_ff[0] > 0)))
+                                                   corridor_reserve_m=corridor_reserve(self.drag_ff[0] > 0,
+                                                                                       self.link.state.autopilot)))
         if self.monitor is not None:
             self.monitor.planning(True)
         try:

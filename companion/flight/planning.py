@@ -63,15 +63,19 @@ ACCEPTANCE_SHARE = 0.5
 #   the drag feed-forward (streamer.drag_ff) - LAG_RESERVE_M;
 # - the estimate the autopilot tracks against the truth: at most 0.62 / 0.87 m on the shared real
 #   SITL logs (companion / AUTO flight; the simulator's estimator wanders 3 cm) - ESTIMATE_RESERVE_M.
+# ArduPilot's position controller takes the setpoint's velocity and acceleration as feed-forward:
+# on ArduPilot SITL (WPNAV defaults, 10 m/s) it flew 0.30 m off the lines at most where the plan
+# itself went 0.47 m, every waypoint passed within 0.04-0.18 m of the plan's point - the lag
+# reserve of the drag-compensated case, not PX4's.
 LAG_RESERVE_M = {False: 1.0, True: 0.3}
 ESTIMATE_RESERVE_M = 0.9
 CORRIDOR_RESERVE_M = LAG_RESERVE_M[False] + ESTIMATE_RESERVE_M   # drag not compensated: the safe default
 MIN_PLANNING_SHARE = 0.25   # the planner always gets at least this share of the corridor
 
 
-def corridor_reserve(drag_compensated: bool) -> float:
+def corridor_reserve(drag_compensated: bool, autopilot: str | None = None) -> float:
     """The reserve (m) the plan leaves the vehicle (see LAG_RESERVE_M, ESTIMATE_RESERVE_M)."""
-    return LAG_RESERVE_M[bool(drag_compensated)] + ESTIMATE_RESERVE_M
+    return LAG_RESERVE_M[bool(drag_compensated) or autopilot == "ardupilot"] + ESTIMATE_RESERVE_M
 
 
 def planning_corridor(corridor: float, reserve: float = CORRIDOR_RESERVE_M) -> float:

@@ -22,6 +22,7 @@ from companion.flight.fence import fence_violation
 from companion.flight.limits import DEFAULT_MARGIN, Limits, default_params, flight_limits
 from companion.flight.planning import (
     ALLOCATORS,
+    corridor_reserve,
     DEFAULT_CORRIDOR,
     DEFAULT_LIMITS,
     FlightPlan,
@@ -230,7 +231,8 @@ def plan_offline(mission: Mission, allocators=ALLOCATORS, *, autopilot: str | No
         _warm_up(name)
         t0 = time.perf_counter()
         try:
-            plan = plan_route(route, name, limits, corridor=corridor)
+            plan = plan_route(route, name, limits, corridor=corridor,   # the reserve the app keeps (no drag known)
+                              corridor_reserve_m=corridor_reserve(False, autopilot))
             why = fence_violation(plan, fence, autopilot=autopilot)
             if why:
                 raise PlanningError(why)   # refused as the companion would refuse it
