@@ -4,7 +4,8 @@ corridor, with the trajectory's waypoints free inside their acceptance spheres.
 Algorithm (MINCO/GCOPTER, Wang et al. T-RO 2022, on our Hermite banded solve):
 - a leg splits at holds (`stops`) into rest-to-rest sub-legs (the first may start moving);
 - each drawn segment is cut into pieces no longer than 2 d_acc (d_acc: the distance an S-curve
-  needs to reach cruise speed from rest), so a long segment can accelerate, cruise and brake, plus
+  needs to reach cruise speed from rest) nor than PIECE_SECONDS at the line's speed, so a long
+  segment can accelerate, cruise and brake, plus
   three short pieces where the sub-leg starts or stops at rest (the S-curve's jerk phases);
 - decision variables: log-durations of every piece, interior waypoints through a smooth map onto
   their acceptance sphere (q = w + r 2 xi / (1 + |xi|^2): always inside, no constraint needed;
