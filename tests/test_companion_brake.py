@@ -34,3 +34,25 @@ def test_a_brake_starts_on_the_state_ends_at_rest_and_keeps_the_limits(v0, a0):
         w = np.vstack([p0, p0 + v0 * 0.98 * T / 2.0])
         faster = planner.min_snap(w, [0.98 * T], start={"velocity": v0, "acceleration": a0})
         assert _worst(faster) > 1.0
+
+
+def test_a_brake_first_hand_over_that_would_leave_the_corridor_is_not_flown():
+    """ArduCopter's WPNAV jerk (1 m/s^3) brakes from 5.9 m/s in ~40 m straight ahead: near a corner
+    that is far off the lines (SITL: 33 m past a 2 m corridor). A hand-over flies the direct plan then."""
+    from companion.flight.planning import Limits, _brake_off_the_lines, plan_route
+    from companion.mission.route import Leg, Route, Target
+    targets = [Target(np.array(p, float), k, 2.0, 0.0, None, "waypoint")
+               for k, p in enumerate([[0.0, 0.0, -20.0], [20.0, 0.0, -20.0], [20.0, 60.0, -20.0]])]
+    route = Route([Leg(targets[1:])], "hold", (47.0, 8.0, 400.0), (47.0, 8.0, 400.0), "ardupilot")
+    ap = Limits(v_horizontal=10.0, v_up=2.5, v_down=1.5, a_horizontal=2.5, a_up=1.0, a_down=1.0, jerk=1.0)
+    start, v0, a0 = np.array([8.0, 0.0, -20.0]), np.array([5.9, 0.0, 0.0]), np.array([-2.16, 0.0, 0.0])
+    plan = plan_route(route, "timeopt", ap, start=start, start_velocity=v0, start_acceleration=a0)
+    braked = plan_route(route, "timeopt", ap, start=start, start_velocity=v0, start_acceleration=a0,
+                        brake_first=True)
+    off = _brake_off_the_lines(braked, route, start)
+    # braking first: straight past the corner at (20, 0), ~40 m ahead, stopped far off both lines
+    stop = braked.legs[0].trajectory.waypoints[-1]
+    assert braked.legs[0].leg.kind == "brake" and stop[0] > 30.0 and off > 10.0, (stop, off)
+    # the direct plan from the moving state turns at the corner (plan_route compares the two only
+    # when the direct plan had to stop everywhere, and then never takes a brake that leaves the corridor)
+    assert plan.legs[0].leg.kind != "brake" and _brake_off_the_lines(plan, route, start) == 0.0

@@ -375,6 +375,20 @@ def polyline_deviation(traj: planner.Trajectory, waypoints: np.ndarray, radii, d
     return float(dist.max()) if dist.size else 0.0
 
 
+def _brake_off_the_lines(plan: FlightPlan, route: Route, start) -> float:
+    """How far a brake-first plan's straight-ahead brake goes from the drawn lines (the vehicle's
+    position and the route's points): near a corner a low jerk limit brakes far past it (ArduPilot
+    SITL, 1 m/s^3 from 5.9 m/s: 40 m ahead, 33 m off a 2 m corridor)."""
+    bl = plan.legs[0]
+    if bl.leg.kind != "brake":
+        return 0.0
+    pts = [np.asarray(start, float).reshape(3)] + [t.position for leg in route.legs for t in leg.targets]
+    radii = [0.0] + [t.acceptance_radius or 0.0 for leg in route.legs for t in leg.targets]
+    samples = np.asarray(bl.trajectory(np.linspace(0.0, bl.trajectory.total_time, 50)))
+    d = polyline_distance(samples, np.array(pts), radii)
+    return float(d.max()) if d.size else 0.0
+
+
 def planner_limits(lim: Limits) -> "planner.LegLimits":
     """planner.LegLimits from Limits; a bound Limits leaves open takes PX4's mission default."""
     d = planner.LegLimits()
@@ -606,6 +620,9 @@ def _plan_path(route: Route, allocator: str = "tvp", limits: Limits | None = Non
                                     start_acceleration=start_acceleration, ceiling=ceiling, corridor=corridor,
                                     brake_first=True, reserve=reserve)
             except PlanningError:
+                return direct
+            if _brake_off_the_lines(braked, route, start) > corridor:
+                direct.notes.append("hand-over: braking straight ahead would leave the corridor; the direct plan flies")
                 return direct
             return braked if braked.total_time < direct.total_time else direct
     if moving_start and not _direct:
