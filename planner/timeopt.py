@@ -744,18 +744,27 @@ def _plan_leg(waypoints, limits, corridor, acceptance, stops, start_velocity, st
             sub = None if given[k][0] is None else given[k][0].part(0, i1 - i0, not start.any())
         else:
             sub = None if given is None else given.part(i0, i1, len(cuts) == 2 and not start.any())
+        # from a moving start a given start is planned beside the hand-made one and the faster flies:
+        # the learned model knows only rest starts, and from 8.9 m/s at ArduCopter's 1 m/s^3 it
+        # braked to rest and ran back along the line (SITL; 46 s where the hand-made start took 35)
+        both = sub is not None and bool(start[:2].any())
+        best = None
         for src in ((sub, None) if sub is not None else (None,)):
             # a given start that the verification cannot accept is planned again from the hand-made one
             ct = conv_tol if conv_tol is not None else (CONV_TOL if src is None else CONV_TOL_GIVEN)
-            sl, traj, peaks, bound, dev, ok, it, ev = _plan_subleg(w[i0:i1 + 1], r[i0:i1 + 1], start, limits, src,
-                                                                  corridor, rho, samples_per_piece, max_iter, tol,
-                                                                  ct, k, repairs)
-            nit, nev = nit + it, nev + ev
-            if ok:
+            out = _plan_subleg(w[i0:i1 + 1], r[i0:i1 + 1], start, limits, src, corridor, rho, samples_per_piece,
+                               max_iter, tol, ct, k, repairs)
+            nit, nev = nit + out[6], nev + out[7]
+            if out[5] and (best is None or out[1].total_time < best[1].total_time):
+                best, best_src = out, src
+            if out[5] and not both:
                 break
-            if src is not None:
+            if src is not None and not out[5]:
                 repairs.append(f"sub-leg {k}: the {start_name} start was not accepted; planned again from the "
                                "hand-made start")
+        sl, traj, peaks, bound, dev, ok, it, ev = best if best is not None else out
+        if both and best is not None and best_src is None:
+            start_name = f"hand-made (faster than the {start_name} one from the moving start)"
         seg = sl.piece_seg
         if not ok:
             repairs.append(f"sub-leg {k}: flown stopping at every waypoint on the drawn lines")

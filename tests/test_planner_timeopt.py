@@ -814,3 +814,21 @@ def test_arducopter_defaults_on_a_tight_corridor_beat_stopping_at_every_waypoint
     from planner.timeopt import PIECE_SECONDS
     drawn = np.linalg.norm(np.diff(w, axis=0), axis=1)     # each segment cut into pieces of <= 25 m
     assert rep.pieces >= np.ceil(drawn / (PIECE_SECONDS * ap.v_horizontal)).sum(), rep.pieces
+
+
+def test_from_a_moving_start_the_learned_start_never_flies_slower_than_the_hand_made_one():
+    """The learned model knows rest starts only: from 8.9 m/s mid-leg at ArduCopter's limits its
+    plan alone braked to rest and ran back along the line (46 s where the hand-made start's took
+    35, as a mid-flight upload on SITL did). From a moving start both are planned, the faster flies."""
+    w = np.array([[30.0, 0.0, -25.0], [79.9, 0.0, -25.0], [79.9, 99.8, -25.0], [0.0, 119.8, -30.0]])
+    ap = LegLimits(v_horizontal=10.0, v_up=2.5, v_down=1.5, a_horizontal=2.5, a_up=1.0, a_down=1.0, jerk=1.0)
+    kw = dict(limits=ap, corridor=0.77, acceptance=1.0, rho=30.0, start_velocity=[8.9, 0.0, 0.0])
+    learned, hand = plan_leg(w, start="learned", **kw), plan_leg(w, **kw)
+    assert learned.report.within_limits and learned.report.corridor_bound <= 0.0
+    assert learned.total_time <= hand.total_time * 1.001, (learned.total_time, hand.total_time, learned.report.start)
+    # along the first line the vehicle keeps going forward until it is near the corner
+    t = np.linspace(0.0, learned.total_time, 2000)
+    p, v = np.asarray(learned(t)), np.asarray(learned(t, 1))
+    before_corner = p[:, 0] < 79.9 - 5.0
+    first = np.flatnonzero(~before_corner)[0]
+    assert v[:first, 0].min() > 0.5, v[:first, 0].min()
