@@ -549,7 +549,6 @@ class Companion:
                 self.commander.check_link()
             if self._stopped() or already_flying(st):
                 return False            # (taken off by hand: _engage leaves it to the pilot)
-            self._took_control = True
             return self.adapter.after_pilot_armed(self)
         self._took_control = True
         return self.adapter.before_streaming(self)  # PX4 arms after the offboard switch (step 5)

@@ -90,6 +90,7 @@ class ArduPilot:
         # ArduCopter leaves the ground in GUIDED only on NAV_TAKEOFF (setpoints to a landed vehicle
         # are ignored: on SITL the setpoint climbed away and the stray limit stopped the flight),
         # so the pilot's arming is taken as the go for the take-off that --arm would have done
+        app._took_control = True
         return self.before_streaming(app)
 
     def engage(self, app) -> None:
