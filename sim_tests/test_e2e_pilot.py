@@ -435,3 +435,34 @@ def test_an_empty_ardupilot_mission_is_waited_for_not_refused():
         report = fl.finish(10)
         assert not report.errors, report.errors
         assert not any("refused" in l for _, l in fl.lines), fl.transcript()
+
+
+def test_a_moving_state_that_cannot_be_braked_is_planned_again_from_a_later_one(monkeypatch):
+    """ArduPilot SITL: near 10 m/s and still accelerating at 1 m/s^3 no brake keeps the limits, and
+    an in-flight upload was refused with a hold. The old plan is still good to fly: the companion
+    plans again from a later state of it."""
+    from companion.flight import app as app_module
+    from companion.flight.planning import HandOverError
+    real = app_module.plan_route
+    refused = []
+
+    def first_refused(*a, **kw):
+        if kw.get("start_velocity") is not None and not refused:
+            refused.append(1)
+            raise HandOverError("cannot hand over to the new plan: the vehicle cannot come to rest within the "
+                                "limits from this start state.")
+        return real(*a, **kw)
+
+    monkeypatch.setattr(app_module, "plan_route", first_refused)
+    items = survey("px4")
+    with sim_for("px4") as sim:
+        upload_pymavlink(sim, items)
+        fl = start_companion(sim)
+        assert sim.wait_for(lambda s: s.mission.current_seq >= 3, timeout=60), fl.transcript()
+        upload_pymavlink(sim, moved_last(items))
+        assert fl.wait_line("Planning again for a hand-over", 10) is not None, fl.transcript()
+        assert fl.wait_line("continuing at item", 5) is not None, fl.transcript()
+        report = fl.finish(90)
+        assert report.completed and not report.errors, report.summary()
+        for seq, p, r in waypoints_ned(sim, moved_last(items)):
+            assert closest_approach(sim, p) <= r, (seq, closest_approach(sim, p))

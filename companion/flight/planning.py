@@ -87,6 +87,11 @@ class PlanningError(ValueError):
     """A route that cannot be planned; the message says why and what to do."""
 
 
+class HandOverError(PlanningError):
+    """No plan from this moving state (it cannot be braked within the limits): a later state of
+    the plan being flown may do."""
+
+
 @dataclass
 class PlannedLeg:
     leg: Leg
@@ -633,7 +638,7 @@ def _plan_path(route: Route, allocator: str = "tvp", limits: Limits | None = Non
         try:
             brake = _brake(p0, v0, a0, _brake_limits(lim0, ceiling))
         except ValueError as exc:
-            raise PlanningError(f"cannot hand over to the new plan: {str(exc).rstrip('.')}.") from exc
+            raise HandOverError(f"cannot hand over to the new plan: {str(exc).rstrip('.')}.") from exc
         start = brake.waypoints[-1]
         notes.append(f"hand-over: braking to rest in {brake.total_time:.1f} s, then the new plan from there")
     if start is not None and legs:
