@@ -731,9 +731,16 @@ def _plan_leg(waypoints, limits, corridor, acceptance, stops, start_velocity, st
         # (the fallback flies it), with a margin
         start = np.zeros((3, 3))
         start[0], start[1] = v0, a0
-        b, _ = _brake(w[0], start, limits)
-        reach = np.linalg.norm(b(np.linspace(0.0, b.total_time, 200)) - w[0], axis=1).max()
-        r[0] = max(r[0], reach + 0.25 + b.max_speed * b.total_time / 400.0)
+        try:
+            b, _ = _brake(w[0], start, limits)
+            reach = np.linalg.norm(b(np.linspace(0.0, b.total_time, 200)) - w[0], axis=1).max()
+            r[0] = max(r[0], reach + 0.25 + b.max_speed * b.total_time / 400.0)
+        except ValueError:
+            # no zero-jerk brake keeps the limits (cruising at the speed limit, still accelerating:
+            # ArduPilot SITL at 1 m/s^3); the S-curve's stopping distance, with a margin, sizes the room
+            u = float(np.linalg.norm(v0)) + float(np.linalg.norm(a0)) ** 2 / (2.0 * limits.jerk)
+            _, d = _accel_phase(u, limits.a_horizontal, limits.jerk)
+            r[0] = max(r[0], 1.2 * float(d) + 0.25)
     cuts = [0] + [i for i in range(1, n - 1) if st[i]] + [n - 1]
     trajs, segs, checks, nit, nev, repairs = [], [], [], 0, 0, []
     for k, (i0, i1) in enumerate(zip(cuts[:-1], cuts[1:])):

@@ -10,6 +10,7 @@ import planner
 from planner import LegLimits, minsnap, plan_leg, stop_and_go_time
 from planner.adjoint import chain, snap_cost_terms
 from planner.penalties import PenaltySpec, penalty_terms
+from planner import timeopt
 from planner.timeopt import _Objective, _split
 
 LIM = LegLimits()  # PX4 mission defaults
@@ -832,3 +833,15 @@ def test_from_a_moving_start_the_learned_start_never_flies_slower_than_the_hand_
     before_corner = p[:, 0] < 79.9 - 5.0
     first = np.flatnonzero(~before_corner)[0]
     assert v[:first, 0].min() > 0.5, v[:first, 0].min()
+
+
+def test_a_moving_start_at_the_speed_limit_still_accelerating_is_planned():
+    """Cruising at ArduCopter's 10 m/s and still speeding up a little: no zero-jerk brake keeps the
+    limits, which plan_leg used to size the start's room, and it raised (SITL: 9.985 m/s, +0.09 along and 0.16 m/s^2 across: an upload refused)."""
+    w = np.array([[30.0, 0.0, -25.0], [79.9, 0.0, -25.0], [79.9, 99.8, -25.0], [0.0, 119.8, -30.0]])
+    ap = LegLimits(v_horizontal=10.0, v_up=2.5, v_down=1.5, a_horizontal=2.5, a_up=1.0, a_down=1.0, jerk=1.0)
+    with pytest.raises(ValueError):
+        timeopt._brake(w[0], np.array([[9.985, 0.0, 0.0], [0.09, -0.16, 0.0], [0.0, 0.0, 0.0]]), ap)
+    tr = plan_leg(w, limits=ap, corridor=0.8, acceptance=1.0, rho=30.0, start_velocity=[9.985, 0.0, 0.0],
+                  start_acceleration=[0.09, -0.16, 0.0], start="learned")
+    assert tr.report.corridor_bound <= 0.0 and tr.report.total_time < 60.0, tr.report
