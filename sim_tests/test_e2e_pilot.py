@@ -364,6 +364,15 @@ def test_ardupilot_rewriting_its_home_item_at_arming_is_no_edit():
         assert len(sim.photos()) == 1, sim.photos()
 
 
+def _fly_and_upload_moved_last(sim, items):
+    """The companion flying `items` (PX4), then an upload with the last waypoint moved, mid-flight."""
+    upload_pymavlink(sim, items)
+    fl = start_companion(sim)
+    assert sim.wait_for(lambda s: s.mission.current_seq >= 3, timeout=60), fl.transcript()
+    upload_pymavlink(sim, moved_last(items))
+    return fl
+
+
 def test_a_replan_that_overruns_its_hand_over_plans_again_and_the_vehicle_flies_on(monkeypatch):
     """A busy computer: the first re-plan of an in-flight upload takes longer than its hand-over
     lead. The old plan is still being flown, so the companion plans again from its state at a
@@ -383,10 +392,7 @@ def test_a_replan_that_overruns_its_hand_over_plans_again_and_the_vehicle_flies_
     monkeypatch.setattr(Companion, "_make_plan", slow_make)
     items = survey("px4")
     with sim_for("px4") as sim:
-        upload_pymavlink(sim, items)
-        fl = start_companion(sim)
-        assert sim.wait_for(lambda s: s.mission.current_seq >= 3, timeout=60), fl.transcript()
-        upload_pymavlink(sim, moved_last(items))
+        fl = _fly_and_upload_moved_last(sim, items)
         line = fl.wait_line("planning again for a hand-over", 10)
         assert line is not None, fl.transcript()
         report = fl.finish(90)
@@ -456,10 +462,7 @@ def test_a_moving_state_that_cannot_be_braked_is_planned_again_from_a_later_one(
     monkeypatch.setattr(app_module, "plan_route", first_refused)
     items = survey("px4")
     with sim_for("px4") as sim:
-        upload_pymavlink(sim, items)
-        fl = start_companion(sim)
-        assert sim.wait_for(lambda s: s.mission.current_seq >= 3, timeout=60), fl.transcript()
-        upload_pymavlink(sim, moved_last(items))
+        fl = _fly_and_upload_moved_last(sim, items)
         assert fl.wait_line("Planning again for a hand-over", 10) is not None, fl.transcript()
         assert fl.wait_line("continuing at item", 5) is not None, fl.transcript()
         report = fl.finish(90)

@@ -764,17 +764,13 @@ class Companion:
             try:
                 route, plan = self._make_plan(m, start=pos, start_velocity=vel, start_acceleration=acc,
                                               start_yaw=yaw, from_item=from_item)
-            except HandOverError as exc:
-                # this state cannot be braked within the limits (ArduPilot SITL: near 10 m/s and still
-                # accelerating, at 1 m/s^3): the old plan flies on; plan again from a later state of it
-                if attempt + 1 < REPLAN_TRIES:
+            except (RouteError, PlanningError, ValueError) as exc:
+                if isinstance(exc, HandOverError) and attempt + 1 < REPLAN_TRIES:
+                    # this state cannot be braked within the limits (ArduPilot SITL: near 10 m/s, still
+                    # accelerating, at 1 m/s^3): the old plan flies on; plan again from a later state of it
                     lead = min(REPLAN_MAX_LEAD_S, lead + 0.5)
                     self.status(f"{label}: {exc} Planning again for a hand-over {lead * 1e3:.0f} ms ahead")
                     continue
-                self.report.errors.append(f"new mission refused: {exc}")
-                self._halt(Stop(f"the new mission cannot be flown ({exc}): hold requested.", hold=True))
-                return False
-            except (RouteError, PlanningError, ValueError) as exc:
                 self.report.errors.append(f"new mission refused: {exc}")
                 self._halt(Stop(f"the new mission cannot be flown ({exc}): hold requested.", hold=True))
                 return False
